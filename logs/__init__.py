@@ -1,0 +1,1 @@
+"""MCAP recording, replay and Rerun export. Arrives with the logging issue (#6)."""

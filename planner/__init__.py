@@ -1,0 +1,1 @@
+"""Part geometry, robust primitives, reachable-set bounds and the Monte Carlo robustness check."""

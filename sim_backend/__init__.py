@@ -1,0 +1,1 @@
+"""The simulated backend: quasi-static mechanics (and, later, the simulated world and base emulators)."""
