@@ -1,0 +1,111 @@
+"""From a world state (part pose, robot disks and velocities) to the solver's `ContactProblem`.
+
+Contact geometry (PHYSICS.md §2.4): for each robot centre C the closest point P of the part boundary gives
+gap = |P − C| − r and the inward normal n = (P − C)/|P − C| (robot → part); at a corner this is
+automatically the vertex normal. Contacts with gap < `contact_gap_m` are active and carry the Baumgarte-like
+term gap/h, which keeps the disks tangent while time stepping.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim_backend.mechanics.contact_solver import ContactProblem
+from sim_backend.mechanics.geometry import B8, I64, closest_boundary_points, transform_points
+from sim_backend.mechanics.small_linalg import F64, rot2
+
+
+@dataclass(frozen=True)
+class ContactGeometry:
+    """Robot–part contact geometry, batched.
+
+    Attributes:
+        gap: `(B, 2)` distance between robot disk and part [m] (negative: overlap).
+        point: `(B, 2, 2)` closest point on the part boundary [m; world frame].
+        normal: `(B, 2, 2)` unit inward normal, robot → part (world frame).
+        edge: `(B, 2)` index of the part edge holding the closest point.
+        arc: `(B, 2)` arc length of the closest point from that edge's start vertex [m].
+        centre_inside: `(B, 2)` robot centre inside the part polygon (a broken state).
+    """
+
+    gap: F64
+    point: F64
+    normal: F64
+    edge: I64
+    arc: F64
+    centre_inside: B8
+
+
+def contact_geometry(part_pose: F64, vertices_body: F64, robot_centres: F64, radius_m: float) -> ContactGeometry:
+    """Closest-point contact geometry of two robot disks against the part.
+
+    Args:
+        part_pose: `(B, 3)` part poses (x, y, theta) [m, m, rad].
+        vertices_body: `(n, 2)` or `(B, n, 2)` part vertices [m; body frame, COM at origin].
+        robot_centres: `(B, 2, 2)` robot centres [m; world frame].
+        radius_m: robot radius [m].
+    """
+    verts = transform_points(part_pose, np.broadcast_to(vertices_body, part_pose.shape[:1] + vertices_body.shape[-2:]))
+    cp = closest_boundary_points(verts, robot_centres)
+    delta = cp.point - robot_centres
+    dist = np.maximum(cp.distance, 1e-15)
+    normal = delta / dist[..., None]
+    # A centre inside the part sees the boundary behind it: the push direction is the reverse.
+    normal = np.where(cp.inside[..., None], -normal, normal)
+    gap = np.where(cp.inside, -cp.distance, cp.distance) - radius_m
+    return ContactGeometry(gap=gap, point=cp.point, normal=normal, edge=cp.edge, arc=cp.arc, centre_inside=cp.inside)
+
+
+def build_problem(
+    part_pose: F64,
+    geometry: ContactGeometry,
+    robot_velocities: F64,
+    supports_body: F64,
+    support_friction_N: F64,
+    mu_c: F64,
+    *,
+    contact_gap_m: float,
+    smoothing: float,
+    length_scale_m: float,
+    dt_s: float | None,
+) -> ContactProblem:
+    """Assemble the batched `ContactProblem`.
+
+    Args:
+        part_pose: `(B, 3)` part poses.
+        geometry: contact geometry at those poses.
+        robot_velocities: `(B, 2, 2)` robot velocities [m/s; world frame].
+        supports_body: `(B, 3, 2)` support points [m; body frame, from the COM].
+        support_friction_N: `(B, 3)` μ_s w_i [N].
+        mu_c: `(B,)` robot–part friction coefficients.
+        contact_gap_m: contacts closer than this are active [m].
+        smoothing: dimensionless ε of the regularised support friction.
+        length_scale_m: L of the regulariser's twist norm (the part's circumradius about the COM) [m].
+        dt_s: time step for the gap/h term; None for an instantaneous problem (gap ignored).
+    """
+    n = geometry.normal
+    t = np.stack((-n[..., 1], n[..., 0]), axis=-1)  # t = J n
+    lever = geometry.point - part_pose[:, None, :2]
+    n_mom = lever[..., 0] * n[..., 1] - lever[..., 1] * n[..., 0]
+    t_mom = lever[..., 0] * t[..., 1] - lever[..., 1] * t[..., 0]
+    N = np.concatenate((n, n_mom[..., None]), axis=-1)
+    T = np.concatenate((t, t_mom[..., None]), axis=-1)
+    bn = np.sum(n * robot_velocities, axis=-1)
+    if dt_s is not None:
+        bn = bn - geometry.gap / dt_s
+    bt = np.sum(t * robot_velocities, axis=-1)
+    offsets = np.einsum("bij,bkj->bki", rot2(part_pose[:, 2]), supports_body)
+    return ContactProblem(
+        normal_rows=N,
+        tangent_rows=T,
+        normal_rhs=bn,
+        tangent_rhs=bt,
+        active=geometry.gap < contact_gap_m,
+        support_offsets=offsets,
+        support_friction=support_friction_N,
+        mu_c=mu_c,
+        length_scale_m=np.full(part_pose.shape[0], length_scale_m),
+        smoothing=smoothing,
+    )

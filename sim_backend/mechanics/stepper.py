@@ -1,0 +1,197 @@
+"""Quasi-static time stepping of the part pushed by two kinematic robots (PHYSICS.md §2.4).
+
+One step, in this order (a fixed order, so replays are bit-exact):
+1. contact geometry of both robot disks against the part at its current pose;
+2. every solution of the contact problem (gap/h stabilised);
+3. one solution is propagated: the one closest to the previous step's twist (continuity), or on the first
+   step the one of least frictional dissipation; ties go to the lower slot;
+4. the part moves exactly for a constant twist over dt (a rotation about the instantaneous centre);
+5. the robots move by their velocities times dt (they are kinematic: the part does not push them).
+
+All functions are pure and batched over a leading sample axis B.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim_backend.mechanics.contact_problem import ContactGeometry, build_problem, contact_geometry
+from sim_backend.mechanics.contact_solver import (
+    DEFAULT_SETTINGS,
+    ContactSolutions,
+    SolverSettings,
+    solve_contacts,
+)
+from sim_backend.mechanics.small_linalg import F64, rot2
+from sim_backend.mechanics.support_friction import dissipation
+
+
+@dataclass(frozen=True)
+class PartBatch:
+    """Per-sample physical parameters of the pushed part.
+
+    Attributes:
+        vertices_body: `(n, 2)` part polygon [m; body frame, COM at the origin], clockwise.
+        supports_body: `(B, 3, 2)` support points [m; body frame].
+        support_friction_N: `(B, 3)` μ_s w_i [N].
+        mu_c: `(B,)` robot–part friction coefficients.
+    """
+
+    vertices_body: F64
+    supports_body: F64
+    support_friction_N: F64
+    mu_c: F64
+
+    @property
+    def batch(self) -> int:
+        """Number of samples B."""
+        return int(self.mu_c.shape[0])
+
+    def take(self, index: NDArray[np.intp]) -> PartBatch:
+        """The samples at `index`."""
+        return PartBatch(
+            vertices_body=self.vertices_body,
+            supports_body=self.supports_body[index],
+            support_friction_N=self.support_friction_N[index],
+            mu_c=self.mu_c[index],
+        )
+
+
+@dataclass(frozen=True)
+class StepSettings:
+    """Settings shared by every step.
+
+    Attributes:
+        dt_s: time step [s].
+        robot_radius_m: robot disk radius [m].
+        contact_gap_m: activation distance of a contact [m].
+        smoothing: dimensionless ε of the regularised support friction.
+        length_scale_m: L of the regulariser (the part's circumradius about the COM) [m].
+        solver: contact solver settings.
+    """
+
+    dt_s: float
+    robot_radius_m: float
+    contact_gap_m: float
+    smoothing: float
+    length_scale_m: float
+    solver: SolverSettings = DEFAULT_SETTINGS
+
+
+@dataclass(frozen=True)
+class ContactState:
+    """Geometry and every solution at one instant.
+
+    Attributes:
+        geometry: contact geometry.
+        solutions: all contact solutions.
+        chosen: `(B,)` slot of the propagated solution, −1 where there is none.
+        twist: `(B, 3)` propagated twist (zero where there is none).
+    """
+
+    geometry: ContactGeometry
+    solutions: ContactSolutions
+    chosen: NDArray[np.int64]
+    twist: F64
+
+
+def solve_state(
+    pose: F64,
+    robot_centres: F64,
+    robot_velocities: F64,
+    part: PartBatch,
+    settings: StepSettings,
+    previous_twist: F64 | None = None,
+    warm_start: F64 | None = None,
+) -> ContactState:
+    """All contact solutions at the current state, and the one to propagate.
+
+    Args:
+        pose: `(B, 3)` part poses.
+        robot_centres: `(B, 2, 2)` robot centres [m; world].
+        robot_velocities: `(B, 2, 2)` robot velocities [m/s; world].
+        part: per-sample part parameters.
+        settings: step settings.
+        previous_twist: `(B, 3)` twist propagated at the previous step, or None on the first step.
+        warm_start: `plane_twists` of the previous step's solutions, or None.
+    """
+    geometry = contact_geometry(pose, part.vertices_body, robot_centres, settings.robot_radius_m)
+    problem = build_problem(
+        pose,
+        geometry,
+        robot_velocities,
+        part.supports_body,
+        part.support_friction_N,
+        part.mu_c,
+        contact_gap_m=settings.contact_gap_m,
+        smoothing=settings.smoothing,
+        length_scale_m=settings.length_scale_m,
+        dt_s=settings.dt_s,
+    )
+    solutions = solve_contacts(problem, settings.solver, warm_start)
+    chosen, twist = select_solution(
+        solutions,
+        previous_twist,
+        problem.support_offsets,
+        problem.support_friction,
+        settings.smoothing,
+        settings.length_scale_m,
+    )
+    return ContactState(geometry=geometry, solutions=solutions, chosen=chosen, twist=twist)
+
+
+def select_solution(
+    solutions: ContactSolutions,
+    previous_twist: F64 | None,
+    support_offsets: F64,
+    support_friction_N: F64,
+    smoothing: float,
+    length_scale_m: float,
+) -> tuple[NDArray[np.int64], F64]:
+    """The propagated solution: closest to the previous twist, else least dissipation; lowest slot on ties.
+
+    Returns:
+        (slot `(B,)` with −1 where no solution exists, twist `(B, 3)`).
+    """
+    scale = np.array([1.0, 1.0, length_scale_m])
+    if previous_twist is None:
+        cost = dissipation(
+            solutions.twist,
+            support_offsets[:, None],
+            support_friction_N[:, None],
+            smoothing,
+            length_scale_m,
+        )
+    else:
+        cost = np.sum(np.abs((solutions.twist - previous_twist[:, None, :]) * scale), axis=-1)
+    cost = np.where(solutions.distinct, cost, np.inf)
+    slot = np.argmin(cost, axis=-1)
+    has = np.any(solutions.distinct, axis=-1)
+    twist = np.take_along_axis(solutions.twist, slot[:, None, None], axis=1)[:, 0, :]
+    return np.where(has, slot, -1).astype(np.int64), np.where(has[:, None], twist, 0.0)
+
+
+def advance_pose(pose: F64, twist: F64, dt_s: float) -> F64:
+    """Pose after moving with a constant twist for dt (exact: a rotation about the instantaneous centre).
+
+    The COM velocity rotates with the body, so c(dt) = c + ∫₀^dt R(ω s) v ds.
+    """
+    x = twist[:, 2] * dt_s
+    a = dt_s * np.sinc(x / np.pi)  # sin(x)/ω
+    b = dt_s * np.sin(0.5 * x) * np.sinc(x / (2.0 * np.pi))  # (1 − cos x)/ω
+    vx, vy = twist[:, 0], twist[:, 1]
+    out = pose.copy()
+    out[:, 0] += a * vx - b * vy
+    out[:, 1] += b * vx + a * vy
+    out[:, 2] += x
+    return out
+
+
+def body_displacement(start: F64, end: F64) -> F64:
+    """Pose `end` expressed in the frame of pose `start`: (dx, dy, dθ), `(B, 3)`."""
+    R = rot2(-start[:, 2])
+    d = np.einsum("bij,bj->bi", R, end[:, :2] - start[:, :2])
+    return np.concatenate((d, (end[:, 2] - start[:, 2])[:, None]), axis=-1)
