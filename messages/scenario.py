@@ -1,0 +1,283 @@
+"""Scenario: the typed description of one cell (part, robots, uncertainty, Φ thresholds, primitives, task).
+
+A scenario is loaded from TOML by the runtime (`tandem.scenario_file`) and handed to the libraries as these
+frozen dataclasses; libraries never see dicts. It is also written verbatim into every run log, which is why
+it lives in `messages`.
+
+Conventions (stated once here, referred to everywhere else):
+- Units are SI: metres, seconds, newtons, radians, unless a field name says otherwise (`_deg`).
+- Angles are counter-clockwise positive.
+- The *drawing frame* is the frame the part's vertices are written in (PHYSICS.md §1.2: outer corner of the L
+  at the origin). The *body frame* has its origin at the centre of mass and the drawing frame's axes
+  (paper §III-B). A part pose q = (x, y, theta) places the body frame in the world frame.
+- Vertices are listed clockwise (interior on the right); edge k runs from vertex k to vertex k+1 (mod n).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+Point = tuple[float, float]
+
+PrimitiveKind = Literal["translation", "rotation"]
+Eq8Form = Literal["printed", "energy"]
+BoundsForm = Literal["printed", "corrected"]
+
+#: Canonical primitive names of Table I, in table order (+X, +Y, −X, −Y, +θ, −θ). ASCII, never a leading dash.
+TABLE_I_NAMES: tuple[str, ...] = ("x+", "y+", "x-", "y-", "theta+", "theta-")
+
+
+@dataclass(frozen=True)
+class PartSpec:
+    """The pushed part: a simple polygon, its mass and centre of mass.
+
+    Attributes:
+        vertices_m: polygon vertices [m; drawing frame], clockwise.
+        mass_kg: part mass [kg].
+        com_m: centre of mass [m; drawing frame]; the polygon centroid unless the file gives it.
+    """
+
+    vertices_m: tuple[Point, ...]
+    mass_kg: float
+    com_m: Point
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """A circular differential-drive pusher.
+
+    Attributes:
+        radius_m: disk radius [m].
+        mass_kg: robot mass [kg] (recorded; the quasi-static model does not use it).
+    """
+
+    radius_m: float
+    mass_kg: float
+
+
+@dataclass(frozen=True)
+class FrictionSpec:
+    """Friction coefficients: the compact set E_f of §III-C and the nominal values.
+
+    Attributes:
+        mu_s_range: part–floor coefficient interval [lo, hi].
+        mu_s_nominal: nominal part–floor coefficient.
+        mu_c_range: robot–part coefficient interval [lo, hi].
+        mu_c_nominal: nominal robot–part coefficient.
+    """
+
+    mu_s_range: Point
+    mu_s_nominal: float
+    mu_c_range: Point
+    mu_c_nominal: float
+
+
+@dataclass(frozen=True)
+class ErrorSpec:
+    """Sensing and actuation error bounds of §III-C / §V-A.
+
+    Attributes:
+        E_t_m: part position sensing error [m].
+        E_theta_rad: part orientation sensing error [rad].
+        E_d_m: bound on the error of the robots' relative position [m].
+        E_v_m_s: bound on each robot's velocity error [m/s].
+    """
+
+    E_t_m: float
+    E_theta_rad: float
+    E_d_m: float
+    E_v_m_s: float
+
+
+@dataclass(frozen=True)
+class SupportSpec:
+    """The support-point uncertainty set E_s.
+
+    Attributes:
+        nominal_m: the nominal three support points [m; drawing frame].
+        min_barycentric: every sampled support triangle must hold the COM with all barycentric weights at least
+            this (PHYSICS.md §3.2: COM strictly inside).
+        include_vertex_sets: add every admissible triple of part vertices as a deterministic extreme sample
+            (they maximise the friction moment and bound the force check).
+    """
+
+    nominal_m: tuple[Point, Point, Point]
+    min_barycentric: float
+    include_vertex_sets: bool
+
+
+@dataclass(frozen=True)
+class PhiSpec:
+    """Thresholds of the robustness property Φ (paper Eqs. 8–10, PHYSICS.md §3.1).
+
+    Attributes:
+        lambda_min_N: Eq. 10 as a margin: each normal force must stay at least this [N].
+        t_max_N: Eq. 9: contact force magnitude limit [N], checked at the worst-case (largest) μ_s.
+        eq8_form: `printed`: v² ≤ c·E_t·g·μ_s and ρ_g·ω² ≤ c·E_θ·g·μ_s as in the paper;
+            `energy`: the kinetic-energy form v² ≤ 2c·E_t·g·μ_s (and likewise for ω). Checked at the
+            smallest μ_s.
+        eq8_factor: the factor c ("≪" would be a c well below 1).
+        vertex_clearance_m: each contact must stay on its nominal edge at least this far from both ends.
+    """
+
+    lambda_min_N: float
+    t_max_N: float
+    eq8_form: Eq8Form
+    eq8_factor: float
+    vertex_clearance_m: float
+
+
+@dataclass(frozen=True)
+class SamplingSpec:
+    """How the Monte Carlo robustness check draws from the uncertainty set (PHYSICS.md §3.2).
+
+    Attributes:
+        boundary_fraction: probability that a scalar uncertain quantity is drawn on the boundary of its set
+            (violations are monotone in them, so the boundary is where failures live).
+        dwell_mean_s: mean dwell time of the piecewise-constant robot velocity error [s].
+    """
+
+    boundary_fraction: float
+    dwell_mean_s: float
+
+
+@dataclass(frozen=True)
+class MechanicsSpec:
+    """Numerical settings of the quasi-static simulator (PHYSICS.md §2.4).
+
+    Attributes:
+        dt_s: integration step [s].
+        g_m_s2: gravitational acceleration [m/s²].
+        contact_gap_m: a robot closer than this to the part is an active contact [m].
+        smoothing: dimensionless ε of the regularised support friction (see
+            `sim_backend.mechanics.support_friction`).
+    """
+
+    dt_s: float
+    g_m_s2: float
+    contact_gap_m: float
+    smoothing: float
+
+
+@dataclass(frozen=True)
+class BoundsSpec:
+    """Settings of the reachable-set bounds (Eqs. 12–17, PHYSICS.md §4).
+
+    Attributes:
+        form: `corrected` (default) or `printed`.
+        ratchet_m: Δd of Eq. 12 as printed (undefined in the paper; the corrected form derives it) [m].
+        overshoot_m: δ_os, allowance for overshoot along the push in the corrected Eq. 13 [m].
+    """
+
+    form: BoundsForm
+    ratchet_m: float
+    overshoot_m: float
+
+
+@dataclass(frozen=True)
+class ContactSpec:
+    """One robot's columns of Table I.
+
+    Attributes:
+        vertex: index of the start vertex of the edge the robot touches.
+        s_m: arc length from that vertex to the contact point [m].
+        v_m_s: robot speed [m/s].
+        phi_rad: heading of the robot's straight line, CCW from the edge's inward normal [rad].
+    """
+
+    vertex: int
+    s_m: float
+    v_m_s: float
+    phi_rad: float
+
+
+@dataclass(frozen=True)
+class PrimitiveSpec:
+    """A robust motion primitive (one row of Table I).
+
+    Attributes:
+        name: ASCII name (`x+ y+ x- y- theta+ theta-` for Table I).
+        kind: `translation` (both robots move in the same direction) or `rotation`.
+        robots: Table I columns of robot 1 and robot 2.
+        distance_m: default robot travel d for this primitive [m].
+    """
+
+    name: str
+    kind: PrimitiveKind
+    robots: tuple[ContactSpec, ContactSpec]
+    distance_m: float
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    """A static obstacle polygon [m; world frame]."""
+
+    name: str
+    vertices_m: tuple[Point, ...]
+
+
+@dataclass(frozen=True)
+class WorkspaceSpec:
+    """The workspace rectangle [xmin, ymin, xmax, ymax] [m; world frame] and its obstacles."""
+
+    bounds_m: tuple[float, float, float, float]
+    obstacles: tuple[ObstacleSpec, ...] = ()
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """An assembly task: move the part from start to goal within the tube E_p.
+
+    Attributes:
+        start: start pose (x [m], y [m], theta [rad]) of the body frame in the world.
+        goal: goal pose (x [m], y [m], theta [rad]).
+        E_p_m: path tracking tolerance E_p [m].
+        goal_tolerance_m: goal position tolerance [m].
+        goal_tolerance_rad: goal heading tolerance [rad].
+    """
+
+    start: tuple[float, float, float]
+    goal: tuple[float, float, float]
+    E_p_m: float
+    goal_tolerance_m: float
+    goal_tolerance_rad: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One cell: everything the mechanics, the robustness check and the planner need."""
+
+    name: str
+    description: str
+    part: PartSpec
+    robot: RobotSpec
+    friction: FrictionSpec
+    errors: ErrorSpec
+    supports: SupportSpec
+    phi: PhiSpec
+    sampling: SamplingSpec
+    mechanics: MechanicsSpec
+    bounds: BoundsSpec
+    primitives: tuple[PrimitiveSpec, ...]
+    workspace: WorkspaceSpec | None = None
+    task: TaskSpec | None = None
+    source: str = field(default="", compare=False)
+
+    def primitive(self, name: str) -> PrimitiveSpec:
+        """The primitive called `name`.
+
+        Raises:
+            KeyError: no such primitive; the message lists the valid names.
+        """
+        for prim in self.primitives:
+            if prim.name == name:
+                return prim
+        valid = " ".join(p.name for p in self.primitives)
+        msg = f"unknown primitive {name!r} in scenario {self.name!r}; valid: {valid}"
+        raise KeyError(msg)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict of the resolved scenario (for run manifests and `--json` output)."""
+        return dataclasses.asdict(self)

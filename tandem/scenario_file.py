@@ -1,0 +1,687 @@
+"""Load a scenario TOML file into a validated `messages.scenario.Scenario`.
+
+Every problem is reported as `FILE:LINE: FIELD: expected …, found …` (or `--set FIELD=…` for an override),
+and every problem in the file is found, not only the first. Overrides (`--set key.path=value`) are applied to
+the parsed file before validation, so they are checked exactly like the file.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+
+from messages.scenario import (
+    BoundsSpec,
+    ContactSpec,
+    ErrorSpec,
+    FrictionSpec,
+    MechanicsSpec,
+    ObstacleSpec,
+    PartSpec,
+    PhiSpec,
+    Point,
+    PrimitiveSpec,
+    RobotSpec,
+    SamplingSpec,
+    Scenario,
+    SupportSpec,
+    TaskSpec,
+    WorkspaceSpec,
+)
+from sim_backend.mechanics.geometry import centroid, contains_point, self_intersection, signed_area
+from sim_backend.mechanics.support_friction import support_loads
+
+SCHEMA_VERSION = 1
+_NAME_RE = re.compile(r"^[A-Za-z0-9_+.][A-Za-z0-9_+.-]*$")
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One problem found in a scenario: where, which field, what was expected and found."""
+
+    where: str
+    field: str
+    expected: str
+    found: str
+
+    def __str__(self) -> str:
+        return f"{self.where}: {self.field}: expected {self.expected}, found {self.found}"
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; `problems` lists every problem found."""
+
+    def __init__(self, path: str, problems: Sequence[Problem]) -> None:
+        self.path = path
+        self.problems = tuple(problems)
+        lines = "\n".join(f"  {p}" for p in self.problems)
+        super().__init__(f"invalid scenario {path} ({len(self.problems)} problem(s)):\n{lines}")
+
+
+class _Locator:
+    """Line numbers of keys in a TOML text (tables, arrays of tables, keys; inline tables by their key)."""
+
+    _HEADER = re.compile(r"^\s*(\[\[?)\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")
+    _KEY = re.compile(r"^\s*(\"[^\"]*\"|'[^']*'|[A-Za-z0-9_.+-]+)\s*=")
+
+    def __init__(self, text: str) -> None:
+        self.lines: dict[str, int] = {}
+        counters: dict[str, int] = {}
+        table = ""
+        for number, line in enumerate(text.splitlines(), start=1):
+            header = self._HEADER.match(line)
+            if header and not self._KEY.match(line):
+                name = self._clean(header.group(2))
+                if header.group(1) == "[[":
+                    index = counters.get(name, -1) + 1
+                    counters[name] = index
+                    table = f"{name}[{index}]"
+                else:
+                    table = name
+                self.lines.setdefault(table, number)
+                continue
+            key = self._KEY.match(line)
+            if key:
+                path = f"{table}.{self._clean(key.group(1))}" if table else self._clean(key.group(1))
+                self.lines.setdefault(path, number)
+
+    @staticmethod
+    def _clean(name: str) -> str:
+        return ".".join(part.strip().strip("\"'") for part in name.split("."))
+
+    def line(self, path: str) -> int | None:
+        """Line of `path` or of its nearest enclosing key; None when nothing encloses it."""
+        probe = path
+        while probe:
+            if probe in self.lines:
+                return self.lines[probe]
+            cut = max(probe.rfind("."), probe.rfind("["))
+            probe = probe[:cut] if cut > 0 else ""
+        return None
+
+
+@dataclass
+class _Checker:
+    """Collects problems while reading the raw dict."""
+
+    path: str
+    locator: _Locator
+    overridden: set[str] = field(default_factory=set)
+    problems: list[Problem] = field(default_factory=list)
+
+    def where(self, fld: str) -> str:
+        for o in self.overridden:
+            if fld == o or fld.startswith((o + ".", o + "[")):
+                return "--set"
+        line = self.locator.line(fld)
+        return f"{self.path}:{line}" if line else self.path
+
+    def add(self, fld: str, expected: str, found: object) -> None:
+        text = found if isinstance(found, str) and found.startswith("<") else repr(found)
+        self.problems.append(Problem(self.where(fld), fld, expected, str(text)))
+
+
+_MISSING = object()
+
+
+def _is_number(x: object) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+class _Table:
+    """Typed access to one TOML table; reports unknown keys when closed."""
+
+    def __init__(self, chk: _Checker, data: object, prefix: str, required: bool = True) -> None:
+        self.chk = chk
+        self.prefix = prefix
+        self.used: set[str] = set()
+        self.present = isinstance(data, dict)
+        if data is _MISSING or data is None:
+            self.data: dict[str, Any] = {}
+            if required:
+                chk.add(prefix, "a table", "<missing>")
+        elif not isinstance(data, dict):
+            chk.add(prefix, "a table", data)
+            self.data = {}
+        else:
+            self.data = data
+
+    def key(self, name: str) -> str:
+        return f"{self.prefix}.{name}" if self.prefix else name
+
+    def raw(self, name: str) -> object:
+        self.used.add(name)
+        return self.data.get(name, _MISSING)
+
+    def number(
+        self,
+        name: str,
+        *,
+        default: float | None = None,
+        lo: float | None = None,
+        hi: float | None = None,
+        lo_open: bool = False,
+        unit: str = "",
+    ) -> float:
+        value = self.raw(name)
+        desc = _range_text(lo, hi, lo_open, unit)
+        if value is _MISSING:
+            if default is None:
+                self.chk.add(self.key(name), desc, "<missing>")
+                return math.nan
+            return default
+        if not _is_number(value):
+            self.chk.add(self.key(name), desc, value)
+            return math.nan
+        x = float(cast(float, value))
+        bad = not math.isfinite(x)
+        bad |= lo is not None and (x <= lo if lo_open else x < lo)
+        bad |= hi is not None and x > hi
+        if bad:
+            self.chk.add(self.key(name), desc, value)
+        return x
+
+    def integer(self, name: str, *, lo: int, hi: int) -> int:
+        value = self.raw(name)
+        desc = f"an integer in [{lo}, {hi}]"
+        if value is _MISSING or isinstance(value, bool) or not isinstance(value, int):
+            self.chk.add(self.key(name), desc, "<missing>" if value is _MISSING else value)
+            return -1
+        if not lo <= value <= hi:
+            self.chk.add(self.key(name), desc, value)
+            return -1
+        return value
+
+    def boolean(self, name: str, *, default: bool) -> bool:
+        value = self.raw(name)
+        if value is _MISSING:
+            return default
+        if not isinstance(value, bool):
+            self.chk.add(self.key(name), "true or false", value)
+            return default
+        return value
+
+    def string(self, name: str, *, default: str | None = None, choices: Sequence[str] | None = None) -> str:
+        value = self.raw(name)
+        desc = "one of " + ", ".join(repr(c) for c in choices) if choices else "a string"
+        if value is _MISSING:
+            if default is None:
+                self.chk.add(self.key(name), desc, "<missing>")
+                return ""
+            return default
+        if not isinstance(value, str) or (choices is not None and value not in choices):
+            self.chk.add(self.key(name), desc, value)
+            return default or ""
+        return value
+
+    def vector(self, name: str, n: int, *, default: Sequence[float] | None = None, unit: str = "") -> tuple[float, ...]:
+        value = self.raw(name)
+        desc = f"a list of {n} numbers{' [' + unit + ']' if unit else ''}"
+        if value is _MISSING:
+            if default is None:
+                self.chk.add(self.key(name), desc, "<missing>")
+                return (math.nan,) * n
+            return tuple(default)
+        if not isinstance(value, list) or len(value) != n or not all(_is_number(v) for v in value):
+            self.chk.add(self.key(name), desc, value)
+            return (math.nan,) * n
+        return tuple(float(v) for v in value)
+
+    def points(self, name: str, *, min_count: int, exact: int | None = None) -> tuple[Point, ...] | None:
+        value = self.raw(name)
+        count = f"exactly {exact}" if exact else f"at least {min_count}"
+        desc = f"a list of {count} [x, y] points [m]"
+        if value is _MISSING:
+            self.chk.add(self.key(name), desc, "<missing>")
+            return None
+        items = value if isinstance(value, list) else []
+        ok = isinstance(value, list) and all(
+            isinstance(v, list) and len(v) == 2 and all(_is_number(c) for c in v) for v in items
+        )
+        if not ok or len(items) < min_count or (exact is not None and len(items) != exact):
+            self.chk.add(self.key(name), desc, value)
+            return None
+        pts = tuple((float(v[0]), float(v[1])) for v in items)
+        if not all(math.isfinite(c) for p in pts for c in p):
+            self.chk.add(self.key(name), "finite coordinates", value)
+            return None
+        return pts
+
+    def close(self) -> None:
+        for name in self.data:
+            if name not in self.used:
+                allowed = ", ".join(sorted(self.used))
+                self.chk.add(self.key(name), f"a known key ({allowed})", "<unknown key>")
+
+
+def _range_text(lo: float | None, hi: float | None, lo_open: bool, unit: str) -> str:
+    u = f" [{unit}]" if unit else ""
+    if lo is not None and hi is not None:
+        return f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]{u}"
+    if lo is not None:
+        return f"a number {'>' if lo_open else '≥'} {lo:g}{u}"
+    return f"a number{u}"
+
+
+def _interval(t: _Table, name: str, lo: float, hi: float) -> Point:
+    a, b = t.vector(name, 2)
+    if math.isfinite(a) and math.isfinite(b) and not lo <= a <= b <= hi:
+        t.chk.add(t.key(name), f"[lo, hi] with {lo:g} ≤ lo ≤ hi ≤ {hi:g}", [a, b])
+    return (a, b)
+
+
+def _polygon(t: _Table, name: str) -> tuple[Point, ...] | None:
+    """A simple, clockwise polygon."""
+    pts = t.points(name, min_count=3)
+    if pts is None:
+        return None
+    v = np.array(pts)
+    crossing = self_intersection(v)
+    if crossing is not None:
+        i, j = crossing
+        what = f"a repeated vertex at {i}" if i == j else f"edges {i} and {j} crossing"
+        t.chk.add(t.key(name), "a simple polygon (no repeated vertices, no crossing edges)", f"<{what}>")
+        return None
+    area = signed_area(v)
+    if area >= 0.0:
+        t.chk.add(
+            t.key(name),
+            "vertices listed clockwise (interior on the right; Table I numbers vertices that way)",
+            "<counter-clockwise>" if area > 0 else "<zero area>",
+        )
+        return None
+    return pts
+
+
+def _read_part(chk: _Checker, raw: Mapping[str, object]) -> PartSpec | None:
+    t = _Table(chk, raw.get("part", _MISSING), "part")
+    verts = _polygon(t, "vertices_m")
+    mass = t.number("mass_kg", lo=0.0, lo_open=True, unit="kg")
+    given = "com_m" in t.data
+    com_given = t.vector("com_m", 2, default=(math.nan, math.nan), unit="m")
+    t.close()
+    if verts is None:
+        return None
+    v = np.array(verts)
+    if not given:
+        c = centroid(v)
+        return PartSpec(vertices_m=verts, mass_kg=mass, com_m=(float(c[0]), float(c[1])))
+    com = (com_given[0], com_given[1])
+    if all(math.isfinite(x) for x in com) and not contains_point(v, np.array(com)):
+        chk.add("part.com_m", "a centre of mass strictly inside the part polygon", list(com))
+    return PartSpec(vertices_m=verts, mass_kg=mass, com_m=com)
+
+
+def _read_primitives(chk: _Checker, raw: Mapping[str, object], part: PartSpec | None) -> tuple[PrimitiveSpec, ...]:
+    items = raw.get("primitives", _MISSING)
+    if not isinstance(items, list) or not items:
+        chk.add(
+            "primitives",
+            "a non-empty array of [[primitives]] tables",
+            "<missing>" if items is _MISSING else items,
+        )
+        return ()
+    n = len(part.vertices_m) if part else 0
+    lengths = []
+    if part:
+        v = np.array(part.vertices_m)
+        lengths = list(np.hypot(*(np.roll(v, -1, axis=0) - v).T))
+    out: list[PrimitiveSpec] = []
+    seen: dict[str, int] = {}
+    for i, item in enumerate(items):
+        prefix = f"primitives[{i}]"
+        t = _Table(chk, item, prefix)
+        name = t.string("name")
+        if name and (not _NAME_RE.match(name) or not name.isascii()):
+            chk.add(f"{prefix}.name", "an ASCII name of letters, digits, _ + . - not starting with '-'", name)
+        if name in seen:
+            chk.add(f"{prefix}.name", f"a unique name (primitives[{seen[name]}] is also called it)", name)
+        seen.setdefault(name, i)
+        kind = t.string("kind", choices=("translation", "rotation"))
+        distance = t.number("distance_m", lo=0.0, lo_open=True, unit="m")
+        robots = []
+        for r in (1, 2):
+            rt = _Table(chk, t.raw(f"robot{r}"), f"{prefix}.robot{r}")
+            vert = rt.integer("vertex", lo=0, hi=max(n - 1, 0))
+            s = rt.number("s_m", lo=0.0, unit="m")
+            if 0 <= vert < len(lengths) and math.isfinite(s) and s > lengths[vert] + 1e-12:
+                chk.add(
+                    f"{prefix}.robot{r}.s_m",
+                    f"an arc length within edge {vert} ([0, {lengths[vert]:.4g}] m)",
+                    s,
+                )
+            speed = rt.number("v_m_s", lo=0.0, lo_open=True, unit="m/s")
+            phi = rt.number("phi_rad", lo=-math.pi / 2, hi=math.pi / 2, lo_open=True, unit="rad")
+            if math.isfinite(phi) and abs(abs(phi) - math.pi / 2) < 1e-9:
+                chk.add(f"{prefix}.robot{r}.phi_rad", "a heading that pushes into the edge (|φ| < π/2)", phi)
+            rt.close()
+            robots.append(ContactSpec(vertex=vert, s_m=s, v_m_s=speed, phi_rad=phi))
+        t.close()
+        if part and kind and all(0 <= rb.vertex < n and math.isfinite(rb.phi_rad) for rb in robots):
+            _check_kind(chk, prefix, kind, part, robots)
+        out.append(
+            PrimitiveSpec(
+                name=name,
+                kind=cast(Any, kind),
+                robots=(robots[0], robots[1]),
+                distance_m=distance,
+            )
+        )
+    return tuple(out)
+
+
+def _check_kind(chk: _Checker, prefix: str, kind: str, part: PartSpec, robots: list[ContactSpec]) -> None:
+    v = np.array(part.vertices_m)
+    heads = []
+    for rb in robots:
+        d = v[(rb.vertex + 1) % len(v)] - v[rb.vertex]
+        e = d / np.hypot(*d)
+        n_in = np.array([e[1], -e[0]])
+        c, s = math.cos(rb.phi_rad), math.sin(rb.phi_rad)
+        heads.append(np.array([c * n_in[0] - s * n_in[1], s * n_in[0] + c * n_in[1]]))
+    same = float(np.hypot(*(heads[0] - heads[1]))) < 1e-6
+    if kind == "translation" and not same:
+        chk.add(f"{prefix}.kind", "'rotation' (the two robots' headings differ)", kind)
+    if kind == "rotation" and same:
+        chk.add(f"{prefix}.kind", "'translation' (both robots move the same way)", kind)
+
+
+def _read_supports(chk: _Checker, raw: Mapping[str, object], part: PartSpec | None) -> SupportSpec:
+    t = _Table(chk, raw.get("supports", _MISSING), "supports")
+    pts = t.points("nominal_m", min_count=3, exact=3)
+    min_bary = t.number("min_barycentric", default=0.05, lo=0.0, hi=1.0 / 3.0)
+    vsets = t.boolean("include_vertex_sets", default=True)
+    t.close()
+    if pts is None:
+        nan: Point = (math.nan, math.nan)
+        return SupportSpec(nominal_m=(nan, nan, nan), min_barycentric=min_bary, include_vertex_sets=vsets)
+    if part is not None:
+        v = np.array(part.vertices_m)
+        for k, pnt in enumerate(pts):
+            inside = contains_point(v, np.array(pnt))
+            on_edge = _on_boundary(v, np.array(pnt))
+            if not (inside or on_edge):
+                chk.add(f"supports.nominal_m[{k}]", "a support point on the part", list(pnt))
+        rel = np.array(pts) - np.array(part.com_m)
+        w = support_loads(rel, 1.0)
+        if not np.all(np.isfinite(w)):
+            chk.add("supports.nominal_m", "three non-collinear support points", [list(p) for p in pts])
+        elif np.min(w) < min_bary:
+            chk.add(
+                "supports.nominal_m",
+                f"a support triangle holding the COM with barycentric weights ≥ {min_bary:g}",
+                f"<weights {np.round(w, 4).tolist()}>",
+            )
+    return SupportSpec(nominal_m=(pts[0], pts[1], pts[2]), min_barycentric=min_bary, include_vertex_sets=vsets)
+
+
+def _on_boundary(v: np.ndarray[Any, Any], p: np.ndarray[Any, Any]) -> bool:
+    for k in range(len(v)):
+        a, b = v[k], v[(k + 1) % len(v)]
+        d = b - a
+        t = float(np.clip(np.dot(p - a, d) / np.dot(d, d), 0.0, 1.0))
+        if np.hypot(*(a + t * d - p)) < 1e-9:
+            return True
+    return False
+
+
+def _read_workspace(chk: _Checker, raw: Mapping[str, object]) -> WorkspaceSpec | None:
+    data = raw.get("workspace", _MISSING)
+    if data is _MISSING:
+        return None
+    t = _Table(chk, data, "workspace")
+    b = t.vector("bounds_m", 4, unit="m")
+    if all(math.isfinite(x) for x in b) and not (b[0] < b[2] and b[1] < b[3]):
+        chk.add("workspace.bounds_m", "[xmin, ymin, xmax, ymax] with xmin < xmax and ymin < ymax", list(b))
+    obstacles = []
+    items = t.raw("obstacles")
+    if items is not _MISSING:
+        if not isinstance(items, list):
+            chk.add("workspace.obstacles", "an array of [[workspace.obstacles]] tables", items)
+            items = []
+        for i, item in enumerate(items):
+            ot = _Table(chk, item, f"workspace.obstacles[{i}]")
+            name = ot.string("name", default=f"obstacle{i}")
+            pts = ot.points("vertices_m", min_count=3)
+            ot.close()
+            if pts is not None:
+                v = np.array(pts)
+                if self_intersection(v) is not None or abs(signed_area(v)) == 0.0:
+                    chk.add(f"workspace.obstacles[{i}].vertices_m", "a simple polygon", "<crossing edges>")
+                obstacles.append(ObstacleSpec(name=name, vertices_m=pts))
+    t.close()
+    return WorkspaceSpec(bounds_m=(b[0], b[1], b[2], b[3]), obstacles=tuple(obstacles))
+
+
+def _read_task(chk: _Checker, raw: Mapping[str, object]) -> TaskSpec | None:
+    data = raw.get("task", _MISSING)
+    if data is _MISSING:
+        return None
+    t = _Table(chk, data, "task")
+
+    def pose(name: str) -> tuple[float, float, float]:
+        pt = _Table(chk, t.raw(name), t.key(name))
+        x = pt.number("x_m", unit="m")
+        y = pt.number("y_m", unit="m")
+        th = pt.number("theta_deg", unit="deg")
+        pt.close()
+        return (x, y, math.radians(th))
+
+    start = pose("start")
+    goal = pose("goal")
+    e_p = t.number("E_p_m", lo=0.0, lo_open=True, unit="m")
+    tol = t.number("goal_tolerance_m", default=0.05, lo=0.0, lo_open=True, unit="m")
+    tol_deg = t.number("goal_tolerance_deg", default=5.0, lo=0.0, lo_open=True, unit="deg")
+    t.close()
+    return TaskSpec(start=start, goal=goal, E_p_m=e_p, goal_tolerance_m=tol, goal_tolerance_rad=math.radians(tol_deg))
+
+
+def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
+    """Build a `Scenario` from a parsed TOML dict, collecting problems in `chk`."""
+    top = _Table(chk, dict(raw), "")
+    version = top.raw("schema_version")
+    if version != SCHEMA_VERSION:
+        chk.add("schema_version", f"{SCHEMA_VERSION}", "<missing>" if version is _MISSING else version)
+    name = top.string("name")
+    description = top.string("description", default="")
+    for section in (
+        "part",
+        "robot",
+        "friction",
+        "errors",
+        "supports",
+        "phi",
+        "sampling",
+        "mechanics",
+        "bounds",
+        "primitives",
+        "workspace",
+        "task",
+    ):
+        top.raw(section)
+    top.close()
+
+    part = _read_part(chk, raw)
+    rt = _Table(chk, raw.get("robot", _MISSING), "robot")
+    robot = RobotSpec(
+        radius_m=rt.number("radius_m", lo=0.0, lo_open=True, unit="m"),
+        mass_kg=rt.number("mass_kg", lo=0.0, lo_open=True, unit="kg"),
+    )
+    rt.close()
+
+    ft = _Table(chk, raw.get("friction", _MISSING), "friction")
+    mu_s = _interval(ft, "mu_s_range", 0.0, 10.0)
+    mu_s_nom = ft.number("mu_s_nominal", lo=0.0, lo_open=True)
+    mu_c = _interval(ft, "mu_c_range", 0.0, 10.0)
+    mu_c_nom = ft.number("mu_c_nominal", lo=0.0)
+    for key, rng, nom in (("mu_s_nominal", mu_s, mu_s_nom), ("mu_c_nominal", mu_c, mu_c_nom)):
+        if all(math.isfinite(x) for x in (*rng, nom)) and not rng[0] <= nom <= rng[1]:
+            chk.add(f"friction.{key}", f"a value inside its range [{rng[0]:g}, {rng[1]:g}]", nom)
+    if mu_s[0] == 0.0:
+        chk.add(
+            "friction.mu_s_range",
+            "a lower bound > 0 (the quasi-static model needs floor friction)",
+            list(mu_s),
+        )
+    ft.close()
+    friction = FrictionSpec(mu_s_range=mu_s, mu_s_nominal=mu_s_nom, mu_c_range=mu_c, mu_c_nominal=mu_c_nom)
+
+    et = _Table(chk, raw.get("errors", _MISSING), "errors")
+    errors = ErrorSpec(
+        E_t_m=et.number("E_t_m", lo=0.0, unit="m"),
+        E_theta_rad=math.radians(et.number("E_theta_deg", lo=0.0, hi=45.0, unit="deg")),
+        E_d_m=et.number("E_d_m", lo=0.0, unit="m"),
+        E_v_m_s=et.number("E_v_m_s", lo=0.0, unit="m/s"),
+    )
+    et.close()
+
+    mt = _Table(chk, raw.get("mechanics", _MISSING), "mechanics", required=False)
+    mechanics = MechanicsSpec(
+        dt_s=mt.number("dt_s", default=0.05, lo=0.0, lo_open=True, hi=1.0, unit="s"),
+        g_m_s2=mt.number("g_m_s2", default=9.81, lo=0.0, lo_open=True, unit="m/s²"),
+        contact_gap_m=mt.number("contact_gap_m", default=0.005, lo=0.0, unit="m"),
+        smoothing=mt.number("smoothing", default=1e-6, lo=0.0, lo_open=True, hi=1e-2),
+    )
+    mt.close()
+
+    supports = _read_supports(chk, raw, part)
+
+    pt = _Table(chk, raw.get("phi", _MISSING), "phi")
+    phi = PhiSpec(
+        lambda_min_N=pt.number("lambda_min_N", lo=0.0, unit="N"),
+        t_max_N=pt.number("t_max_N", lo=0.0, lo_open=True, unit="N"),
+        eq8_form=cast(Any, pt.string("eq8_form", default="printed", choices=("printed", "energy"))),
+        eq8_factor=pt.number("eq8_factor", default=1.0, lo=0.0, lo_open=True),
+        vertex_clearance_m=pt.number("vertex_clearance_m", lo=0.0, unit="m"),
+    )
+    pt.close()
+
+    st = _Table(chk, raw.get("sampling", _MISSING), "sampling", required=False)
+    sampling = SamplingSpec(
+        boundary_fraction=st.number("boundary_fraction", default=0.5, lo=0.0, hi=1.0),
+        dwell_mean_s=st.number("dwell_mean_s", default=2.0, lo=0.0, lo_open=True, unit="s"),
+    )
+    st.close()
+
+    bt = _Table(chk, raw.get("bounds", _MISSING), "bounds", required=False)
+    bounds = BoundsSpec(
+        form=cast(Any, bt.string("form", default="corrected", choices=("printed", "corrected"))),
+        ratchet_m=bt.number("ratchet_m", default=errors.E_d_m, lo=0.0, unit="m"),
+        overshoot_m=bt.number("overshoot_m", default=0.0, lo=0.0, unit="m"),
+    )
+    bt.close()
+
+    primitives = _read_primitives(chk, raw, part)
+    workspace = _read_workspace(chk, raw)
+    task = _read_task(chk, raw)
+    if chk.problems or part is None:
+        return None
+    return Scenario(
+        name=name,
+        description=description,
+        part=part,
+        robot=robot,
+        friction=friction,
+        errors=errors,
+        supports=supports,
+        phi=phi,
+        sampling=sampling,
+        mechanics=mechanics,
+        bounds=bounds,
+        primitives=primitives,
+        workspace=workspace,
+        task=task,
+        source=chk.path,
+    )
+
+
+def parse_override(text: str) -> tuple[str, object]:
+    """Split `key.path=value` at the first '='; the value is read as a TOML value, else as a string.
+
+    Raises:
+        ValueError: no '=' or an empty key.
+    """
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        msg = f"override {text!r}: expected KEY.PATH=VALUE (e.g. phi.t_max_N=6)"
+        raise ValueError(msg)
+    try:
+        parsed: object = tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value
+    return key.strip(), parsed
+
+
+_PATH_RE = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
+
+
+def _apply_override(raw: dict[str, Any], key: str, value: object) -> str | None:
+    """Set `key` (dotted, with [i] for array items) in `raw`; returns an error text or None."""
+    parts: list[str | int] = [m.group(1) if m.group(1) is not None else int(m.group(2)) for m in _PATH_RE.finditer(key)]
+    node: Any = raw
+    for depth, part in enumerate(parts):
+        last = depth == len(parts) - 1
+        if isinstance(part, int):
+            if not isinstance(node, list) or not 0 <= part < len(node):
+                return f"{key}: no item [{part}] there"
+            if last:
+                node[part] = value
+            else:
+                node = node[part]
+            continue
+        if not isinstance(node, dict):
+            return f"{key}: {part!r} is not inside a table"
+        if last:
+            node[part] = value
+        else:
+            node = node.setdefault(part, {})
+    return None
+
+
+def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
+    """Read, override and validate a scenario file.
+
+    Args:
+        path: the TOML file.
+        overrides: `key.path=value` strings applied before validation.
+
+    Raises:
+        ScenarioError: the file is missing, not TOML, or has problems (all of them are listed).
+    """
+    p = Path(path)
+    where = str(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ScenarioError(where, [Problem(where, "<file>", "a readable TOML file", f"<{err.strerror}>")]) from err
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        # Python 3.14 has err.lineno; earlier versions only say "(at line N, column M)".
+        found_line = re.search(r"at line (\d+)", str(err))
+        line = getattr(err, "lineno", None) or (int(found_line.group(1)) if found_line else None)
+        raise ScenarioError(
+            where, [Problem(f"{where}:{line}" if line else where, "<syntax>", "valid TOML", f"<{err}>")]
+        ) from err
+    chk = _Checker(path=where, locator=_Locator(text))
+    for item in overrides:
+        try:
+            key, value = parse_override(item)
+        except ValueError:
+            chk.problems.append(Problem("--set", item, "KEY.PATH=VALUE", "<no '='>"))
+            continue
+        error = _apply_override(raw, key, value)
+        if error:
+            chk.problems.append(Problem("--set", key, "a key path into the scenario", f"<{error}>"))
+        chk.overridden.add(key)
+    scenario = parse_scenario(raw, chk)
+    if chk.problems or scenario is None:
+        raise ScenarioError(where, chk.problems or [Problem(where, "<file>", "a scenario", "<nothing usable>")])
+    return scenario
