@@ -1,0 +1,154 @@
+"""The uncertainty set of §III-C and how the robustness check samples it (PHYSICS.md §3.2).
+
+Every draw comes from one seeded `numpy.random.Generator`, in a fixed order (supports, μ_c, sensing
+orientation, sensing position, robot velocity errors), so a seed reproduces a sample set exactly. Scalar
+quantities are drawn on the boundary of their set with probability `boundary_fraction`: Φ's violations are
+monotone in them, so the boundary is where failures live.
+
+μ_s is not sampled: the kinematics do not depend on it (the quasi-static system is homogeneous in (λ, μ_s),
+PHYSICS.md §2.1), and the force checks are evaluated at the ends of its range instead, which is the exact
+worst case rather than a sample of it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from messages.scenario import Scenario
+from planner.primitives import PartGeometry
+from sim_backend.mechanics.geometry import points_inside
+from sim_backend.mechanics.small_linalg import F64
+from sim_backend.mechanics.support_friction import support_loads
+
+
+@dataclass(frozen=True)
+class VelocityErrors:
+    """Pre-drawn piecewise-constant robot velocity errors.
+
+    Attributes:
+        switch_s: `(N, 2, K)` start time of each segment [s]; segment 0 starts at 0.
+        vectors: `(N, 2, K, 2)` error velocity of each segment [m/s; planned frame], |e| ≤ E_v.
+    """
+
+    switch_s: F64
+    vectors: F64
+
+    def take(self, index: NDArray[np.intp]) -> VelocityErrors:
+        """The samples at `index`."""
+        return VelocityErrors(self.switch_s[index], self.vectors[index])
+
+
+@dataclass(frozen=True)
+class UncertaintySamples:
+    """N draws from the uncertainty set.
+
+    Attributes:
+        supports_body: `(N, 3, 2)` support points [m; body frame].
+        mu_c: `(N,)` robot–part friction coefficients.
+        offsets: `(N, 3)` true part pose in the planned (sensed) frame: (δx [m], δy [m], δθ [rad]).
+        velocity: robot velocity errors.
+        vertex_set: `(N,)` the supports are a deterministic vertex triple.
+    """
+
+    supports_body: F64
+    mu_c: F64
+    offsets: F64
+    velocity: VelocityErrors
+    vertex_set: NDArray[np.bool_]
+
+    @property
+    def count(self) -> int:
+        """Number of samples N."""
+        return int(self.mu_c.shape[0])
+
+
+def _biased_interval(rng: np.random.Generator, lo: float, hi: float, n: int, fraction: float) -> F64:
+    on_edge = rng.random(n) < fraction
+    pick_hi = rng.random(n) < 0.5
+    inner = rng.uniform(lo, hi, n)
+    return np.where(on_edge, np.where(pick_hi, hi, lo), inner)
+
+
+def _biased_disk(rng: np.random.Generator, radius: float, shape: tuple[int, ...], fraction: float) -> F64:
+    on_edge = rng.random(shape) < fraction
+    r = np.where(on_edge, radius, radius * np.sqrt(rng.random(shape)))
+    angle = rng.uniform(-math.pi, math.pi, shape)
+    return np.stack((r * np.cos(angle), r * np.sin(angle)), axis=-1)
+
+
+def vertex_support_sets(part: PartGeometry, min_barycentric: float) -> F64:
+    """Every triple of part vertices whose triangle holds the COM with weights ≥ `min_barycentric`, `(M, 3, 2)`."""
+    sets = []
+    for combo in itertools.combinations(range(len(part.vertices)), 3):
+        pts = part.vertices[list(combo)]
+        w = support_loads(pts, 1.0)
+        if np.all(np.isfinite(w)) and np.min(w) >= min_barycentric:
+            sets.append(pts)
+    return np.array(sets).reshape(-1, 3, 2)
+
+
+def random_support_sets(part: PartGeometry, n: int, min_barycentric: float, rng: np.random.Generator) -> F64:
+    """`n` triples of points uniform in the part footprint holding the COM with weights ≥ `min_barycentric`."""
+    lo = part.vertices.min(axis=0)
+    hi = part.vertices.max(axis=0)
+    out: list[F64] = []
+    have = 0
+    while have < n:
+        batch = max(64, 4 * (n - have))
+        pts = rng.uniform(lo, hi, (batch, 3, 2))
+        inside = points_inside(part.vertices, pts.reshape(-1, 2)).reshape(batch, 3).all(axis=1)
+        w = support_loads(pts, 1.0)
+        ok = inside & np.all(np.isfinite(w), axis=1) & (np.nan_to_num(np.min(w, axis=1), nan=-1.0) >= min_barycentric)
+        good = pts[ok][: n - have]
+        out.append(good)
+        have += len(good)
+    return np.concatenate(out, axis=0)
+
+
+def draw_uncertainty(
+    scenario: Scenario, part: PartGeometry, n: int, duration_s: float, rng: np.random.Generator
+) -> UncertaintySamples:
+    """N samples of supports, μ_c, sensing offsets and velocity errors (PHYSICS.md §3.2).
+
+    The first samples carry the deterministic vertex support sets (when the scenario asks for them), the rest
+    random support triangles; every other quantity is random for all samples.
+    """
+    sp, fr, er, sa = scenario.supports, scenario.friction, scenario.errors, scenario.sampling
+    extremes = vertex_support_sets(part, sp.min_barycentric) if sp.include_vertex_sets else np.zeros((0, 3, 2))
+    extremes = extremes[:n]
+    randoms = random_support_sets(part, n - len(extremes), sp.min_barycentric, rng)
+    supports = np.concatenate((extremes, randoms), axis=0)
+    vertex_set = np.arange(n) < len(extremes)
+    mu_c = _biased_interval(rng, fr.mu_c_range[0], fr.mu_c_range[1], n, sa.boundary_fraction)
+    dtheta = _biased_interval(rng, -er.E_theta_rad, er.E_theta_rad, n, sa.boundary_fraction)
+    dp = _biased_disk(rng, er.E_t_m, (n,), sa.boundary_fraction)
+    offsets = np.concatenate((dp, dtheta[:, None]), axis=1)
+    segments = math.ceil(3.0 * duration_s / sa.dwell_mean_s) + 8
+    dwell = rng.exponential(sa.dwell_mean_s, (n, 2, segments))
+    switch = np.concatenate((np.zeros((n, 2, 1)), np.cumsum(dwell, axis=-1)[..., :-1]), axis=-1)
+    vectors = _biased_disk(rng, er.E_v_m_s, (n, 2, segments), sa.boundary_fraction)
+    return UncertaintySamples(
+        supports_body=supports,
+        mu_c=mu_c,
+        offsets=offsets,
+        velocity=VelocityErrors(switch_s=switch, vectors=vectors),
+        vertex_set=vertex_set,
+    )
+
+
+def nominal_uncertainty(scenario: Scenario, part: PartGeometry) -> UncertaintySamples:
+    """One sample with the nominal supports and μ_c and no sensing or actuation error."""
+    com = np.array(scenario.part.com_m)
+    supports = (np.array(scenario.supports.nominal_m) - com)[None]
+    return UncertaintySamples(
+        supports_body=supports,
+        mu_c=np.array([scenario.friction.mu_c_nominal]),
+        offsets=np.zeros((1, 3)),
+        velocity=VelocityErrors(switch_s=np.zeros((1, 2, 1)), vectors=np.zeros((1, 2, 1, 2))),
+        vertex_set=np.zeros(1, dtype=bool),
+    )
