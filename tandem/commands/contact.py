@@ -1,0 +1,229 @@
+"""`tandem contact FILE.json`: every solution of one quasi-static contact configuration.
+
+Input (JSON object; units SI, angles rad):
+
+    polygon         [[x, y], ...]   part polygon [m; body frame, COM at the origin], either orientation
+    pose            [x, y, theta]   part pose in the world [m, m, rad]
+    supports        [[x, y] × 3]    support points [m; body frame]
+    mass_kg         number          part mass
+    mu_s, mu_c      number          part–floor and robot–part friction coefficients
+    robot_radius_m  number          robot disk radius
+    robots          [{"center": [x, y], "velocity": [vx, vy]} × 2]   [m; m/s; world frame]
+    optional: g_m_s2 (9.81), contact_gap_m (0.005), smoothing (1e-6), dt_s (absent: no gap/h term)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim_backend.mechanics.contact_problem import build_problem, contact_geometry
+from sim_backend.mechanics.contact_solver import solve_contacts
+from sim_backend.mechanics.geometry import self_intersection, signed_area
+from sim_backend.mechanics.small_linalg import F64
+from sim_backend.mechanics.support_friction import SupportError, support_loads_checked
+from tandem.cli_common import UsageError, add_json_option, emit_json
+
+_KNOWN = {
+    "polygon",
+    "pose",
+    "supports",
+    "mass_kg",
+    "mu_s",
+    "mu_c",
+    "robot_radius_m",
+    "robots",
+    "g_m_s2",
+    "contact_gap_m",
+    "smoothing",
+    "dt_s",
+}
+
+
+@dataclass(frozen=True)
+class ContactInput:
+    """A validated `tandem contact` configuration (arrays as in the input)."""
+
+    polygon: F64
+    pose: F64
+    supports: F64
+    mass_kg: float
+    mu_s: float
+    mu_c: float
+    robot_radius_m: float
+    centres: F64
+    velocities: F64
+    g_m_s2: float
+    contact_gap_m: float
+    smoothing: float
+    dt_s: float | None
+
+
+class _Reader:
+    def __init__(self, path: str, text: str) -> None:
+        self.path = path
+        self.text = text
+
+    def fail(self, field: str, expected: str, found: object) -> UsageError:
+        key = field.rsplit(".", maxsplit=1)[-1].split("[", maxsplit=1)[0]
+        match = re.search(rf'"{re.escape(key)}"\s*:', self.text)
+        line = self.text.count("\n", 0, match.start()) + 1 if match else None
+        where = f"{self.path}:{line}" if line else self.path
+        return UsageError(f"{where}: {field}: expected {expected}, found {found!r}")
+
+    def number(self, obj: dict[str, Any], key: str, *, lo: float | None = None, positive: bool = False) -> float:
+        value = obj.get(key)
+        x = float(value) if isinstance(value, int | float) and not isinstance(value, bool) else math.nan
+        ok = math.isfinite(x) and not (positive and x <= 0.0) and not (lo is not None and x < lo)
+        if not ok:
+            what = "a number > 0" if positive else (f"a number ≥ {lo:g}" if lo is not None else "a number")
+            raise self.fail(key, what, value)
+        return x
+
+    def array(self, value: object, field: str, shape: tuple[int | None, ...]) -> F64:
+        try:
+            arr = np.array(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            arr = np.zeros(0)
+        good = arr.ndim == len(shape) and all(s is None or s == n for s, n in zip(shape, arr.shape, strict=False))
+        if not good or not np.all(np.isfinite(arr)):
+            dims = " × ".join("n" if s is None else str(s) for s in shape)
+            raise self.fail(field, f"an array of {dims} finite numbers", value)
+        return arr
+
+
+def read_contact_input(path: Path) -> ContactInput:
+    """Parse and validate a `tandem contact` input file.
+
+    Raises:
+        UsageError: unreadable file, invalid JSON, or a field that is missing or wrong (the message names the
+            file, line, field, what was expected and what was found).
+    """
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as err:
+        msg = f"{path}: cannot read: {err.strerror}"
+        raise UsageError(msg) from err
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
+        msg = f"{path}:{err.lineno}: invalid JSON: {err.msg}"
+        raise UsageError(msg) from err
+    r = _Reader(str(path), text)
+    if not isinstance(data, dict):
+        raise r.fail("<top>", "a JSON object", type(data).__name__)
+    for key in data:
+        if key not in _KNOWN:
+            raise r.fail(key, "a known key (" + ", ".join(sorted(_KNOWN)) + ")", "<unknown key>")
+    polygon = r.array(data.get("polygon"), "polygon", (None, 2))
+    if len(polygon) < 3 or self_intersection(polygon) is not None or signed_area(polygon) == 0.0:
+        raise r.fail("polygon", "a simple polygon of at least 3 vertices", data.get("polygon"))
+    if signed_area(polygon) > 0.0:
+        polygon = polygon[::-1].copy()  # the solver's normals follow from geometry; keep Tandem's clockwise order
+    pose = r.array(data.get("pose"), "pose", (3,))
+    supports = r.array(data.get("supports"), "supports", (3, 2))
+    mass = r.number(data, "mass_kg", positive=True)
+    mu_s = r.number(data, "mu_s", positive=True)
+    mu_c = r.number(data, "mu_c", lo=0.0)
+    radius = r.number(data, "robot_radius_m", positive=True)
+    robots = data.get("robots")
+    if not isinstance(robots, list) or len(robots) != 2 or not all(isinstance(x, dict) for x in robots):
+        raise r.fail("robots", 'two objects {"center": [x, y], "velocity": [vx, vy]}', robots)
+    centres = np.array([r.array(rb.get("center"), f"robots[{i}].center", (2,)) for i, rb in enumerate(robots)])
+    velocities = np.array([r.array(rb.get("velocity"), f"robots[{i}].velocity", (2,)) for i, rb in enumerate(robots)])
+    g = r.number(data, "g_m_s2", positive=True) if "g_m_s2" in data else 9.81
+    gap = r.number(data, "contact_gap_m", lo=0.0) if "contact_gap_m" in data else 0.005
+    smoothing = r.number(data, "smoothing", positive=True) if "smoothing" in data else 1e-6
+    dt = r.number(data, "dt_s", positive=True) if data.get("dt_s") is not None else None
+    try:
+        support_loads_checked(supports, mass * g)
+    except SupportError as err:
+        raise r.fail("supports", "three non-collinear points around the COM (the body-frame origin)", str(err)) from err
+    return ContactInput(polygon, pose, supports, mass, mu_s, mu_c, radius, centres, velocities, g, gap, smoothing, dt)
+
+
+def solve_input(cfg: ContactInput) -> dict[str, Any]:
+    """Every solution of the configuration, as the `--json` object."""
+    pose = cfg.pose[None]
+    geometry = contact_geometry(pose, cfg.polygon, cfg.centres[None], cfg.robot_radius_m)
+    loads = support_loads_checked(cfg.supports, cfg.mass_kg * cfg.g_m_s2)
+    circumradius = float(np.max(np.hypot(cfg.polygon[:, 0], cfg.polygon[:, 1])))
+    problem = build_problem(
+        pose,
+        geometry,
+        cfg.velocities[None],
+        cfg.supports[None],
+        (cfg.mu_s * loads)[None],
+        np.array([cfg.mu_c]),
+        contact_gap_m=cfg.contact_gap_m,
+        smoothing=cfg.smoothing,
+        length_scale_m=circumradius,
+        dt_s=cfg.dt_s,
+    )
+    solutions = solve_contacts(problem)
+    out = []
+    for s in solutions.solutions(0):
+        out.append(
+            {
+                "twist": list(s.twist),
+                "lambda_n": list(s.lambda_n),
+                "lambda_t": list(s.lambda_t),
+                "modes": [m.label for m in s.modes],
+                "indeterminate": s.indeterminate,
+                "lambda_n_range": [list(r) for r in s.lambda_n_range],
+                "force_max": list(s.force_max),
+            }
+        )
+    contacts = [
+        {
+            "gap_m": float(geometry.gap[0, j]),
+            "point": geometry.point[0, j].tolist(),
+            "normal": geometry.normal[0, j].tolist(),
+            "edge": int(geometry.edge[0, j]),
+            "active": bool(problem.active[0, j]),
+        }
+        for j in range(2)
+    ]
+    return {
+        "solutions": out,
+        "count": len(out),
+        "truncated": bool(solutions.truncated[0]),
+        "contacts": contacts,
+    }
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register `tandem contact`."""
+    p = sub.add_parser("contact", help="solve one contact configuration (JSON) and print every solution")
+    p.add_argument("file", help="configuration file (JSON; format in the README and `tandem contact --help`)")
+    add_json_option(p)
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Solve and print; exit 0 (also when there is no solution: that is a result)."""
+    cfg = read_contact_input(Path(args.file))
+    result = solve_input(cfg)
+    if not args.json:
+        print(f"{result['count']} solution(s)")
+        for k, s in enumerate(result["solutions"]):
+            tw = s["twist"]
+            print(
+                f"  [{k}] modes {s['modes'][0]}/{s['modes'][1]}  twist v=({tw[0]:+.5f}, {tw[1]:+.5f}) m/s "
+                f"ω={tw[2]:+.5f} rad/s  λ_n=({s['lambda_n'][0]:.4f}, {s['lambda_n'][1]:.4f}) N  "
+                f"λ_t=({s['lambda_t'][0]:+.4f}, {s['lambda_t'][1]:+.4f}) N"
+                + ("  (force family)" if s["indeterminate"] else "")
+            )
+        for j, c in enumerate(result["contacts"]):
+            state = "" if c["active"] else " (inactive)"
+            print(f"  contact {j + 1}: gap {c['gap_m'] * 1e3:.2f} mm on edge {c['edge']}{state}")
+    if args.json:
+        emit_json(result)
+    return 0

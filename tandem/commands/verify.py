@@ -1,0 +1,185 @@
+"""`tandem verify [PRIM ...]`: the Monte Carlo robustness check of §IV-B for each primitive.
+
+Primitives are checked in parallel processes (`--jobs`); each primitive's samples are fixed by (seed, name),
+so the numbers do not depend on how many run at once or in which order.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import os
+import queue
+import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from multiprocessing import Manager
+from typing import Any
+
+from messages.scenario import BoundsForm, Scenario
+from planner.robustness import Verification, verify_primitive
+from tandem.cli_common import UsageError, add_json_option, add_scenario_options, emit_json, scenario_from_args
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register `tandem verify`."""
+    p = sub.add_parser("verify", help="Monte Carlo robustness check (Φ) of primitives against their bounds")
+    p.add_argument("primitives", nargs="*", metavar="PRIM", help="primitives to check (default: all)")
+    p.add_argument("--samples", type=int, default=300, metavar="N", help="samples per primitive (default: 300)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
+    p.add_argument(
+        "--distance",
+        type=float,
+        default=None,
+        metavar="D",
+        help="robot travel [m] (default: each primitive's)",
+    )
+    p.add_argument("--form", choices=("printed", "corrected"), default=None, help="bounds to compare against")
+    p.add_argument("--jobs", type=int, default=None, metavar="J", help="parallel processes (default: one per core)")
+    add_scenario_options(p)
+    add_json_option(p)
+    p.set_defaults(run=run)
+
+
+def _worker(
+    scenario: Scenario,
+    name: str,
+    samples: int,
+    seed: int,
+    distance: float | None,
+    form: BoundsForm | None,
+    updates: Any,
+) -> Verification:
+    def progress(done: int, total: int) -> None:
+        if updates is not None and (done == total or done % 5 == 0):
+            updates.put((name, done, total))
+
+    return verify_primitive(scenario, name, samples, seed, distance, form, progress)
+
+
+def _run_all(scenario: Scenario, names: list[str], args: argparse.Namespace, show: bool) -> list[Verification]:
+    from tqdm import tqdm
+
+    jobs = args.jobs or min(len(names), os.cpu_count() or 1)
+    bars = {
+        n: tqdm(total=1, desc=f"{n:>7}", unit="step", position=i, leave=False, disable=None if show else True)
+        for i, n in enumerate(names)
+    }
+    seen = dict.fromkeys(names, 0)
+
+    def update(name: str, done: int, total: int) -> None:
+        bar = bars[name]
+        bar.total = total
+        bar.update(done - seen[name])
+        seen[name] = done
+
+    try:
+        if jobs <= 1:
+            out = []
+            for n in names:
+
+                def progress(done: int, total: int, name: str = n) -> None:
+                    update(name, done, total)
+
+                out.append(verify_primitive(scenario, n, args.samples, args.seed, args.distance, args.form, progress))
+            return out
+        with Manager() as manager, ProcessPoolExecutor(max_workers=jobs) as pool:
+            updates = manager.Queue() if show else None
+            futures: list[Future[Verification]] = [
+                pool.submit(_worker, scenario, n, args.samples, args.seed, args.distance, args.form, updates)
+                for n in names
+            ]
+            while not all(f.done() for f in futures):
+                if updates is None:
+                    time.sleep(0.1)
+                    continue
+                with contextlib.suppress(queue.Empty):
+                    update(*updates.get(timeout=0.1))
+            return [f.result() for f in futures]
+    finally:
+        for bar in bars.values():
+            bar.close()
+
+
+def _range(box: dict[str, list[float]] | None, key: str, digits: int) -> str:
+    if box is None:
+        return "—"
+    lo, hi = box[key]
+    return f"[{lo:+.{digits}f}, {hi:+.{digits}f}]"
+
+
+def print_table(results: list[dict[str, Any]]) -> None:
+    """Human-readable summary of `verify` results."""
+    print(
+        f"{'prim':>7} {'d[m]':>5} {'N':>5} {'pass':>6} {'rate':>6} {'fail≤95%':>8}  "
+        f"{'no_sol':>6} {'vertex':>6} {'contact':>7} {'force':>6} {'speed':>6}  {'maxF[N]':>7} {'multi':>5}  "
+        f"{'out':>4}"
+    )
+    for r in results:
+        f = r["failures"]
+        print(
+            f"{r['primitive']:>7} {r['distance_m']:5.2f} {r['samples']:5d} {r['passed']:6d} {r['pass_rate']:6.3f} "
+            f"{r['failure_upper_95']:8.4f}  {f['no_solution']:6d} {f['vertex']:6d} {f['contact']:7d} "
+            f"{f['force']:6d} {f['speed']:6d}  {r['max_force']:7.2f} {r['multi_solution_steps']:5d}  "
+            f"{r['outside_bounds']:4d}"
+        )
+    print()
+    form = results[0]["bounds_form"] if results else ""
+    print(f"{'prim':>7}  {'observed x [m]':>18} {'observed y [m]':>18} {'observed θ [deg]':>18}   bounds ({form})")
+    for r in results:
+        b = r["bounds"]
+        obs = r["observed"]
+        bound_text = (
+            f"x {_range(b, 'x', 3)}  y {_range(b, 'y', 3)}  θ {_range(b, 'theta_deg', 2)}"
+            if b
+            else f"undefined: {r['bounds_error']}"
+        )
+        print(
+            f"{r['primitive']:>7}  {_range(obs, 'x', 3):>18} {_range(obs, 'y', 3):>18} "
+            f"{_range(obs, 'theta_deg', 2):>18}   {bound_text}"
+        )
+    bad = [r["primitive"] for r in results if r["outside_bounds"]]
+    if bad:
+        print(
+            f"\nWARNING: sampled outcomes fall outside the bounds of {' '.join(bad)}: those bounds are not conservative"
+        )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Check each primitive and print the table (or the JSON object)."""
+    scenario = scenario_from_args(args)
+    names = args.primitives or [p.name for p in scenario.primitives]
+    valid = {p.name for p in scenario.primitives}
+    unknown = [n for n in names if n not in valid]
+    if unknown:
+        msg = f"unknown primitive(s) {' '.join(unknown)}; valid: {' '.join(p.name for p in scenario.primitives)}"
+        raise UsageError(msg)
+    if args.samples < 1:
+        msg = f"--samples must be at least 1, got {args.samples}"
+        raise UsageError(msg)
+    if args.distance is not None and not (args.distance > 0.0 and math.isfinite(args.distance)):
+        msg = f"--distance must be > 0 m, got {args.distance}"
+        raise UsageError(msg)
+    if args.jobs is not None and args.jobs < 1:
+        msg = f"--jobs must be at least 1, got {args.jobs}"
+        raise UsageError(msg)
+    started = time.perf_counter()
+    results = _run_all(scenario, names, args, show=not args.json)
+    records = [r.to_json() for r in results]
+    wall = time.perf_counter() - started
+    if args.json:
+        emit_json(
+            {
+                "scenario": scenario.name,
+                "samples": args.samples,
+                "seed": args.seed,
+                "wall_s": wall,
+                "primitives": records,
+            }
+        )
+    else:
+        print(
+            f"Robustness check: {scenario.name}, {args.samples} samples per primitive, seed {args.seed} ({wall:.1f} s)"
+        )
+        print_table(records)
+    return 0
