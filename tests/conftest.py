@@ -1,0 +1,40 @@
+"""Shared fixtures: the shipped scenario and helpers that build contact problems from Table I."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from messages.scenario import Scenario
+from planner.primitives import PartGeometry
+from tandem.scenario_file import load_scenario
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = REPO / "scenarios" / "l_shape.toml"
+
+
+@pytest.fixture(scope="session")
+def scenario() -> Scenario:
+    """The shipped L-shape scenario."""
+    return load_scenario(SCENARIO)
+
+
+@pytest.fixture(scope="session")
+def part(scenario: Scenario) -> PartGeometry:
+    """Body-frame geometry of the shipped part."""
+    return PartGeometry.from_spec(scenario.part)
+
+
+@pytest.fixture(autouse=True)
+def _no_global_numpy_rng_use() -> Iterator[None]:
+    """Guard: code under test must use injected generators, never numpy's global RNG state."""
+    # The legacy global state is exactly what this guard watches, hence the legacy calls: a test that drew
+    # from it leaves the seeded stream advanced.
+    np.random.seed(1234)  # noqa: NPY002
+    yield
+    drawn = np.random.randint(0, 2**31)  # noqa: NPY002
+    np.random.seed(1234)  # noqa: NPY002
+    assert drawn == np.random.randint(0, 2**31), "global numpy RNG was used"  # noqa: NPY002

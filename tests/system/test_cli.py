@@ -1,0 +1,155 @@
+"""The `tandem` commands end to end, as a user runs them (a real subprocess, real files)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tests.conftest import REPO
+from tests.oracle.fb_solver import OracleProblem
+from tests.oracle.fb_solver import solve as oracle_solve
+
+DATA = REPO / "tests" / "data"
+
+
+def tandem(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+    proc = subprocess.run(
+        [sys.executable, "-m", "tandem.cli", *args], cwd=REPO, capture_output=True, text=True, timeout=600, check=False
+    )
+    if check:
+        assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+def last_json(proc: subprocess.CompletedProcess[str]) -> dict[str, Any]:
+    out: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
+    return out
+
+
+def test_contact_reports_three_solutions_of_a_recorded_state() -> None:
+    """Regression: a +θ state from the Monte Carlo (seed 0, sample 333) has three distinct solutions."""
+    out = last_json(tandem("contact", str(DATA / "theta_plus_three_solutions.json"), "--json"))
+    assert out["count"] == 3
+    modes = sorted(tuple(s["modes"]) for s in out["solutions"])
+    assert modes == [("sep", "slp"), ("sln", "slp"), ("sln", "stick")]
+    twists = np.array([s["twist"] for s in out["solutions"]])
+    assert len({tuple(np.round(t, 6)) for t in twists}) == 3
+
+
+def test_contact_solutions_agree_with_the_oracle_on_the_recorded_state() -> None:
+    from sim_backend.mechanics.contact_problem import build_problem, contact_geometry
+    from sim_backend.mechanics.support_friction import support_loads_checked
+    from tandem.commands.contact import read_contact_input, solve_input
+
+    cfg = read_contact_input(DATA / "theta_plus_three_solutions.json")
+    geometry = contact_geometry(cfg.pose[None], cfg.polygon, cfg.centres[None], cfg.robot_radius_m)
+    loads = support_loads_checked(cfg.supports, cfg.mass_kg * cfg.g_m_s2)
+    length = float(np.max(np.hypot(cfg.polygon[:, 0], cfg.polygon[:, 1])))
+    p = build_problem(
+        cfg.pose[None],
+        geometry,
+        cfg.velocities[None],
+        cfg.supports[None],
+        (cfg.mu_s * loads)[None],
+        np.array([cfg.mu_c]),
+        contact_gap_m=cfg.contact_gap_m,
+        smoothing=cfg.smoothing,
+        length_scale_m=length,
+        dt_s=cfg.dt_s,
+    )
+    ours = [np.array(s["twist"]) for s in solve_input(cfg)["solutions"]]
+    oracle = oracle_solve(
+        OracleProblem(
+            p.normal_rows[0],
+            p.tangent_rows[0],
+            p.normal_rhs[0],
+            p.tangent_rhs[0],
+            p.active[0],
+            p.support_offsets[0],
+            p.support_friction[0],
+            cfg.mu_c,
+            cfg.smoothing,
+            length,
+        ),
+        starts=150,
+        seed=1,
+    )
+    assert oracle
+    scale = np.array([1.0, 1.0, length])
+    hits = {min(range(3), key=lambda k: float(np.sum(np.abs((o.twist - ours[k]) * scale)))) for o in oracle}
+    for o in oracle:
+        assert min(float(np.sum(np.abs((o.twist - m) * scale))) for m in ours) < 1e-6
+    assert len(hits) >= 2  # the independent solver confirms more than one distinct solution
+
+
+def test_contact_rejects_a_bad_file_with_its_field_and_line(tmp_path: Path) -> None:
+    cfg = json.loads((DATA / "theta_plus_three_solutions.json").read_text())
+    cfg["mu_c"] = -0.5
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(cfg, indent=2))
+    proc = tandem("contact", str(bad), check=False)
+    assert proc.returncode == 2
+    line = next(i for i, ln in enumerate(bad.read_text().splitlines(), start=1) if '"mu_c"' in ln)
+    assert f"{bad}:{line}: mu_c: expected a number ≥ 0, found -0.5" in proc.stderr
+
+
+def test_rollout_nominal_prints_the_final_displacement() -> None:
+    out = last_json(tandem("rollout", "theta+", "--distance", "0.4", "--nominal", "--json"))
+    assert out["final"][2] == pytest.approx(33.5, abs=0.06)
+    assert out["solutions_max"] >= 1
+    assert out["max_force"] > 5.0  # the rigid model needs more than t_max for rotations
+    text = tandem("rollout", "x+", "--distance", "0.2", "--nominal").stdout
+    assert "x +0.2000 m" in text
+
+
+def test_bounds_json_is_the_start_frame_box() -> None:
+    out = last_json(tandem("bounds", "x+", "--distance", "1", "--form", "printed", "--json"))
+    assert out["x"] == pytest.approx([0.96, 1.04])
+    assert out["theta_deg"][1] == pytest.approx(math.degrees(math.radians(5) + math.atan(0.04 / 0.76)))
+
+
+def test_verify_json_has_every_field_the_issue_names() -> None:
+    out = last_json(tandem("verify", "x+", "theta-", "--samples", "12", "--seed", "3", "--distance", "0.2", "--json"))
+    assert [r["primitive"] for r in out["primitives"]] == ["x+", "theta-"]
+    for r in out["primitives"]:
+        for key in (
+            "primitive",
+            "samples",
+            "passed",
+            "pass_rate",
+            "failure_upper_95",
+            "failures",
+            "observed",
+            "outside_bounds",
+            "max_force",
+            "multi_solution_steps",
+        ):
+            assert key in r
+        assert set(r["failures"]) >= {"contact", "force", "speed", "vertex", "no_solution"}
+        assert r["samples"] == 12
+
+
+def test_verify_results_do_not_depend_on_parallelism() -> None:
+    args = ("verify", "x+", "y-", "--samples", "10", "--seed", "9", "--distance", "0.15", "--json")
+    serial = last_json(tandem(*args, "--jobs", "1"))
+    parallel = last_json(tandem(*args, "--jobs", "2"))
+    assert serial["primitives"] == parallel["primitives"]
+
+
+def test_bad_input_exits_2_with_a_named_problem(tmp_path: Path) -> None:
+    proc = tandem("verify", "z+", "--samples", "5", check=False)
+    assert proc.returncode == 2
+    assert "unknown primitive(s) z+" in proc.stderr
+    proc = tandem("bounds", "x+", "--set", "part.mass_kg=-1", check=False)
+    assert proc.returncode == 2
+    assert "--set: part.mass_kg: expected a number > 0 [kg], found -1" in proc.stderr
+    proc = tandem("scenario", "--scenario", str(tmp_path / "none.toml"), check=False)
+    assert proc.returncode == 2
+    assert "expected a readable TOML file" in proc.stderr

@@ -1,0 +1,41 @@
+"""The Monte Carlo robustness check: reproducible, honest about failures, and the bounds hold."""
+
+from __future__ import annotations
+
+import pytest
+
+from messages.scenario import Scenario
+from planner.robustness import failure_upper_95, verify_primitive
+
+
+def test_failure_upper_bound_is_the_rule_of_three_when_nothing_fails() -> None:
+    assert failure_upper_95(0, 1000) == pytest.approx(3.0 / 1000, rel=0.01)
+    assert failure_upper_95(1000, 1000) == 1.0
+    assert 0.05 < failure_upper_95(10, 100) < 0.2
+
+
+def test_the_same_seed_gives_the_same_verdict(scenario: Scenario) -> None:
+    a = verify_primitive(scenario, "x+", 24, seed=5, distance_m=0.3).to_json()
+    b = verify_primitive(scenario, "x+", 24, seed=5, distance_m=0.3).to_json()
+    assert a == b
+    c = verify_primitive(scenario, "x+", 24, seed=6, distance_m=0.3).to_json()
+    assert c["observed"] != a["observed"]
+
+
+def test_rotation_primitives_fail_the_force_limit_under_the_rigid_model(scenario: Scenario) -> None:
+    """PHYSICS.md §3.4: ±θ need 7–80 N against t_max = 5 N; most samples fail Eq. 9, reported as such."""
+    v = verify_primitive(scenario, "theta+", 60, seed=0)
+    assert v.failures["force"] > 40
+    assert v.max_force_N > 7.0
+    assert v.passed + sum(v.failures.values()) == 60
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("distance", [0.5, 1.0])
+@pytest.mark.parametrize("name", ["x+", "y+", "x-", "y-"])
+def test_translation_outcomes_never_leave_the_corrected_bounds(scenario: Scenario, name: str, distance: float) -> None:
+    """Issue #2: `outside_bounds` is 0 for the four translations at d ≤ 1 m with the default scenario."""
+    v = verify_primitive(scenario, name, 120, seed=3, distance_m=distance)
+    assert v.passed >= 40  # enough samples kept Φ for the check to mean something
+    assert v.outside_bounds == 0
+    assert v.truncated_steps == 0

@@ -1,0 +1,152 @@
+"""Scenario files: the shipped one loads; every kind of bad input is named with file, line and field."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from tandem.scenario_file import ScenarioError, load_scenario, parse_override
+from tests.conftest import SCENARIO
+
+TEXT = SCENARIO.read_text(encoding="utf-8")
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "cell.toml"
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def line_of(text: str, needle: str) -> int:
+    return next(i for i, line in enumerate(text.splitlines(), start=1) if needle in line)
+
+
+def problems(path: Path, overrides: tuple[str, ...] = ()) -> list[str]:
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path, overrides)
+    return [str(p) for p in info.value.problems]
+
+
+def test_shipped_scenario_has_the_papers_numbers() -> None:
+    s = load_scenario(SCENARIO)
+    assert [p.name for p in s.primitives] == ["x+", "y+", "x-", "y-", "theta+", "theta-"]
+    assert s.part.com_m == pytest.approx((0.3875, 0.3875))
+    assert s.errors.E_theta_rad == pytest.approx(math.radians(5.0))
+    assert s.friction.mu_s_range == (0.06, 0.10)
+    assert s.primitive("theta+").robots[0].phi_rad == -0.7
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field", "expect"),
+    [
+        ("mass_kg = 2.5", "mass_kg = -2.5", "part.mass_kg", "expected a number > 0 [kg], found -2.5"),
+        ("mass_kg = 2.5", 'mass_kg = "heavy"', "part.mass_kg", "found 'heavy'"),
+        ("radius_m = 0.15", "radius_m = 0.15\nwheels = 2", "robot.wheels", "<unknown key>"),
+        (
+            "robot1 = { vertex = 5, s_m = 0.9,",
+            "robot1 = { vertex = 9, s_m = 0.9,",
+            "primitives[0].robot1.vertex",
+            "an integer in [0, 5]",
+        ),
+        (
+            "robot1 = { vertex = 5, s_m = 0.9,",
+            "robot1 = { vertex = 5, s_m = 1.2,",
+            "primitives[0].robot1.s_m",
+            "within edge 5 ([0, 1] m)",
+        ),
+        ('name = "x+"', 'name = "-x"', "primitives[0].name", "not starting with '-'"),
+        ('name = "y+"', 'name = "x+"', "primitives[1].name", "a unique name"),
+        ('kind = "rotation"', 'kind = "translation"', "primitives[4].kind", "'rotation'"),
+        ("E_theta_deg = 5.0", "E_theta_deg = [5.0]", "errors.E_theta_deg", "a number in [0, 45]"),
+        ('eq8_form = "printed"', 'eq8_form = "strict"', "phi.eq8_form", "one of 'printed', 'energy'"),
+    ],
+)
+def test_bad_values_are_reported_with_file_line_and_field(
+    tmp_path: Path, old: str, new: str, field: str, expect: str
+) -> None:
+    assert old in TEXT
+    text = TEXT.replace(old, new, 1)
+    path = write(tmp_path, text)
+    found = problems(path)
+    line = TEXT[: TEXT.index(old)].count("\n") + 1 + new.count("\n")
+    hits = [p for p in found if f": {field}: " in p]
+    assert hits, found
+    assert expect in hits[0]
+    assert hits[0].startswith(f"{path}:{line}: "), hits[0]
+
+
+def test_a_non_simple_polygon_is_rejected(tmp_path: Path) -> None:
+    text = TEXT.replace(
+        "vertices_m = [[0.0, 1.0], [0.4, 1.0], [0.4, 0.4], [1.0, 0.4], [1.0, 0.0], [0.0, 0.0]]",
+        "vertices_m = [[0.0, 1.0], [0.4, 1.0], [0.0, 0.0], [1.0, 0.4], [1.0, 0.0], [0.4, 0.4]]",
+    )
+    found = problems(write(tmp_path, text))
+    assert any("part.vertices_m: expected a simple polygon" in p and "crossing" in p for p in found), found
+
+
+def test_counter_clockwise_vertices_are_rejected(tmp_path: Path) -> None:
+    text = TEXT.replace(
+        "vertices_m = [[0.0, 1.0], [0.4, 1.0], [0.4, 0.4], [1.0, 0.4], [1.0, 0.0], [0.0, 0.0]]",
+        "vertices_m = [[0.0, 0.0], [1.0, 0.0], [1.0, 0.4], [0.4, 0.4], [0.4, 1.0], [0.0, 1.0]]",
+    )
+    found = problems(write(tmp_path, text))
+    assert any("vertices listed clockwise" in p and "<counter-clockwise>" in p for p in found), found
+
+
+def test_a_com_outside_the_part_is_rejected(tmp_path: Path) -> None:
+    text = TEXT.replace("mass_kg = 2.5\n", "mass_kg = 2.5\ncom_m = [0.8, 0.8]\n", 1)
+    found = problems(write(tmp_path, text))
+    line = line_of(text, "com_m = [0.8, 0.8]")
+    assert any(
+        p.startswith(f"{tmp_path / 'cell.toml'}:{line}: part.com_m: expected a centre of mass strictly inside")
+        for p in found
+    ), found
+
+
+def test_supports_that_do_not_hold_the_com_are_rejected(tmp_path: Path) -> None:
+    text = TEXT.replace(
+        "nominal_m = [[0.05, 0.95], [0.95, 0.05], [0.05, 0.05]]",
+        "nominal_m = [[0.05, 0.95], [0.35, 0.05], [0.05, 0.05]]",
+    )
+    found = problems(write(tmp_path, text))
+    assert any("supports.nominal_m: expected a support triangle holding the COM" in p for p in found), found
+
+
+def test_every_problem_is_listed_not_only_the_first(tmp_path: Path) -> None:
+    text = TEXT.replace("mass_kg = 2.5", "mass_kg = 0").replace("t_max_N = 5.0", "t_max_N = -5.0")
+    found = problems(write(tmp_path, text))
+    assert any("part.mass_kg" in p for p in found)
+    assert any("phi.t_max_N" in p for p in found)
+
+
+def test_toml_syntax_errors_name_the_line(tmp_path: Path) -> None:
+    text = TEXT.replace("mass_kg = 2.5", "mass_kg = = 2.5", 1)
+    found = problems(write(tmp_path, text))
+    assert found[0].startswith(
+        f"{tmp_path / 'cell.toml'}:{line_of(text, 'mass_kg = = 2.5')}: <syntax>: expected valid TOML"
+    )
+
+
+def test_a_missing_file_is_a_clear_error(tmp_path: Path) -> None:
+    found = problems(tmp_path / "nope.toml")
+    assert "expected a readable TOML file" in found[0]
+
+
+def test_overrides_are_validated_like_the_file() -> None:
+    s = load_scenario(SCENARIO, ("phi.t_max_N=7.5", "primitives[4].distance_m=0.4", 'phi.eq8_form="energy"'))
+    assert s.phi.t_max_N == 7.5
+    assert s.primitive("theta+").distance_m == 0.4
+    assert s.phi.eq8_form == "energy"
+    found = problems(SCENARIO, ("phi.t_max_N=-1", "phi.t_maxx=3", "primitives[9].distance_m=1"))
+    assert any(p.startswith("--set: phi.t_max_N: expected a number > 0") for p in found), found
+    assert any(p.startswith("--set: phi.t_maxx: expected a known key") for p in found), found
+    assert any("no item [9]" in p for p in found), found
+
+
+def test_override_values_split_at_the_first_equals_sign() -> None:
+    assert parse_override("task.name=a=b") == ("task.name", "a=b")
+    assert parse_override("phi.t_max_N=6") == ("phi.t_max_N", 6)
+    with pytest.raises(ValueError, match=r"KEY\.PATH=VALUE"):
+        parse_override("phi.t_max_N")
