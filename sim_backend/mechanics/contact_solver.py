@@ -332,11 +332,20 @@ def _line(xi_p: F64, z: F64, y: F64, a: F64, fw: F64, eps: float, length: F64) -
 
 def _h(alpha: F64, ln: _Line) -> F64:
     """h at `alpha` `(..., P)`."""
+    # In-place arithmetic: this runs on the whole scan grid, where temporaries dominate the cost.
     h = np.zeros_like(alpha)
+    s2 = np.empty_like(alpha)
+    num = np.empty_like(alpha)
     for i in range(3):
-        num = ln.e[..., i, None] + ln.f[..., i, None] * alpha
-        s2 = ln.q0[..., i, None] + alpha * (2.0 * ln.q1[..., i, None] + ln.q2[..., i, None] * alpha)
-        h += num / np.sqrt(s2)
+        np.multiply(ln.q2[..., i, None], alpha, out=s2)
+        s2 += 2.0 * ln.q1[..., i, None]
+        s2 *= alpha
+        s2 += ln.q0[..., i, None]
+        np.sqrt(s2, out=s2)
+        np.multiply(ln.f[..., i, None], alpha, out=num)
+        num += ln.e[..., i, None]
+        num /= s2
+        h += num
     return h
 
 
@@ -588,14 +597,19 @@ def _sum_of_norms(beta: F64, p0: F64, Q: F64, fw: F64, r0: F64, e2: float) -> F6
     p0 `(..., 3, 2)`, Q `(..., 3, 2, 2)`, fw `(..., 3)`, r0 = ε²|x̃0|² `(...)`: the regularised dissipation on
     the plane (x̃0 ⟂ the orthonormal plane basis, so |ξ̃|² = |x̃0|² + |β|²).
     """
-    b0 = beta[..., None, 0]
-    b1 = beta[..., None, 1]
-    p0e = p0[..., None, :, :]
-    Qe = Q[..., None, :, :, :]
-    ux = p0e[..., 0] + Qe[..., 0, 0] * b0 + Qe[..., 0, 1] * b1
-    uy = p0e[..., 1] + Qe[..., 1, 0] * b0 + Qe[..., 1, 1] * b1
-    reg = r0[..., None, None] + e2 * (b0 * b0 + b1 * b1)
-    return cast(F64, np.sum(fw[..., None, :] * np.sqrt(ux * ux + uy * uy + reg), axis=-1))
+    b0 = beta[..., 0]
+    b1 = beta[..., 1]
+    base = r0[..., None] + e2 * (b0 * b0 + b1 * b1)
+    total = np.zeros_like(b0)
+    for i in range(3):
+        ux = p0[..., i, 0, None] + Q[..., i, 0, 0, None] * b0 + Q[..., i, 0, 1, None] * b1
+        uy = p0[..., i, 1, None] + Q[..., i, 1, 0, None] * b0 + Q[..., i, 1, 1, None] * b1
+        ux *= ux
+        uy *= uy
+        ux += uy
+        ux += base
+        total += fw[..., i, None] * np.sqrt(ux)
+    return total
 
 
 def _newton_pieces(beta: F64, p0: F64, Q: F64, fw: F64, r0: F64, e2: float) -> tuple[F64, F64, F64]:

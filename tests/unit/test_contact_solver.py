@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from messages.scenario import Scenario
+from planner.contact_samples import primitive_problem, random_problems, stack_problems
 from planner.primitives import PartGeometry
 from sim_backend.mechanics.contact_solver import (
     SLN,
@@ -19,7 +20,6 @@ from sim_backend.mechanics.contact_solver import (
 )
 from tests.oracle.fb_solver import OracleProblem, support_wrench
 from tests.oracle.fb_solver import solve as oracle_solve
-from tests.problems import primitive_problem, random_problems, stack
 
 # Residual tolerance of the issue: every returned solution satisfies Eqs. 2–7 to 1e-8 (N and m/s).
 RESIDUAL_TOL = 1e-8
@@ -112,7 +112,7 @@ def test_robot_speed_scales_the_twist_and_not_the_forces(scenario: Scenario, par
 def test_every_solution_satisfies_the_complementarity_system(scenario: Scenario, part: PartGeometry, seed: int) -> None:
     """Property: on random configurations every returned solution satisfies Eqs. 3–7 to 1e-8."""
     problems = random_problems(scenario, part, 60, seed=seed, velocity_error_m_s=0.05)
-    batch = stack(problems)
+    batch = stack_problems(problems)
     sols = solve_contacts(batch)
     checked = 0
     for b in range(batch.batch):
@@ -160,7 +160,7 @@ def test_an_independent_multistart_solver_finds_no_missed_solution(scenario: Sce
 def test_batched_solve_equals_one_problem_at_a_time(scenario: Scenario, part: PartGeometry) -> None:
     """A batch must not mix its problems: the same solutions as solving each alone."""
     problems = random_problems(scenario, part, 40, seed=31, velocity_error_m_s=0.03)
-    together = solve_contacts(stack(problems))
+    together = solve_contacts(stack_problems(problems))
     for b, p in enumerate(problems):
         alone = solve_contacts(p)
         assert np.array_equal(alone.distinct[0], together.distinct[b])
@@ -171,9 +171,9 @@ def test_batched_solve_equals_one_problem_at_a_time(scenario: Scenario, part: Pa
 
 def test_warm_start_changes_iterations_not_results(scenario: Scenario, part: PartGeometry) -> None:
     """`warm_start` only speeds the single-contact minimisation up."""
-    batch = stack(random_problems(scenario, part, 30, seed=41, velocity_error_m_s=0.05))
+    batch = stack_problems(random_problems(scenario, part, 30, seed=41, velocity_error_m_s=0.05))
     cold = solve_contacts(batch)
-    other = stack(random_problems(scenario, part, 30, seed=42, velocity_error_m_s=0.05))
+    other = stack_problems(random_problems(scenario, part, 30, seed=42, velocity_error_m_s=0.05))
     warm = solve_contacts(batch, warm_start=solve_contacts(other).plane_twists)
     assert np.array_equal(cold.distinct, warm.distinct)
     np.testing.assert_allclose(

@@ -1,4 +1,4 @@
-"""Contact problems built from Table I rows, for the mechanics tests and the benchmark."""
+"""Contact problems built from Table I rows: test inputs for the solver, shared by the tests and the benchmark."""
 
 from __future__ import annotations
 
@@ -80,7 +80,7 @@ def random_problems(
     return out
 
 
-def stack(problems: list[ContactProblem]) -> ContactProblem:
+def stack_problems(problems: list[ContactProblem]) -> ContactProblem:
     """One batch from single problems."""
 
     def cat(name: str) -> F64:

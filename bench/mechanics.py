@@ -1,0 +1,91 @@
+"""Contact-solver throughput, batched against one problem at a time, and the wall time of a full `verify`.
+
+Prints both solve rates (best of several runs each, measured in the same run) and their ratio on the same
+inputs, after asserting that the two paths give identical solution sets; then times `tandem verify` of all six
+primitives at 1000 samples (d = 1 m for translations, 0.5 m for rotations), as a user runs it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner.contact_samples import random_problems, stack_problems
+from planner.primitives import PartGeometry
+from sim_backend.mechanics.contact_solver import solve_contacts
+from tandem.scenario_file import load_scenario
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _best_of(repeats: int, work: Callable[[], object]) -> float:
+    """Shortest wall time of `repeats` runs [s]: the least disturbed by other load on a shared machine."""
+    best = math.inf
+    for _ in range(repeats):
+        started = time.perf_counter()
+        work()
+        best = min(best, time.perf_counter() - started)
+    return best
+
+
+def solver_rates(problems: int = 2048, scalar_problems: int = 128, repeats: int = 5) -> dict[str, float]:
+    """Solves per second of the batched path (all at once) and the scalar path (one problem per call).
+
+    Both paths solve the same problems and must find identical solution sets.
+    """
+    scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
+    part = PartGeometry.from_spec(scenario.part)
+    singles = random_problems(scenario, part, problems, seed=2024, velocity_error_m_s=0.01)
+    batch = stack_problems(singles)
+    together = solve_contacts(batch)
+    alone = [solve_contacts(p) for p in singles[:scalar_problems]]
+    for b, one in enumerate(alone):
+        if not np.array_equal(one.distinct[0], together.distinct[b]):
+            msg = f"problem {b}: batched and scalar paths found different solution sets"
+            raise AssertionError(msg)
+        diff = np.abs(one.twist[0][one.distinct[0]] - together.twist[b][together.distinct[b]])
+        if diff.size and float(diff.max()) > 1e-12:
+            msg = f"problem {b}: batched and scalar twists differ by {float(diff.max()):.3g} m/s"
+            raise AssertionError(msg)
+    batched = problems / _best_of(repeats, lambda: solve_contacts(batch))
+    scalar = scalar_problems / _best_of(repeats, lambda: [solve_contacts(p) for p in singles[:scalar_problems]])
+    return {"batched_solves_per_s": batched, "scalar_solves_per_s": scalar, "batched_ratio": batched / scalar}
+
+
+def verify_all_seconds(samples: int = 1000) -> float:
+    """Wall time of `tandem verify` on every primitive at `samples` samples, as a user runs it."""
+    started = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-m", "tandem.cli", "verify", "--samples", str(samples), "--seed", "0", "--json"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    wall = time.perf_counter() - started
+    json.loads(proc.stdout.strip().splitlines()[-1])
+    return wall
+
+
+def run() -> dict[str, Any]:
+    """All figures of this benchmark."""
+    figures: dict[str, Any] = dict(solver_rates())
+    print(
+        f"contact solver: batched {figures['batched_solves_per_s']:.0f}/s, one at a time "
+        f"{figures['scalar_solves_per_s']:.0f}/s, ratio {figures['batched_ratio']:.1f}x (identical solution sets)"
+    )
+    figures["verify_all_s"] = verify_all_seconds()
+    print(f"verify of all six primitives at 1000 samples: {figures['verify_all_s']:.1f} s")
+    return figures
+
+
+if __name__ == "__main__":
+    print(json.dumps(run()))
