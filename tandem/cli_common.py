@@ -11,7 +11,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TextIO
 
-from messages.scenario import Scenario
+from messages.scenario import PrimitiveSpec, Scenario
 from tandem.scenario_file import load_scenario
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -38,6 +38,36 @@ def add_scenario_options(parser: argparse.ArgumentParser) -> None:
         metavar="KEY.PATH=VALUE",
         help="override a scenario value, e.g. --set phi.t_max_N=6 (repeatable)",
     )
+
+
+def add_primitive_arguments(parser: argparse.ArgumentParser) -> None:
+    """The positional primitive name and `--distance D`."""
+    parser.add_argument("primitive", help="primitive name (x+ y+ x- y- theta+ theta-)")
+    add_distance_option(parser)
+
+
+def add_distance_option(parser: argparse.ArgumentParser) -> None:
+    """`--distance D`: robot travel [m]."""
+    parser.add_argument(
+        "--distance", type=float, default=None, metavar="D", help="robot travel [m] (default: the primitive's)"
+    )
+
+
+def primitive_distance(scenario: Scenario, name: str, distance: float | None) -> tuple[PrimitiveSpec, float]:
+    """The primitive called `name` and the robot travel to use (its default when `distance` is None).
+
+    Raises:
+        UsageError: unknown primitive (the valid names listed) or a distance that is not > 0.
+    """
+    try:
+        prim = scenario.primitive(name)
+    except KeyError as err:
+        raise UsageError(str(err.args[0])) from err
+    d = prim.distance_m if distance is None else distance
+    if not (d > 0.0 and math.isfinite(d)):
+        msg = f"--distance must be > 0 m, got {d}"
+        raise UsageError(msg)
+    return prim, d
 
 
 def add_json_option(parser: argparse.ArgumentParser) -> None:

@@ -6,20 +6,21 @@ import argparse
 
 from planner.bounds import BoundsError, reachable_box
 from planner.primitives import scenario_primitive
-from tandem.cli_common import UsageError, add_json_option, add_scenario_options, emit_json, scenario_from_args
+from tandem.cli_common import (
+    UsageError,
+    add_json_option,
+    add_primitive_arguments,
+    add_scenario_options,
+    emit_json,
+    primitive_distance,
+    scenario_from_args,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register `tandem bounds`."""
     p = sub.add_parser("bounds", help="reachable-set bounds of a primitive after robot travel D")
-    p.add_argument("primitive", help="primitive name (x+ y+ x- y- theta+ theta-)")
-    p.add_argument(
-        "--distance",
-        type=float,
-        default=None,
-        metavar="D",
-        help="robot travel [m] (default: the primitive's)",
-    )
+    add_primitive_arguments(p)
     p.add_argument("--form", choices=("printed", "corrected"), default=None, help="equations as printed or corrected")
     add_scenario_options(p)
     add_json_option(p)
@@ -29,14 +30,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 def run(args: argparse.Namespace) -> int:
     """Print the box in the primitive's start frame."""
     scenario = scenario_from_args(args)
-    try:
-        part, prim = scenario_primitive(scenario, args.primitive)
-    except KeyError as err:
-        raise UsageError(str(err.args[0])) from err
-    d = prim.distance_m if args.distance is None else args.distance
-    if not d > 0.0:
-        msg = f"--distance must be > 0 m, got {d}"
-        raise UsageError(msg)
+    _, d = primitive_distance(scenario, args.primitive, args.distance)
+    part, prim = scenario_primitive(scenario, args.primitive)
     form = args.form or scenario.bounds.form
     try:
         box = reachable_box(scenario, part, prim, d, form)

@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from sim_backend.mechanics.contact_problem import build_problem, contact_geometry
-from sim_backend.mechanics.contact_solver import solve_contacts
+from sim_backend.mechanics.contact_problem import ContactGeometry, build_problem, contact_geometry
+from sim_backend.mechanics.contact_solver import ContactProblem, solve_contacts
 from sim_backend.mechanics.geometry import self_intersection, signed_area
 from sim_backend.mechanics.small_linalg import F64
 from sim_backend.mechanics.support_friction import SupportError, support_loads_checked
@@ -149,12 +149,11 @@ def read_contact_input(path: Path) -> ContactInput:
     return ContactInput(polygon, pose, supports, mass, mu_s, mu_c, radius, centres, velocities, g, gap, smoothing, dt)
 
 
-def solve_input(cfg: ContactInput) -> dict[str, Any]:
-    """Every solution of the configuration, as the `--json` object."""
+def build_contact_problem(cfg: ContactInput) -> tuple[ContactProblem, ContactGeometry]:
+    """The solver's problem (and contact geometry) for a validated configuration."""
     pose = cfg.pose[None]
     geometry = contact_geometry(pose, cfg.polygon, cfg.centres[None], cfg.robot_radius_m)
     loads = support_loads_checked(cfg.supports, cfg.mass_kg * cfg.g_m_s2)
-    circumradius = float(np.max(np.hypot(cfg.polygon[:, 0], cfg.polygon[:, 1])))
     problem = build_problem(
         pose,
         geometry,
@@ -164,9 +163,15 @@ def solve_input(cfg: ContactInput) -> dict[str, Any]:
         np.array([cfg.mu_c]),
         contact_gap_m=cfg.contact_gap_m,
         smoothing=cfg.smoothing,
-        length_scale_m=circumradius,
+        length_scale_m=float(np.max(np.hypot(cfg.polygon[:, 0], cfg.polygon[:, 1]))),
         dt_s=cfg.dt_s,
     )
+    return problem, geometry
+
+
+def solve_input(cfg: ContactInput) -> dict[str, Any]:
+    """Every solution of the configuration, as the `--json` object."""
+    problem, geometry = build_contact_problem(cfg)
     solutions = solve_contacts(problem)
     out = []
     for s in solutions.solutions(0):

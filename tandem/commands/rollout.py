@@ -8,8 +8,10 @@ from planner.robustness import rollout_nominal
 from tandem.cli_common import (
     UsageError,
     add_json_option,
+    add_primitive_arguments,
     add_scenario_options,
     emit_json,
+    primitive_distance,
     progress_bar,
     scenario_from_args,
 )
@@ -18,14 +20,7 @@ from tandem.cli_common import (
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register `tandem rollout`."""
     p = sub.add_parser("rollout", help="push one primitive in simulation and report where the part ends up")
-    p.add_argument("primitive", help="primitive name (x+ y+ x- y- theta+ theta-)")
-    p.add_argument(
-        "--distance",
-        type=float,
-        default=None,
-        metavar="D",
-        help="robot travel [m] (default: the primitive's)",
-    )
+    add_primitive_arguments(p)
     p.add_argument(
         "--nominal",
         action="store_true",
@@ -44,14 +39,7 @@ def run(args: argparse.Namespace) -> int:
         )
         raise UsageError(msg)
     scenario = scenario_from_args(args)
-    try:
-        prim = scenario.primitive(args.primitive)
-    except KeyError as err:
-        raise UsageError(str(err.args[0])) from err
-    d = prim.distance_m if args.distance is None else args.distance
-    if not d > 0.0:
-        msg = f"--distance must be > 0 m, got {d}"
-        raise UsageError(msg)
+    _, d = primitive_distance(scenario, args.primitive, args.distance)
     with progress_bar(1, args.primitive, enabled=not args.json) as progress:
         result = rollout_nominal(scenario, args.primitive, d, progress)
     out = result.to_json()

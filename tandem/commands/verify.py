@@ -18,7 +18,14 @@ from typing import Any
 
 from messages.scenario import BoundsForm, Scenario
 from planner.robustness import Verification, verify_primitive
-from tandem.cli_common import UsageError, add_json_option, add_scenario_options, emit_json, scenario_from_args
+from tandem.cli_common import (
+    UsageError,
+    add_distance_option,
+    add_json_option,
+    add_scenario_options,
+    emit_json,
+    scenario_from_args,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -27,13 +34,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("primitives", nargs="*", metavar="PRIM", help="primitives to check (default: all)")
     p.add_argument("--samples", type=int, default=300, metavar="N", help="samples per primitive (default: 300)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
-    p.add_argument(
-        "--distance",
-        type=float,
-        default=None,
-        metavar="D",
-        help="robot travel [m] (default: each primitive's)",
-    )
+    add_distance_option(p)
     p.add_argument("--form", choices=("printed", "corrected"), default=None, help="bounds to compare against")
     p.add_argument("--jobs", type=int, default=None, metavar="J", help="parallel processes (default: one per core)")
     add_scenario_options(p)

@@ -8,6 +8,7 @@ scipy's least squares. It is the oracle the enumerator is checked against (STYLE
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,6 +31,22 @@ class OracleProblem:
     mu_c: float
     eps: float
     length: float
+
+    @classmethod
+    def from_arrays(cls, problem: Any, b: int) -> OracleProblem:
+        """Problem `b` of a batched `ContactProblem` (only its input arrays are read)."""
+        return cls(
+            N=problem.normal_rows[b],
+            T=problem.tangent_rows[b],
+            bn=problem.normal_rhs[b],
+            bt=problem.tangent_rhs[b],
+            active=problem.active[b],
+            a=problem.support_offsets[b],
+            fw=problem.support_friction[b],
+            mu_c=float(problem.mu_c[b]),
+            eps=problem.smoothing,
+            length=float(problem.length_scale_m[b]),
+        )
 
 
 def support_wrench(xi: F64, a: F64, fw: F64, eps: float, length: float) -> F64:

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from tandem.commands.contact import build_contact_problem, read_contact_input, solve_input
 from tests.conftest import REPO
 from tests.oracle.fb_solver import OracleProblem
 from tests.oracle.fb_solver import solve as oracle_solve
@@ -44,43 +45,11 @@ def test_contact_reports_three_solutions_of_a_recorded_state() -> None:
 
 
 def test_contact_solutions_agree_with_the_oracle_on_the_recorded_state() -> None:
-    from sim_backend.mechanics.contact_problem import build_problem, contact_geometry
-    from sim_backend.mechanics.support_friction import support_loads_checked
-    from tandem.commands.contact import read_contact_input, solve_input
-
     cfg = read_contact_input(DATA / "theta_plus_three_solutions.json")
-    geometry = contact_geometry(cfg.pose[None], cfg.polygon, cfg.centres[None], cfg.robot_radius_m)
-    loads = support_loads_checked(cfg.supports, cfg.mass_kg * cfg.g_m_s2)
-    length = float(np.max(np.hypot(cfg.polygon[:, 0], cfg.polygon[:, 1])))
-    p = build_problem(
-        cfg.pose[None],
-        geometry,
-        cfg.velocities[None],
-        cfg.supports[None],
-        (cfg.mu_s * loads)[None],
-        np.array([cfg.mu_c]),
-        contact_gap_m=cfg.contact_gap_m,
-        smoothing=cfg.smoothing,
-        length_scale_m=length,
-        dt_s=cfg.dt_s,
-    )
+    p, _ = build_contact_problem(cfg)
+    length = float(p.length_scale_m[0])
     ours = [np.array(s["twist"]) for s in solve_input(cfg)["solutions"]]
-    oracle = oracle_solve(
-        OracleProblem(
-            p.normal_rows[0],
-            p.tangent_rows[0],
-            p.normal_rhs[0],
-            p.tangent_rhs[0],
-            p.active[0],
-            p.support_offsets[0],
-            p.support_friction[0],
-            cfg.mu_c,
-            cfg.smoothing,
-            length,
-        ),
-        starts=150,
-        seed=1,
-    )
+    oracle = oracle_solve(OracleProblem.from_arrays(p, 0), starts=150, seed=1)
     assert oracle
     scale = np.array([1.0, 1.0, length])
     hits = {min(range(3), key=lambda k: float(np.sum(np.abs((o.twist - ours[k]) * scale)))) for o in oracle}

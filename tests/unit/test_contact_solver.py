@@ -133,18 +133,7 @@ def test_an_independent_multistart_solver_finds_no_missed_solution(scenario: Sce
         mine = [np.array(s.twist) for s in solve_contacts(p).solutions(0)]
         scale = np.array([1.0, 1.0, float(p.length_scale_m[0])])
         oracle = oracle_solve(
-            OracleProblem(
-                p.normal_rows[0],
-                p.tangent_rows[0],
-                p.normal_rhs[0],
-                p.tangent_rhs[0],
-                p.active[0],
-                p.support_offsets[0],
-                p.support_friction[0],
-                float(p.mu_c[0]),
-                p.smoothing,
-                float(p.length_scale_m[0]),
-            ),
+            OracleProblem.from_arrays(p, 0),
             starts=40,
             seed=i,
         )
