@@ -70,6 +70,8 @@ def build_problem(
     smoothing: float,
     length_scale_m: float,
     dt_s: float | None,
+    robot_spins: F64 | None = None,
+    robot_radius_m: float = 0.0,
 ) -> ContactProblem:
     """Assemble the batched `ContactProblem`.
 
@@ -84,6 +86,9 @@ def build_problem(
         smoothing: dimensionless ε of the regularised support friction.
         length_scale_m: L of the regulariser's twist norm (the part's circumradius about the COM) [m].
         dt_s: time step for the gap/h term; None for an instantaneous problem (gap ignored).
+        robot_spins: `(B, 2)` robot spin rates [rad/s], or None for robots that translate only. A spinning
+            disk's surface moves at ω r along the tangent at the contact.
+        robot_radius_m: robot radius, needed with `robot_spins` [m].
     """
     n = geometry.normal
     t = np.stack((-n[..., 1], n[..., 0]), axis=-1)  # t = J n
@@ -96,6 +101,9 @@ def build_problem(
     if dt_s is not None:
         bn = bn - geometry.gap / dt_s
     bt = np.sum(t * robot_velocities, axis=-1)
+    if robot_spins is not None:
+        # Surface velocity of the disk at the contact: ω J (r n) = ω r t.
+        bt = bt + robot_spins * robot_radius_m
     offsets = np.einsum("bij,bkj->bki", rot2(part_pose[:, 2]), supports_body)
     return ContactProblem(
         normal_rows=N,

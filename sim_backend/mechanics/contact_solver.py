@@ -34,7 +34,7 @@ Everything is batched over a leading sample axis B; a single problem is a batch 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import IntEnum
+from enum import IntEnum, StrEnum
 from typing import cast
 
 import numpy as np
@@ -138,7 +138,7 @@ class SolverSettings:
     tol_velocity_m_s: float = 1e-9
     tol_force_N: float = 1e-9
     merge_tol_m_s: float = 1e-7
-    residual_tol_N: float = 1e-9
+    residual_tol_N: float = 2.5e-9
     chunk: int = 256
 
 
@@ -184,7 +184,8 @@ class ContactSolutions:
         lambda_n_min, lambda_n_max: `(B, C, 2)` normal-force range over the force family [N].
         force_max: `(B, C, 2)` largest contact force magnitude over the family [N].
         modes: `(C, 2)` mode pair of each slot.
-        truncated: `(B,)` a k = 2 mode had more roots than `max_roots_per_mode` (solutions may be missing).
+        truncated: `(B,)` solutions may be missing: a k = 2 mode had more roots than `max_roots_per_mode`, or a
+            single-contact minimisation did not converge. Counted by every caller, never silent.
         plane_twists: `(B, 4, 3)` single-contact plane minimisers; pass as `warm_start` to the next solve of
             nearby problems (the next time step) to save iterations. Results do not depend on it.
     """
@@ -587,6 +588,11 @@ def _plane_basis(gs: F64) -> tuple[F64, F64]:
     return e1, e2
 
 
+def snorm_of(v: F64) -> F64:
+    """Euclidean norms of the rows of `v`."""
+    return cast(F64, np.sqrt(np.sum(v * v, axis=-1)))
+
+
 # Step lengths tried when the full Newton step fails the Armijo test.
 _LADDER = 0.25 ** np.arange(1, 26)
 
@@ -637,9 +643,13 @@ def _newton_pieces(beta: F64, p0: F64, Q: F64, fw: F64, r0: F64, e2: float) -> t
     return f, grad, hess
 
 
-def _minimise_on_plane(beta: F64, p0: F64, Q: F64, fw: F64, r0: F64, e2: float, iterations: int = 60) -> tuple[F64, B8]:
+def _minimise_on_plane(beta: F64, p0: F64, Q: F64, fw: F64, r0: F64, e2: float, iterations: int = 80) -> tuple[F64, B8]:
     """Damped Newton on the strictly convex f(β) from `beta` `(..., 2)`; returns (β*, converged).
 
+    Converged means the gradient vanished (|∇f| ≤ 1e-12 Σ fw), never merely that a step could not be found.
+    Near a support pivot f is very stiff and, close to the minimum, its decrease falls below floating-point
+    resolution, so an Armijo test on f alone stalls: where the predicted decrease is below that resolution the
+    Newton step is taken whole (Newton's own quadratic convergence governs there).
     Problems leave the working set as they converge, so a few slow ones do not cost the whole batch.
     """
     lead = beta.shape[:-1]
@@ -662,36 +672,56 @@ def _minimise_on_plane(beta: F64, p0: F64, Q: F64, fw: F64, r0: F64, e2: float, 
         nx = -(H[:, 1, 1] * grad[:, 0] - H[:, 0, 1] * grad[:, 1]) / safe
         ny = -(-H[:, 0, 1] * grad[:, 0] + H[:, 0, 0] * grad[:, 1]) / safe
         step = np.where(good[:, None], np.stack((nx, ny), axis=-1), -grad / scale[:, None])
+        # Converged: the gradient vanished, or the Newton step is at machine precision of β.
+        gnorm = np.sqrt(np.sum(grad * grad, axis=-1))
+        snorm = np.sqrt(np.sum(step * step, axis=-1))
+        bnorm = np.sqrt(np.sum(b * b, axis=-1))
+        done = (gnorm <= 1e-12 * scale) | (good & (snorm <= 1e-13 * (1.0 + bnorm)))
+        converged[work[done]] = True
+        keep = ~done
+        work, b, P, q, w, r = work[keep], b[keep], P[keep], q[keep], w[keep], r[keep]
+        f0, grad, scale, step, good = f0[keep], grad[keep], scale[keep], step[keep], good[keep]
+        if work.size == 0:
+            break
         gstep = np.sum(grad * step, axis=-1)
         # Backtracking: most problems take the full Newton step; the rest try a ladder of shorter steps at once.
         trial = b + step
         ft = _sum_of_norms(trial[:, None, :], P, q, w, r, e2)[:, 0]
+        resolved = -gstep > 1e-13 * f0
         t = np.ones(work.size)
-        pending = np.flatnonzero(ft > f0 + 1e-4 * gstep)
+        pending = np.flatnonzero((ft > f0 + 1e-4 * gstep) & resolved & good)
         if pending.size:
             ladder = _LADDER[None, :]
             trial_p = b[pending, None, :] + ladder[..., None] * step[pending, None, :]
             ft_p = _sum_of_norms(trial_p, P[pending], q[pending], w[pending], r[pending], e2)
             armijo = ft_p <= f0[pending, None] + 1e-4 * ladder * gstep[pending, None]
             t[pending] = np.where(np.any(armijo, axis=-1), _LADDER[np.argmax(armijo, axis=-1)], 0.0)
-        move = t[:, None] * step
-        beta[work] = b + move
-        gnorm = np.sqrt(np.sum(grad * grad, axis=-1))
-        mnorm = np.sqrt(np.sum(move * move, axis=-1))
-        done = (mnorm <= 1e-14 * (1.0 + np.sqrt(np.sum(b * b, axis=-1)))) | (gnorm <= 1e-13 * scale)
-        converged[work[done]] = True
-        work = work[~done]
+            # Where not even a tiny Newton step decreases f, fall back to a steepest-descent ladder.
+            stuck = pending[t[pending] == 0.0]
+            if stuck.size:
+                down = (
+                    -grad[stuck]
+                    * (snorm_of(step[stuck]) / np.maximum(np.sqrt(np.sum(grad[stuck] ** 2, -1)), 1e-300))[:, None]
+                )
+                trial_s = b[stuck, None, :] + ladder[..., None] * down[:, None, :]
+                ft_s = _sum_of_norms(trial_s, P[stuck], q[stuck], w[stuck], r[stuck], e2)
+                ok_s = ft_s < f0[stuck, None]
+                pick = np.argmax(ok_s, axis=-1)
+                step[stuck] = down
+                t[stuck] = np.where(np.any(ok_s, axis=-1), _LADDER[pick], 0.0)
+        beta[work] = b + t[:, None] * step
     return beta.reshape((*lead, 2)), converged.reshape(lead)
 
 
-def _solve_k1(p: ContactProblem, s: SolverSettings, warm_start: F64 | None) -> tuple[_Group, F64]:
+def _solve_k1(p: ContactProblem, s: SolverSettings, warm_start: F64 | None) -> tuple[_Group, F64, B8]:
     """Single sliding contact j (sign ±), other contact separating: 4 mode pairs.
 
     With g = N_j ± μ_c T_j the wrench of a unit normal force, equilibrium reads ∇D(ξ) = λ g, i.e. ξ minimises
     D on a plane g·ξ = c. The minimiser ξ* on g·ξ = 1 is scaled to meet N_j ξ = b_n,j.
 
     Returns:
-        The candidates and the plane minimisers ξ* `(B, 4, 3)` (warm start for the next, nearby problem).
+        The candidates, the plane minimisers ξ* `(B, 4, 3)` (warm start for the next, nearby problem) and
+        `(B,)` whether a minimisation failed to converge (its mode's solution may be missing).
     """
     j = np.array([0, 0, 1, 1])
     k = 1 - j
@@ -729,6 +759,7 @@ def _solve_k1(p: ContactProblem, s: SolverSettings, warm_start: F64 | None) -> t
         cold = _candidate_start(p0, Q, fw, r0, e2, g, x0, e1, e2v, unscale, p.support_offsets, length)
         beta0 = np.where(have[..., None], beta0, cold)
     beta, ok = _minimise_on_plane(beta0, p0, Q, fw, r0, e2)
+    unconverged = ~ok
     xi_star = to_xi(beta)
     # D is exactly 1-homogeneous, so the plane solution scaled to meet the normal row solves the mode.
     target = p.normal_rhs[:, j]
@@ -748,7 +779,7 @@ def _solve_k1(p: ContactProblem, s: SolverSettings, warm_start: F64 | None) -> t
     zero = np.zeros_like(lam)
     j0 = j == 0
     group = _determinate(ok, xi, _pair(lam, zero, j0), _pair(sign * mu * lam, zero, j0), list(_K1))
-    return group, xi_star
+    return group, xi_star, np.any(unconverged, axis=-1)
 
 
 def _pivot_start(p0: F64, Q: F64, fw: F64) -> tuple[F64, B8]:
@@ -846,8 +877,11 @@ def _solve_k4(p: ContactProblem, s: SolverSettings) -> _Group:
     w_sol, _ = solve3_rows(AtA[:, 0], AtA[:, 1], AtA[:, 2], -wf)
     lam_p = np.einsum("bki,bi->bk", A, np.where(ok[:, None], w_sol, 0.0))  # minimum-norm forces
     # Null vector of G = Aᵀ (3×4): signed 3×3 minors.
+    # Null vector of G = Aᵀ (3×4): η_c = (−1)^c det(A without row c), each a triple product of three rows.
+    r0, r1, r2, r3 = A[:, 0], A[:, 1], A[:, 2], A[:, 3]
     eta = np.stack(
-        [((-1.0) ** c) * np.linalg.det(np.delete(A, c, axis=1).transpose(0, 2, 1)) for c in range(4)], axis=-1
+        (dot(r1, cross3(r2, r3)), -dot(r0, cross3(r2, r3)), dot(r0, cross3(r1, r3)), -dot(r0, cross3(r1, r2))),
+        axis=-1,
     )
     eta = eta / np.maximum(_norm(eta), 1e-300)[:, None]
     mu = p.mu_c
@@ -935,35 +969,81 @@ def _merge(groups: list[_Group], length: F64, truncated: B8, plane_twists: F64, 
     )
 
 
-def _solve_chunk(p: ContactProblem, s: SolverSettings, warm_start: F64 | None) -> ContactSolutions:
-    k2, truncated = _solve_k2(p, s)
-    k1, plane_twists = _solve_k1(p, s, warm_start)
+class ModeGroup(StrEnum):
+    """The mode pairs solved together, by the rank k of their kinematic rows."""
+
+    STICK_STICK = "k4"
+    STICK_SLIDE = "k3"
+    TWO_ROWS = "k2"  # slide + slide, stick + sep
+    ONE_SLIDE = "k1"  # slide + sep
+    FREE = "k0"  # sep + sep
+
+
+ALL_GROUPS: frozenset[ModeGroup] = frozenset(ModeGroup)
+
+
+def mode_group(modes: tuple[ContactMode, ContactMode]) -> ModeGroup:
+    """The group that solves mode pair `modes`."""
+    for group, members in (
+        (ModeGroup.STICK_STICK, [(STICK, STICK)]),
+        (ModeGroup.STICK_SLIDE, _K3),
+        (ModeGroup.TWO_ROWS, _K2),
+        (ModeGroup.ONE_SLIDE, _K1),
+    ):
+        if modes in members:
+            return group
+    return ModeGroup.FREE
+
+
+def _solve_chunk(
+    p: ContactProblem, s: SolverSettings, warm_start: F64 | None, groups: frozenset[ModeGroup]
+) -> ContactSolutions:
+    truncated = np.zeros(p.batch, dtype=bool)
+    unconverged = np.zeros(p.batch, dtype=bool)
+    plane_twists = np.full((p.batch, len(_K1), 3), np.nan) if warm_start is None else warm_start
     # Slot order puts the most determinate description of a motion first, so merging keeps it.
-    groups = [_solve_k4(p, s), _solve_k3(p, s), k2, k1, _solve_k0(p, s)]
-    return _merge(groups, p.length_scale_m, truncated, plane_twists, s)
+    found = []
+    if ModeGroup.STICK_STICK in groups:
+        found.append(_solve_k4(p, s))
+    if ModeGroup.STICK_SLIDE in groups:
+        found.append(_solve_k3(p, s))
+    if ModeGroup.TWO_ROWS in groups:
+        k2, truncated = _solve_k2(p, s)
+        found.append(k2)
+    if ModeGroup.ONE_SLIDE in groups:
+        k1, plane_twists, unconverged = _solve_k1(p, s, warm_start)
+        found.append(k1)
+    if ModeGroup.FREE in groups:
+        found.append(_solve_k0(p, s))
+    return _merge(found, p.length_scale_m, truncated | unconverged, plane_twists, s)
 
 
 def solve_contacts(
-    problem: ContactProblem, settings: SolverSettings = DEFAULT_SETTINGS, warm_start: F64 | None = None
+    problem: ContactProblem,
+    settings: SolverSettings = DEFAULT_SETTINGS,
+    warm_start: F64 | None = None,
+    groups: frozenset[ModeGroup] = ALL_GROUPS,
 ) -> ContactSolutions:
-    """All solutions of every problem in the batch.
+    """All solutions of every problem in the batch (or, with `groups`, those of some mode pairs only).
 
     Args:
         problem: the batch of problems.
         settings: numerical settings.
         warm_start: `plane_twists` of a previous solve of nearby problems, `(B, 4, 3)`, or None.
+        groups: the mode groups to solve; all of them (every solution) by default.
 
     Returns:
         Candidate slots for every problem; `distinct` marks the solutions.
     """
     B = problem.batch
     if settings.chunk >= B:
-        return _solve_chunk(problem, settings, warm_start)
+        return _solve_chunk(problem, settings, warm_start, groups)
     parts = [
         _solve_chunk(
             problem.take(slice(i, i + settings.chunk)),
             settings,
             None if warm_start is None else warm_start[i : i + settings.chunk],
+            groups,
         )
         for i in range(0, B, settings.chunk)
     ]

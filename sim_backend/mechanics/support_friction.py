@@ -8,7 +8,7 @@ f_i = −μ_s w_i u_i/|u_i|, and the resultant wrench about the COM is
     w_f(ξ) = −∇D(ξ),    D(ξ) = Σ_i μ_s w_i |M_i ξ|   (the dissipated power [W]).
 
 |u_i| is regularised to s_i = sqrt(|u_i|² + ε²|ξ̃|²), where |ξ̃|² = v_x² + v_y² + (L ω)² with a length scale
-L of the part, and ε is dimensionless (≈1e-6). Unlike an absolute ε [m/s], this keeps D exactly
+L of the part, and ε is dimensionless (1e-5 by default). Unlike an absolute ε [m/s], this keeps D exactly
 1-homogeneous (D(tξ) = t D(ξ), t > 0), so every contact mode's solution scales exactly with the robot speed;
 the extra force is O(ε) of μ_s m g, far below every tolerance. Wrenches are (f_x [N], f_y [N], moment [N·m]).
 
