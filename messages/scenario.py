@@ -177,6 +177,80 @@ class BoundsSpec:
 
 
 @dataclass(frozen=True)
+class BaseSpec:
+    """A differential-drive base (defaults: an iRobot Create 2).
+
+    Attributes:
+        wheel_base_m: distance between the wheels [m].
+        wheel_speed_max_m_s: wheel ground-speed limit [m/s].
+        wheel_accel_max_m_s2: wheel acceleration limit of the simulated base [m/s²].
+    """
+
+    wheel_base_m: float = 0.235
+    wheel_speed_max_m_s: float = 0.5
+    wheel_accel_max_m_s2: float = 1.0
+
+
+@dataclass(frozen=True)
+class TrackerSpec:
+    """The (simulated) overhead tracker.
+
+    Attributes:
+        rate_hz: frame rate [Hz].
+        bias_fraction: share of the error bound (E_t, E_θ) that is a per-body constant bias; the rest is
+            per-frame jitter, so every error stays within E_t, E_θ.
+        latency_s: delay from capture to delivery [s].
+        dropout_probability: probability that a body is missing from a frame.
+    """
+
+    rate_hz: float = 100.0
+    bias_fraction: float = 0.75
+    latency_s: float = 0.0
+    dropout_probability: float = 0.0
+
+
+@dataclass(frozen=True)
+class ControlSpec:
+    """The per-robot trajectory follower and the primitive sequencer (PHYSICS.md §5.3, §6).
+
+    Attributes:
+        rate_hz: control loop rate [Hz].
+        gain_per_s: k of the point-offset feedback linearisation, ė = −k e [1/s].
+        offset_m: ℓ, distance of the controlled point ahead of the axle [m] (≤ the robot radius).
+        accel_m_s2: acceleration of every trapezoidal speed profile [m/s²].
+        approach_gap_m: δ_a, gap between robot and part at the start of a push [m].
+        retreat_m: backing-off distance after a push [m].
+        clearance_margin_m: margin of the transition circle beyond part circumradius + robot radius [m].
+        transit_speed_m_s: cruise speed of transitions [m/s].
+        transit_accel_m_s2: acceleration of transitions [m/s²].
+        turn_rate_rad_s: planned turning rate at the corners of a transition [rad/s].
+        lead_in_m: straight run along the push heading before the approach pose, so the robot arrives aligned [m].
+        start_slack_s: margin added to the longer transition when choosing the common start time [s].
+        sense_window_s: the part pose is the average of this much tracking before a primitive [s].
+        stale_after_s: a body unseen for longer is stale [s].
+        max_body_speed_m_s: samples implying a faster body are outliers [m/s].
+        max_body_spin_rad_s: samples implying a faster spin are outliers [rad/s].
+    """
+
+    rate_hz: float = 25.0
+    gain_per_s: float = 2.0
+    offset_m: float = 0.1
+    accel_m_s2: float = 0.05
+    approach_gap_m: float = 0.05
+    retreat_m: float = 0.1
+    clearance_margin_m: float = 0.1
+    transit_speed_m_s: float = 0.15
+    transit_accel_m_s2: float = 0.2
+    turn_rate_rad_s: float = 1.0
+    lead_in_m: float = 0.2
+    start_slack_s: float = 0.5
+    sense_window_s: float = 0.5
+    stale_after_s: float = 0.2
+    max_body_speed_m_s: float = 1.0
+    max_body_spin_rad_s: float = 4.0
+
+
+@dataclass(frozen=True)
 class ContactSpec:
     """One robot's columns of Table I.
 
@@ -261,6 +335,9 @@ class Scenario:
     mechanics: MechanicsSpec
     bounds: BoundsSpec
     primitives: tuple[PrimitiveSpec, ...]
+    base: BaseSpec = field(default_factory=BaseSpec)
+    tracker: TrackerSpec = field(default_factory=TrackerSpec)
+    control: ControlSpec = field(default_factory=ControlSpec)
     workspace: WorkspaceSpec | None = None
     task: TaskSpec | None = None
     source: str = field(default="", compare=False)

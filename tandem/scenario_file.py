@@ -18,8 +18,10 @@ from typing import Any, cast
 import numpy as np
 
 from messages.scenario import (
+    BaseSpec,
     BoundsSpec,
     ContactSpec,
+    ControlSpec,
     ErrorSpec,
     FrictionSpec,
     MechanicsSpec,
@@ -33,6 +35,7 @@ from messages.scenario import (
     Scenario,
     SupportSpec,
     TaskSpec,
+    TrackerSpec,
     WorkspaceSpec,
 )
 from sim_backend.mechanics.geometry import centroid, contains_point, self_intersection, signed_area
@@ -432,6 +435,69 @@ def _on_boundary(v: np.ndarray[Any, Any], p: np.ndarray[Any, Any]) -> bool:
     return False
 
 
+def _read_base(chk: _Checker, raw: Mapping[str, object]) -> BaseSpec:
+    d = BaseSpec()
+    t = _Table(chk, raw.get("base", _MISSING), "base", required=False)
+    base = BaseSpec(
+        wheel_base_m=t.number("wheel_base_m", default=d.wheel_base_m, lo=0.0, lo_open=True, unit="m"),
+        wheel_speed_max_m_s=t.number(
+            "wheel_speed_max_m_s", default=d.wheel_speed_max_m_s, lo=0.0, lo_open=True, unit="m/s"
+        ),
+        wheel_accel_max_m_s2=t.number(
+            "wheel_accel_max_m_s2", default=d.wheel_accel_max_m_s2, lo=0.0, lo_open=True, unit="m/s²"
+        ),
+    )
+    t.close()
+    return base
+
+
+def _read_tracker(chk: _Checker, raw: Mapping[str, object]) -> TrackerSpec:
+    d = TrackerSpec()
+    t = _Table(chk, raw.get("tracker", _MISSING), "tracker", required=False)
+    tracker = TrackerSpec(
+        rate_hz=t.number("rate_hz", default=d.rate_hz, lo=0.0, lo_open=True, hi=10_000.0, unit="Hz"),
+        bias_fraction=t.number("bias_fraction", default=d.bias_fraction, lo=0.0, hi=1.0),
+        latency_s=t.number("latency_s", default=d.latency_s, lo=0.0, hi=10.0, unit="s"),
+        dropout_probability=t.number("dropout_probability", default=d.dropout_probability, lo=0.0, hi=0.99),
+    )
+    t.close()
+    return tracker
+
+
+def _read_control(chk: _Checker, raw: Mapping[str, object], robot: RobotSpec) -> ControlSpec:
+    d = ControlSpec()
+    t = _Table(chk, raw.get("control", _MISSING), "control", required=False)
+
+    def positive(name: str, unit: str) -> float:
+        return t.number(name, default=getattr(d, name), lo=0.0, lo_open=True, unit=unit)
+
+    def non_negative(name: str, unit: str) -> float:
+        return t.number(name, default=getattr(d, name), lo=0.0, unit=unit)
+
+    control = ControlSpec(
+        rate_hz=positive("rate_hz", "Hz"),
+        gain_per_s=positive("gain_per_s", "1/s"),
+        offset_m=positive("offset_m", "m"),
+        accel_m_s2=positive("accel_m_s2", "m/s²"),
+        approach_gap_m=non_negative("approach_gap_m", "m"),
+        retreat_m=non_negative("retreat_m", "m"),
+        clearance_margin_m=non_negative("clearance_margin_m", "m"),
+        transit_speed_m_s=positive("transit_speed_m_s", "m/s"),
+        transit_accel_m_s2=positive("transit_accel_m_s2", "m/s²"),
+        turn_rate_rad_s=positive("turn_rate_rad_s", "rad/s"),
+        lead_in_m=non_negative("lead_in_m", "m"),
+        start_slack_s=non_negative("start_slack_s", "s"),
+        sense_window_s=positive("sense_window_s", "s"),
+        stale_after_s=positive("stale_after_s", "s"),
+        max_body_speed_m_s=positive("max_body_speed_m_s", "m/s"),
+        max_body_spin_rad_s=positive("max_body_spin_rad_s", "rad/s"),
+    )
+    if math.isfinite(robot.radius_m) and control.offset_m > robot.radius_m:
+        chk.add("control.offset_m", f"an offset ≤ the robot radius ({robot.radius_m:g} m)", control.offset_m)
+    t.close()
+    return control
+
+
 def _read_workspace(chk: _Checker, raw: Mapping[str, object]) -> WorkspaceSpec | None:
     data = raw.get("workspace", _MISSING)
     if data is _MISSING:
@@ -502,6 +568,9 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
         "mechanics",
         "bounds",
         "primitives",
+        "base",
+        "tracker",
+        "control",
         "workspace",
         "task",
     ):
@@ -547,7 +616,7 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
         dt_s=mt.number("dt_s", default=0.05, lo=0.0, lo_open=True, hi=1.0, unit="s"),
         g_m_s2=mt.number("g_m_s2", default=9.81, lo=0.0, lo_open=True, unit="m/s²"),
         contact_gap_m=mt.number("contact_gap_m", default=0.005, lo=0.0, unit="m"),
-        smoothing=mt.number("smoothing", default=1e-6, lo=0.0, lo_open=True, hi=1e-2),
+        smoothing=mt.number("smoothing", default=1e-5, lo=0.0, lo_open=True, hi=1e-2),
     )
     mt.close()
 
@@ -579,6 +648,9 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
     bt.close()
 
     primitives = _read_primitives(chk, raw, part)
+    base = _read_base(chk, raw)
+    tracker = _read_tracker(chk, raw)
+    control = _read_control(chk, raw, robot)
     workspace = _read_workspace(chk, raw)
     task = _read_task(chk, raw)
     if chk.problems or part is None:
@@ -596,6 +668,9 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
         mechanics=mechanics,
         bounds=bounds,
         primitives=primitives,
+        base=base,
+        tracker=tracker,
+        control=control,
         workspace=workspace,
         task=task,
         source=chk.path,
