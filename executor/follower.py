@@ -1,0 +1,86 @@
+"""Point-offset feedback-linearised trajectory following of a differential-drive robot (PHYSICS.md §6.1).
+
+Unicycle ẋ = v cos ψ, ẏ = v sin ψ, ψ̇ = ω. The point p = c + ℓ (cos ψ, sin ψ) has ṗ = M(ψ) (v, ω) with
+det M = ℓ ≠ 0, so (v, ω) = M⁻¹ (ṗ_d + k (p_d − p)) makes the error obey ė = −k e. Driving backwards, the point is
+taken behind the axle (ℓ → −ℓ): it then again leads the motion, which keeps the heading's internal dynamics
+stable. The reference of the point is the centre reference plus ℓ along the reference facing.
+
+Wheel speeds v ± ω b/2 are saturated by scaling both by one factor, which keeps the path curvature. Limits that
+bite are returned as flags so the caller can raise events: nothing is clamped silently.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from executor.trajectory import Reference
+
+
+@dataclass(frozen=True)
+class FollowerGains:
+    """Follower settings.
+
+    Attributes:
+        gain_per_s: k [1/s].
+        offset_m: ℓ [m] (> 0).
+        wheel_base_m: b [m].
+        wheel_speed_max_m_s: wheel limit [m/s].
+        push_speed_max_m_s: speed cap while pushing (Eq. 8) [m/s].
+    """
+
+    gain_per_s: float
+    offset_m: float
+    wheel_base_m: float
+    wheel_speed_max_m_s: float
+    push_speed_max_m_s: float
+
+
+@dataclass(frozen=True)
+class FollowerOutput:
+    """Wheel speeds and which limits were applied.
+
+    Attributes:
+        left_m_s, right_m_s: wheel speeds [m/s].
+        v_m_s, omega_rad_s: the commanded unicycle inputs after limits.
+        error_m: distance of the controlled point from its reference [m].
+        speed_limited: the push speed cap (Eq. 8) scaled the command down.
+        wheel_saturated: a wheel limit scaled the command down.
+    """
+
+    left_m_s: float
+    right_m_s: float
+    v_m_s: float
+    omega_rad_s: float
+    error_m: float
+    speed_limited: bool
+    wheel_saturated: bool
+
+
+def follow(x_m: float, y_m: float, psi_rad: float, ref: Reference, gains: FollowerGains) -> FollowerOutput:
+    """Wheel speeds that drive the robot at (x, y, ψ) onto `ref`."""
+    ell = -gains.offset_m if ref.reverse else gains.offset_m
+    c, s = math.cos(psi_rad), math.sin(psi_rad)
+    px, py = x_m + ell * c, y_m + ell * s
+    fc, fs = math.cos(ref.facing_rad), math.sin(ref.facing_rad)
+    pdx, pdy = ref.x_m + ell * fc, ref.y_m + ell * fs
+    ex, ey = pdx - px, pdy - py
+    k = gains.gain_per_s
+    # Feedforward of the point: the centre's velocity plus ℓ times the turning of the reference facing.
+    ux = ref.vx_m_s - ell * ref.facing_rate_rad_s * fs + k * ex
+    uy = ref.vy_m_s + ell * ref.facing_rate_rad_s * fc + k * ey
+    v = c * ux + s * uy
+    omega = (-s * ux + c * uy) / ell
+    speed_limited = False
+    if ref.push and abs(v) > gains.push_speed_max_m_s:
+        scale = gains.push_speed_max_m_s / abs(v)
+        v, omega = v * scale, omega * scale
+        speed_limited = True
+    half = 0.5 * gains.wheel_base_m
+    right, left = v + omega * half, v - omega * half
+    peak = max(abs(left), abs(right))
+    wheel_saturated = peak > gains.wheel_speed_max_m_s
+    if wheel_saturated:
+        scale = gains.wheel_speed_max_m_s / peak
+        left, right, v, omega = left * scale, right * scale, v * scale, omega * scale
+    return FollowerOutput(left, right, v, omega, math.hypot(ex, ey), speed_limited, wheel_saturated)
