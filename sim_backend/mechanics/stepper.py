@@ -21,8 +21,12 @@ from numpy.typing import NDArray
 from sim_backend.mechanics.contact_problem import ContactGeometry, build_problem, contact_geometry
 from sim_backend.mechanics.contact_solver import (
     DEFAULT_SETTINGS,
+    ContactMode,
+    ContactProblem,
     ContactSolutions,
+    ModeGroup,
     SolverSettings,
+    mode_group,
     solve_contacts,
 )
 from sim_backend.mechanics.small_linalg import F64, rot2
@@ -90,12 +94,23 @@ class ContactState:
         solutions: all contact solutions.
         chosen: `(B,)` slot of the propagated solution, −1 where there is none.
         twist: `(B, 3)` propagated twist (zero where there is none).
+        complete: `solutions` holds every solution (False: only those of the persisted mode pair).
     """
 
     geometry: ContactGeometry
     solutions: ContactSolutions
     chosen: NDArray[np.int64]
     twist: F64
+    complete: bool = True
+
+    @property
+    def modes(self) -> tuple[ContactMode, ContactMode] | None:
+        """Mode pair of the propagated solution of sample 0 (None without one)."""
+        c = int(self.chosen[0])
+        if c < 0:
+            return None
+        m = self.solutions.modes[c]
+        return ContactMode(int(m[0])), ContactMode(int(m[1]))
 
 
 def solve_state(
@@ -118,6 +133,27 @@ def solve_state(
         previous_twist: `(B, 3)` twist propagated at the previous step, or None on the first step.
         warm_start: `plane_twists` of the previous step's solutions, or None.
     """
+    geometry, problem = _problem(pose, robot_centres, robot_velocities, part, settings)
+    solutions = solve_contacts(problem, settings.solver, warm_start)
+    chosen, twist = select_solution(
+        solutions,
+        previous_twist,
+        problem.support_offsets,
+        problem.support_friction,
+        settings.smoothing,
+        settings.length_scale_m,
+    )
+    return ContactState(geometry=geometry, solutions=solutions, chosen=chosen, twist=twist)
+
+
+def _problem(
+    pose: F64,
+    robot_centres: F64,
+    robot_velocities: F64,
+    part: PartBatch,
+    settings: StepSettings,
+    robot_spins: F64 | None = None,
+) -> tuple[ContactGeometry, ContactProblem]:
     geometry = contact_geometry(pose, part.vertices_body, robot_centres, settings.robot_radius_m)
     problem = build_problem(
         pose,
@@ -130,17 +166,84 @@ def solve_state(
         smoothing=settings.smoothing,
         length_scale_m=settings.length_scale_m,
         dt_s=settings.dt_s,
+        robot_spins=robot_spins,
+        robot_radius_m=settings.robot_radius_m,
     )
-    solutions = solve_contacts(problem, settings.solver, warm_start)
+    return geometry, problem
+
+
+# The closed-form groups switch among each other as a contact flips between sticking and sliding: persist them
+# together, so such a flip does not cost a full enumeration.
+_CLOSED_FORM = frozenset({ModeGroup.STICK_STICK, ModeGroup.STICK_SLIDE})
+_PERSIST = {
+    ModeGroup.STICK_STICK: _CLOSED_FORM,
+    ModeGroup.STICK_SLIDE: _CLOSED_FORM,
+    ModeGroup.TWO_ROWS: frozenset({ModeGroup.TWO_ROWS}),
+    ModeGroup.ONE_SLIDE: frozenset({ModeGroup.ONE_SLIDE}),
+    ModeGroup.FREE: frozenset({ModeGroup.FREE}),
+}
+# Then, cheapest first: the order in which a world looks for a solution when its previous group has none.
+_CASCADE = (
+    _CLOSED_FORM,
+    frozenset({ModeGroup.TWO_ROWS}),
+    frozenset({ModeGroup.ONE_SLIDE}),
+    frozenset({ModeGroup.FREE}),
+)
+
+
+def solve_state_persistent(
+    pose: F64,
+    robot_centres: F64,
+    robot_velocities: F64,
+    part: PartBatch,
+    settings: StepSettings,
+    previous: ContactState | None,
+    robot_spins: F64 | None = None,
+) -> ContactState:
+    """One simulated world (B = 1): keep the previous mode group while it still solves the problem.
+
+    A simulated world needs one physically consistent motion per step, not every solution: the propagated
+    solution comes from the previous step's group of mode pairs (the closed-form stick/stick and stick/slide
+    pairs count as one group) while that group has a solution (the one closest to the previous twist), else
+    from the first group with one in the order closed-form, two-row, single-slide, free. Only when no group
+    has a solution does the full enumeration run, to report it. With no contact active the part is at rest.
+    The robustness check, which needs every solution, uses `solve_state`.
+    `robot_spins` `(1, 2)` [rad/s] adds each disk's surface speed ω r at its contact.
+    """
+    geometry, problem = _problem(pose, robot_centres, robot_velocities, part, settings, robot_spins)
+    if not np.any(problem.active):
+        sol = solve_contacts(problem, settings.solver, None, frozenset({ModeGroup.FREE}))
+        return ContactState(geometry, sol, np.zeros(1, dtype=np.int64), np.zeros((1, 3)), complete=False)
+    prev_twist = None if previous is None else previous.twist
+    warm = None if previous is None else previous.solutions.plane_twists
+    modes = None if previous is None else previous.modes
+    first = _PERSIST[mode_group(modes)] if modes is not None else None
+    order = ([first] if first is not None else []) + [g for g in _CASCADE if g != first]
+    for groups in order:
+        sol = solve_contacts(problem, settings.solver, warm, groups)
+        if np.any(sol.distinct):
+            chosen, twist = select_solution(
+                sol,
+                prev_twist,
+                problem.support_offsets,
+                problem.support_friction,
+                settings.smoothing,
+                settings.length_scale_m,
+            )
+            return ContactState(geometry, sol, chosen, twist, complete=False)
+        if ModeGroup.ONE_SLIDE in groups:
+            warm = sol.plane_twists
+    # No group has a solution: confirm with the full enumeration (and report it as such).
+    sol = solve_contacts(problem, settings.solver, warm)
     chosen, twist = select_solution(
-        solutions,
-        previous_twist,
+        sol,
+        prev_twist,
         problem.support_offsets,
         problem.support_friction,
         settings.smoothing,
         settings.length_scale_m,
     )
-    return ContactState(geometry=geometry, solutions=solutions, chosen=chosen, twist=twist)
+    return ContactState(geometry, sol, chosen, twist, complete=True)
 
 
 def select_solution(

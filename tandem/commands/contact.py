@@ -9,7 +9,7 @@ Input (JSON object; units SI, angles rad):
     mu_s, mu_c      number          part–floor and robot–part friction coefficients
     robot_radius_m  number          robot disk radius
     robots          [{"center": [x, y], "velocity": [vx, vy]} × 2]   [m; m/s; world frame]
-    optional: g_m_s2 (9.81), contact_gap_m (0.005), smoothing (1e-6), dt_s (absent: no gap/h term)
+    optional: g_m_s2 (9.81), contact_gap_m (0.005), smoothing (1e-5), dt_s (absent: no gap/h term)
 """
 
 from __future__ import annotations
@@ -140,7 +140,7 @@ def read_contact_input(path: Path) -> ContactInput:
     velocities = np.array([r.array(rb.get("velocity"), f"robots[{i}].velocity", (2,)) for i, rb in enumerate(robots)])
     g = r.number(data, "g_m_s2", positive=True) if "g_m_s2" in data else 9.81
     gap = r.number(data, "contact_gap_m", lo=0.0) if "contact_gap_m" in data else 0.005
-    smoothing = r.number(data, "smoothing", positive=True) if "smoothing" in data else 1e-6
+    smoothing = r.number(data, "smoothing", positive=True) if "smoothing" in data else 1e-5
     dt = r.number(data, "dt_s", positive=True) if data.get("dt_s") is not None else None
     try:
         support_loads_checked(supports, mass * g)

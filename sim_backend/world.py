@@ -1,0 +1,260 @@
+"""The simulated cell: two differential-drive bases pushing the part under the exact quasi-static mechanics.
+
+Step order (fixed; a replay of the same commands gives the same bits):
+1. `command(j, left, right)` sets each base's wheel-speed command (clipped to the wheel limit, counted);
+2. `solve(dt)` ramps the wheels toward their commands (acceleration limit) and solves the contact problem for
+   the robots' average velocity over the coming step, propagating the previous mode pair while it still
+   solves the problem (`solve_state_persistent`);
+3. `advance(dt)`, once or in sub-steps, moves the robots (exact unicycle arcs plus their piecewise-constant
+   velocity error, |e| ≤ E_v) and the part (the solved twist, held over the step).
+The robots are kinematic: the part does not push them back.
+
+Time is the world's own: an integer `t_ns` advanced by `advance`; nothing here reads a clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from messages.scenario import Scenario
+from planner.primitives import PartGeometry
+from sim_backend.mechanics.contact_solver import ContactMode
+from sim_backend.mechanics.small_linalg import F64
+from sim_backend.mechanics.stepper import ContactState, PartBatch, StepSettings, solve_state_persistent
+from sim_backend.mechanics.support_friction import support_loads
+from sim_backend.velocity_bias import VelocityBias
+
+NS = 1_000_000_000
+
+
+def _advance(x: float, y: float, th: float, vx: float, vy: float, om: float, dt: float) -> tuple[float, float, float]:
+    """Exact motion under a constant body twist (velocity rotating with the body), scalar."""
+    a = om * dt
+    if abs(a) < 1e-9:
+        sa, ca = dt, 0.5 * a * dt
+    else:
+        sa, ca = math.sin(a) / om, (1.0 - math.cos(a)) / om
+    return x + sa * vx - ca * vy, y + ca * vx + sa * vy, th + a
+
+
+@dataclass
+class RobotState:
+    """One simulated base.
+
+    Attributes:
+        x_m, y_m, psi_rad: pose [m, m, rad; world].
+        left_m_s, right_m_s: actual wheel speeds [m/s].
+        cmd_left_m_s, cmd_right_m_s: commanded wheel speeds [m/s].
+    """
+
+    x_m: float
+    y_m: float
+    psi_rad: float
+    left_m_s: float = 0.0
+    right_m_s: float = 0.0
+    cmd_left_m_s: float = 0.0
+    cmd_right_m_s: float = 0.0
+
+
+@dataclass
+class ContactLog:
+    """What the mechanics did over a run (for trial summaries).
+
+    Attributes:
+        steps: solves.
+        enumerations: solves that enumerated every mode pair.
+        no_solution_steps: steps without any solution (the part is held still; the robots overlap it).
+        max_force_N: largest contact force of a propagated solution [N].
+        modes: count of propagated mode pairs, e.g. "stick/slp".
+    """
+
+    steps: int = 0
+    enumerations: int = 0
+    no_solution_steps: int = 0
+    max_force_N: float = 0.0
+    modes: dict[str, int] = field(default_factory=dict)
+
+
+class SimWorld:
+    """Two bases and the part; the physics is `sim_backend.mechanics`."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        part: PartGeometry,
+        rng: np.random.Generator,
+        part_pose: tuple[float, float, float],
+        robot_poses: tuple[tuple[float, float, float], tuple[float, float, float]],
+        supports_body: F64 | None = None,
+    ) -> None:
+        """Draw this world's uncertain parameters from `rng` and place the bodies.
+
+        Args:
+            scenario: the cell.
+            part: part geometry.
+            rng: generator of every random draw of this world.
+            part_pose: true part pose.
+            robot_poses: true robot poses (x, y, ψ).
+            supports_body: `(3, 2)` support points [m; body frame]; drawn from E_s when None.
+        """
+        from planner.uncertainty import random_support_sets
+
+        self.scenario = scenario
+        self.part = part
+        fr, er = scenario.friction, scenario.errors
+        if supports_body is None:
+            supports_body = random_support_sets(part, 1, scenario.supports.min_barycentric, rng)[0]
+        self.supports_body = np.asarray(supports_body, dtype=np.float64)
+        self.mu_s = float(rng.uniform(*fr.mu_s_range))
+        self.mu_c = float(rng.uniform(*fr.mu_c_range))
+        weight = part.mass_kg * scenario.mechanics.g_m_s2
+        self._batch = PartBatch(
+            vertices_body=part.vertices,
+            supports_body=self.supports_body[None],
+            support_friction_N=self.mu_s * support_loads(self.supports_body[None], weight),
+            mu_c=np.array([self.mu_c]),
+        )
+        self._settings = StepSettings(
+            dt_s=scenario.mechanics.dt_s,
+            robot_radius_m=scenario.robot.radius_m,
+            contact_gap_m=scenario.mechanics.contact_gap_m,
+            smoothing=scenario.mechanics.smoothing,
+            length_scale_m=part.circumradius_m,
+        )
+        self._bias = [
+            VelocityBias(rng, er.E_v_m_s, scenario.sampling.dwell_mean_s, scenario.sampling.boundary_fraction)
+            for _ in range(2)
+        ]
+        self.t_ns = 0
+        self.part_pose: tuple[float, float, float] = (float(part_pose[0]), float(part_pose[1]), float(part_pose[2]))
+        self.robots = [RobotState(*map(float, p)) for p in robot_poses]
+        self._twist: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        # Per robot over the current step: unicycle speed and spin, and the velocity error.
+        self._motion: list[tuple[float, float, float, float]] = [(0.0, 0.0, 0.0, 0.0)] * 2
+        self.state: ContactState | None = None
+        self.log = ContactLog()
+        self.wheel_clips = 0
+
+    @property
+    def t_s(self) -> float:
+        """World time [s]."""
+        return self.t_ns / NS
+
+    def command(self, j: int, left_m_s: float, right_m_s: float) -> None:
+        """Set base j's wheel-speed command, clipped to the wheel limit (each clip is counted)."""
+        lim = self.scenario.base.wheel_speed_max_m_s
+        if abs(left_m_s) > lim or abs(right_m_s) > lim:
+            self.wheel_clips += 1
+        r = self.robots[j]
+        r.cmd_left_m_s = max(-lim, min(lim, left_m_s))
+        r.cmd_right_m_s = max(-lim, min(lim, right_m_s))
+
+    def _ramp(self, dt: float) -> None:
+        step = self.scenario.base.wheel_accel_max_m_s2 * dt
+        for r in self.robots:
+            r.left_m_s += max(-step, min(step, r.cmd_left_m_s - r.left_m_s))
+            r.right_m_s += max(-step, min(step, r.cmd_right_m_s - r.right_m_s))
+
+    def solve(self, dt: float) -> ContactState | None:
+        """Ramp the wheels over `dt` and solve the contact problem for the step's average robot velocities.
+
+        Returns None (part at rest) when neither robot can reach the part's circumscribed circle in this step.
+        """
+        b = self.scenario.base.wheel_base_m
+        before = [(r.left_m_s, r.right_m_s) for r in self.robots]
+        self._ramp(dt)
+        t = self.t_s
+        centres = np.empty((1, 2, 2))
+        vel = np.empty((1, 2, 2))
+        spins = np.empty((1, 2))
+        for j, r in enumerate(self.robots):
+            left = 0.5 * (before[j][0] + r.left_m_s)
+            right = 0.5 * (before[j][1] + r.right_m_s)
+            v = 0.5 * (left + right)
+            om = (right - left) / b
+            ex, ey = self._bias[j].at(t)
+            self._motion[j] = (v, om, ex, ey)
+            centres[0, j] = (r.x_m, r.y_m)
+            # Velocity of the disk centre in the world: the unicycle's plus the base's velocity error.
+            vel[0, j] = (v * math.cos(r.psi_rad) + ex, v * math.sin(r.psi_rad) + ey)
+            spins[0, j] = om
+        if self._far(dt):
+            # Neither disk can reach the part within this step: it stays at rest, no contact problem to solve.
+            self.state = None
+            self._twist = (0.0, 0.0, 0.0)
+            return None
+        settings = self._settings if dt == self._settings.dt_s else _with_dt(self._settings, dt)
+        pose = np.array([self.part_pose])
+        state = solve_state_persistent(pose, centres, vel, self._batch, settings, self.state, robot_spins=spins)
+        self.state = state
+        tw = state.twist[0]
+        self._twist = (float(tw[0]), float(tw[1]), float(tw[2]))
+        self._log(state)
+        return state
+
+    def _far(self, dt: float) -> bool:
+        reach = self.part.circumradius_m + self.scenario.robot.radius_m + self.scenario.mechanics.contact_gap_m
+        px, py, _ = self.part_pose
+        for j, r in enumerate(self.robots):
+            v, _, ex, ey = self._motion[j]
+            travel = (abs(v) + math.hypot(ex, ey)) * dt
+            if math.hypot(r.x_m - px, r.y_m - py) <= reach + travel:
+                return False
+        return True
+
+    def _log(self, state: ContactState) -> None:
+        log = self.log
+        log.steps += 1
+        log.enumerations += int(state.complete)
+        c = int(state.chosen[0])
+        if c < 0:
+            log.no_solution_steps += 1
+            return
+        modes = state.modes
+        if modes is not None and modes != (ContactMode.SEP, ContactMode.SEP):
+            key = f"{modes[0].label}/{modes[1].label}"
+            log.modes[key] = log.modes.get(key, 0) + 1
+        force = float(np.max(state.solutions.force_max[0, c]))
+        log.max_force_N = max(log.max_force_N, force if math.isfinite(force) else log.max_force_N)
+
+    def advance(self, dt: float) -> None:
+        """Move robots and part over `dt` with the velocities of the last `solve`."""
+        for j, r in enumerate(self.robots):
+            v, om, ex, ey = self._motion[j]
+            # The unicycle's velocity turns with its heading; the velocity error is a plain translation.
+            x, y, psi = _advance(r.x_m, r.y_m, r.psi_rad, v * math.cos(r.psi_rad), v * math.sin(r.psi_rad), om, dt)
+            r.x_m, r.y_m, r.psi_rad = x + ex * dt, y + ey * dt, psi
+        self.part_pose = _advance(*self.part_pose, *self._twist, dt)
+        self.t_ns += round(dt * NS)
+
+    def truth(self) -> dict[str, tuple[float, float, float]]:
+        """True poses of `part`, `r1`, `r2`."""
+        r1, r2 = self.robots
+        return {
+            "part": self.part_pose,
+            "r1": (r1.x_m, r1.y_m, r1.psi_rad),
+            "r2": (r2.x_m, r2.y_m, r2.psi_rad),
+        }
+
+    def contact_normals(self) -> tuple[float, float]:
+        """Normal forces of the propagated solution (0 where a contact is open) [N]."""
+        if self.state is None or int(self.state.chosen[0]) < 0:
+            return 0.0, 0.0
+        ln = self.state.solutions.lambda_n[0, int(self.state.chosen[0])]
+        return float(ln[0]), float(ln[1])
+
+    def gaps(self) -> tuple[float, float]:
+        """Robot–part gaps at the last solve [m]."""
+        if self.state is None:
+            return math.inf, math.inf
+        g = self.state.geometry.gap[0]
+        return float(g[0]), float(g[1])
+
+
+def _with_dt(settings: StepSettings, dt: float) -> StepSettings:
+    import dataclasses
+
+    return dataclasses.replace(settings, dt_s=dt)

@@ -1,0 +1,265 @@
+"""One primitive through the whole stack in lockstep simulation: tracker → estimator → follower → bases → mechanics.
+
+A trial: the part sits at the origin; each robot is parked on the transition circle at a random angle; the
+part is sensed (averaged over the sensing window), both schedules are planned from the sensed pose, the robots
+execute them closing the loop on their own tracked poses only, and the part is sensed again at the end. The
+sim clock is the world's; everything runs as fast as the CPU allows and the same seed gives the same bits.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from estimator.cell_estimator import CellEstimator, filter_limits
+from executor.follower import FollowerGains, follow
+from executor.sequencer import PrimitivePlan, plan_primitive, push_speed_cap
+from executor.trajectory import reference
+from messages.control import Event
+from messages.scenario import Scenario
+from messages.tracker import TrackerFrame
+from planner.bounds import Box
+from planner.primitives import PartGeometry, PrimitiveGeometry, scenario_primitive
+from sim_backend.mechanics.small_linalg import F64
+from sim_backend.tracker import SimTracker
+from sim_backend.world import SimWorld
+
+NS = 1_000_000_000
+ROBOTS = ("r1", "r2")
+BODIES = ("part", "r1", "r2")
+
+
+def in_frame(origin: tuple[float, float, float], pose: tuple[float, float, float]) -> tuple[float, float, float]:
+    """`pose` expressed in the frame of `origin` (x, y, θ; θ not wrapped)."""
+    c, s = math.cos(origin[2]), math.sin(origin[2])
+    dx, dy = pose[0] - origin[0], pose[1] - origin[1]
+    return c * dx + s * dy, -s * dx + c * dy, pose[2] - origin[2]
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    """Outcome of one closed-loop trial.
+
+    Attributes:
+        trial: trial index.
+        final: true final part pose in the sensed start frame (x [m], y [m], θ [rad]): what the bounds bound.
+        measured: sensed final pose in the sensed start frame (what the paper's tracker measured).
+        inside: `final` lies inside the bounds box (None without a box).
+        contacts_held: once both robots carried load, both normal forces stayed > 0 while they pushed at speed.
+        min_normal_N: smallest normal force over that window [N].
+        max_force_N: largest contact force over the trial [N].
+        sim_time_s: simulated duration [s].
+        solves: contact solves; `enumerations` of them enumerated every mode pair.
+        enumerations: see `solves`.
+        no_solution_steps: solves without any solution.
+        events: count of events by kind.
+        path: `(K, 3)` true part pose in the sensed start frame at every control tick.
+    """
+
+    trial: int
+    final: tuple[float, float, float]
+    measured: tuple[float, float, float]
+    inside: bool | None
+    contacts_held: bool
+    min_normal_N: float
+    max_force_N: float
+    sim_time_s: float
+    solves: int
+    enumerations: int
+    no_solution_steps: int
+    events: dict[str, int]
+    path: F64 = field(repr=False, compare=False)
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON record of the trial (angles in degrees)."""
+        return {
+            "trial": self.trial,
+            "final": [self.final[0], self.final[1], math.degrees(self.final[2])],
+            "measured": [self.measured[0], self.measured[1], math.degrees(self.measured[2])],
+            "inside": self.inside,
+            "contacts_held": self.contacts_held,
+            "min_normal_N": self.min_normal_N,
+            "max_force": self.max_force_N,
+            "sim_time_s": self.sim_time_s,
+            "solves": self.solves,
+            "enumerations": self.enumerations,
+            "no_solution_steps": self.no_solution_steps,
+            "events": self.events,
+        }
+
+
+class Lockstep:
+    """The world, its tracker and the control stack, stepped together."""
+
+    def __init__(self, scenario: Scenario, world: SimWorld, tracker: SimTracker) -> None:
+        self.scenario = scenario
+        self.world = world
+        self.tracker = tracker
+        self.estimator = CellEstimator(BODIES, filter_limits(scenario))
+        ctl = scenario.control
+        self.substeps = max(1, round(scenario.tracker.rate_hz / ctl.rate_hz))
+        self.dt_sub = 1.0 / (ctl.rate_hz * self.substeps)
+        self.gains = FollowerGains(
+            gain_per_s=ctl.gain_per_s,
+            offset_m=ctl.offset_m,
+            wheel_base_m=scenario.base.wheel_base_m,
+            wheel_speed_max_m_s=scenario.base.wheel_speed_max_m_s,
+            push_speed_max_m_s=push_speed_cap(scenario),
+        )
+        self.events: list[Event] = []
+        self._pending: deque[tuple[int, TrackerFrame]] = deque()
+        self._limited = [False, False]
+        self._saturated = [False, False]
+        self._stale = [False, False]
+        self.ticks: list[tuple[float, float, float]] = []
+
+    def tick(self, plan: PrimitivePlan | None) -> None:
+        """One control period: commands from the estimates, one solve, the world and tracker sub-stepped."""
+        w = self.world
+        t = w.t_ns
+        for j, rid in enumerate(ROBOTS):
+            if plan is None:
+                w.command(j, 0.0, 0.0)
+                continue
+            est = self.estimator.estimate(rid, t)
+            if est is None or est.stale:
+                if not self._stale[j]:
+                    self.events.append(Event(t, f"executor.{rid}", "stale", "no fresh pose: base stopped"))
+                self._stale[j] = True
+                w.command(j, 0.0, 0.0)
+                continue
+            self._stale[j] = False
+            ref = reference(plan.schedules[j], t)
+            out = follow(est.x_m, est.y_m, est.theta_rad, ref, self.gains)
+            self._edge(j, rid, t, out.speed_limited, self._limited, "speed_limit", "push speed capped by Eq. 8")
+            self._edge(j, rid, t, out.wheel_saturated, self._saturated, "wheel_saturation", "wheel limit")
+            w.command(j, out.left_m_s, out.right_m_s)
+        w.solve(self.dt_sub * self.substeps)
+        latency = round(self.scenario.tracker.latency_s * NS)
+        for _ in range(self.substeps):
+            w.advance(self.dt_sub)
+            self._pending.append((w.t_ns + latency, self.tracker.capture(w.t_ns, w.truth())))
+            while self._pending and self._pending[0][0] <= w.t_ns:
+                self.events.extend(self.estimator.update(self._pending.popleft()[1]))
+        self.ticks.append(w.part_pose)
+
+    def _edge(self, j: int, rid: str, t: int, now: bool, state: list[bool], kind: str, what: str) -> None:
+        # Rising edges only: a limit that bites is reported once per episode, not once per tick.
+        if now and not state[j]:
+            self.events.append(Event(t, f"executor.{rid}", kind, what))
+        state[j] = now
+
+    def run_for(self, seconds: float, plan: PrimitivePlan | None = None) -> None:
+        """Tick for `seconds` of world time."""
+        end = self.world.t_ns + round(seconds * NS)
+        while self.world.t_ns < end:
+            self.tick(plan)
+
+
+def parking_poses(
+    scenario: Scenario, part: PartGeometry, prim: PrimitiveGeometry, rng: np.random.Generator
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Robots on the transition circle around the part at the origin, each within ±60° of its approach ray."""
+    radius = part.circumradius_m + scenario.robot.radius_m + scenario.control.clearance_margin_m
+    base = [
+        math.atan2(*(prim.start_centres[j] - scenario.control.lead_in_m * prim.headings[j])[::-1]) for j in range(2)
+    ]
+    min_sep = 2.5 * scenario.robot.radius_m / radius
+    for _ in range(100):
+        ang = [b + math.radians(float(rng.uniform(-60.0, 60.0))) for b in base]
+        if abs(math.remainder(ang[0] - ang[1], 2.0 * math.pi)) > min_sep:
+            break
+    poses = [(radius * math.cos(a), radius * math.sin(a), a + math.pi) for a in ang]
+    return poses[0], poses[1]
+
+
+def run_trial(
+    scenario: Scenario, primitive: str, distance_m: float, seed: int, trial: int, box: Box | None
+) -> TrialResult:
+    """One closed-loop trial of `primitive` for robot travel `distance_m` (deterministic in seed and trial)."""
+    part, prim = scenario_primitive(scenario, primitive)
+    world_rng, tracker_rng, park_rng = (
+        np.random.default_rng(s) for s in np.random.SeedSequence([seed, trial]).spawn(3)
+    )
+    world = SimWorld(scenario, part, world_rng, (0.0, 0.0, 0.0), parking_poses(scenario, part, prim, park_rng))
+    tracker = SimTracker(scenario.tracker, scenario.errors, BODIES, tracker_rng)
+    loop = Lockstep(scenario, world, tracker)
+    window = scenario.control.sense_window_s
+    loop.run_for(window + 0.1)
+    # Wait for the tracker to see every body (a real cell does the same), but not forever.
+    waited = 0.0
+    while True:
+        t = world.t_ns
+        sensed = loop.estimator.sense("part", t, window)
+        robots = [loop.estimator.estimate(r, t) for r in ROBOTS]
+        if sensed is not None and robots[0] is not None and robots[1] is not None:
+            break
+        if waited > 10.0 * window:
+            msg = f"the tracker saw no pose of the part or a robot for {waited:.1f} s before the primitive"
+            raise RuntimeError(msg)
+        loop.run_for(window)
+        waited += window
+    start = (sensed.x_m, sensed.y_m, sensed.theta_rad)
+    plan = plan_primitive(
+        scenario,
+        part,
+        prim,
+        distance_m,
+        start,
+        ((robots[0].x_m, robots[0].y_m, robots[0].theta_rad), (robots[1].x_m, robots[1].y_m, robots[1].theta_rad)),
+        t,
+    )
+    loop.events.extend(plan.events)
+    push_from = plan.schedules[0].t0_ns + round(plan.push_start_s * NS)
+    end = plan.schedules[0].t0_ns + round(max(s.duration_s for s in plan.schedules) * NS)
+    # "Both contacts held": from the first step where both robots carry load while pushing at speed (one robot
+    # touches first: the approach transient of PHYSICS.md §6.2), both normal forces stay > 0 until the
+    # robots slow down at the end of the push.
+    both = False
+    held = True
+    min_normal = math.inf
+    cruise = float(np.min(prim.speeds))
+    while world.t_ns < end + round(0.3 * NS):
+        loop.tick(plan)
+        if world.t_ns < push_from:
+            continue
+        refs = [reference(plan.schedules[j], world.t_ns) for j in range(2)]
+        pushing = all(r.push for r in refs) and all(math.hypot(r.vx_m_s, r.vy_m_s) > 0.2 * cruise for r in refs)
+        if not pushing:
+            continue
+        ln = world.contact_normals()
+        both |= min(ln) > 0.0
+        if both:
+            min_normal = min(min_normal, *ln)
+            held &= min(ln) > 0.0
+    loop.run_for(window + 0.1)
+    t = world.t_ns
+    after = loop.estimator.sense("part", t, window)
+    final = in_frame(start, world.part_pose)
+    nan = math.nan
+    measured = in_frame(start, (after.x_m, after.y_m, after.theta_rad)) if after is not None else (nan, nan, nan)
+    inside = None if box is None else bool(box.contains(np.array([final]))[0])
+    path = np.array([in_frame(start, p) for p in loop.ticks])
+    events = Counter(e.kind for e in loop.events)
+    if world.wheel_clips:
+        events["wheel_clip"] = world.wheel_clips
+    log = world.log
+    return TrialResult(
+        trial=trial,
+        final=final,
+        measured=measured,
+        inside=inside,
+        contacts_held=both and held,
+        min_normal_N=min_normal if math.isfinite(min_normal) else 0.0,
+        max_force_N=log.max_force_N,
+        sim_time_s=world.t_s,
+        solves=log.steps,
+        enumerations=log.enumerations,
+        no_solution_steps=log.no_solution_steps,
+        events=dict(sorted(events.items())),
+        path=path,
+    )
