@@ -2,7 +2,13 @@
 
 Headline figures (`latency_p50_ms`, `latency_p99_ms`, `missed_periods`): publication to the daemon's own stamp
 right after its serial write (from the `SerialTraffic` it publishes per tick). `*_read_*`: to the emulator
-reading the bytes, which adds this process's pty thread.
+reading the bytes, which adds this process's pty thread. `daemon_*`: the daemon's own share, frame received to
+bytes written, from the loop statistics in its last `BaseStatus`.
+
+The platform's floor, measured in the same run: `platform_stalls_per_min` counts how often a process spinning on
+the CPU (nothing to wait for) did not run for more than 5 ms, `platform_stall_max_ms` the longest. On a virtual
+machine whose host takes its vCPUs away (this one: 8–33 stalls per 10 s, up to 100 ms, with steal time reported
+as zero), no process chain can meet a 5 ms 99th percentile, and the bare baseline shows it.
 
 A real `tandem daemon` process (control at 100 Hz) connects to a router in this process and drives a Create 2
 emulator on a real pseudo-terminal; this process publishes tracker frames at 100 Hz for `seconds`. Latency is
@@ -28,6 +34,7 @@ import numpy as np
 from messages.codec import encode, from_dict
 from messages.control import WheelCommand
 from messages.keys import CellKeys
+from messages.runtime import BaseStatus
 from messages.tracker import BodyPose, TrackerFrame
 from sim_backend.create2_emulator import Create2Emulator
 from tandem.bus import Bus, router
@@ -47,10 +54,30 @@ c.insert_json5("scouting/gossip/enabled", "false")
 c.insert_json5("connect/endpoints", json.dumps(sys.argv[2:]))
 fd = os.open(sys.argv[1], os.O_RDWR | os.O_NOCTTY)
 s = zenoh.open(c)
-sub = s.declare_subscriber("tandem/bench/tracker/frame", lambda sample: os.write(fd, b"\\x91\\x00\\x00\\x00\\x00"))
+# The frame's number in the command's 4 data bytes: each write is attributed to the frame that caused it.
+sub = s.declare_subscriber(
+    "tandem/bench/tracker/frame",
+    lambda sample: os.write(fd, b"\\x91" + (json.loads(sample.payload.to_bytes())["seq"] % 2**32).to_bytes(4, "big")),
+)
 print("up", flush=True)
 sys.stdin.read()
 """
+
+
+STALL_NS = 5_000_000
+
+
+def platform_stalls(seconds: float) -> dict[str, float]:
+    """Spin for `seconds`; count the gaps longer than 5 ms in which this process did not run."""
+    end = time.monotonic_ns() + round(seconds * 1e9)
+    last = time.monotonic_ns()
+    gaps: list[int] = []
+    while last < end:
+        now = time.monotonic_ns()
+        if now - last > STALL_NS:
+            gaps.append(now - last)
+        last = now
+    return {"per_min": len(gaps) * 60.0 / seconds, "max_ms": max(gaps, default=0) / 1e6}
 
 
 def _publish(bus: Bus, seconds: float, payload_for: Any) -> list[int]:
@@ -74,9 +101,9 @@ def _publish(bus: Bus, seconds: float, payload_for: Any) -> list[int]:
 def _figures(published: list[int], received: list[int], ticked: list[int] | None = None) -> dict[str, float]:
     """Latency, missed periods and period jitter from publication and reception times [ns].
 
-    With `ticked` (the frame sequence numbers of the daemon's tick commands, in order, from its `cmd` messages),
-    the k-th Drive Direct answers frame `ticked[k]`. Without it (the bare baseline) a command answers the latest
-    frame published before it. A missed period is a frame without its command, or a command that came after
+    With `ticked` (the frame numbers of the commands, in order: from the daemon's `cmd` messages, or the bare
+    baseline's data bytes), the k-th Drive Direct answers frame `ticked[k]`. Without it a command answers the
+    latest frame published before it. A missed period is a frame without its command, or a command that came after
     the next frame was due.
     """
     pub = np.array(published, dtype=np.int64)
@@ -117,6 +144,7 @@ def _daemon_latency(bus: Bus, seconds: float) -> dict[str, float]:
         # then the command: the write time of each tick, on the same system-wide monotonic clock.
         writes: list[tuple[int, int]] = []  # (frame_seq, write time [ns])
         last_tx = [0]
+        statuses: list[BaseStatus] = []
         lock = threading.Lock()
 
         def on_robot(sample: Any) -> None:
@@ -129,6 +157,8 @@ def _daemon_latency(bus: Bus, seconds: float) -> dict[str, float]:
                     cmds.append(cmd)
                     if cmd.tick:
                         writes.append((cmd.frame_seq, last_tx[0]))
+                elif raw.get("type") == "BaseStatus":
+                    statuses.append(from_dict(BaseStatus, raw))
 
         bus.subscribe_raw(KEYS.robot("r1", "**"), on_robot)
         time.sleep(1.0)  # subscriptions settle
@@ -140,7 +170,7 @@ def _daemon_latency(bus: Bus, seconds: float) -> dict[str, float]:
             return encode(TrackerFrame(t, base + k, bodies))
 
         published = _publish(bus, seconds, frame)
-        time.sleep(0.2)
+        time.sleep(0.7)  # one more status (2 Hz) with every tick in it
         pairs = list(zip(emu.received, emu.received_ns, strict=True))[before:]
         received = [t for (op, _), t in pairs if op == DRIVE_DIRECT]
         with lock:
@@ -153,6 +183,11 @@ def _daemon_latency(bus: Bus, seconds: float) -> dict[str, float]:
         out["write_p50"] = float(np.percentile(lat, 50))
         out["write_p99"] = float(np.percentile(lat, 99))
         out["write_missed"] = sum(1 for k in range(len(published)) if k not in ticked) + int(np.sum(lat > period_ms))
+        with lock:
+            last = statuses[-1]
+        out["daemon_p50"], out["daemon_p99"], out["daemon_max"] = last.loop_p50_ms, last.loop_p99_ms, last.loop_max_ms
+        out["daemon_late"] = last.loop_late
+        out["daemon_ticks"] = last.loop_ticks
         return out
     finally:
         proc.terminate()
@@ -169,10 +204,10 @@ def _bare_latency(bus: Bus, seconds: float) -> dict[str, float]:
         assert proc.stdout is not None
         proc.stdout.readline()
         time.sleep(1.0)
-        payload = encode(TrackerFrame(0, 0, (BodyPose("r1", 1.0, 1.0, 0.0), BodyPose("r2", 2.0, 1.0, 0.0))))
-        published = _publish(bus, seconds, lambda _k, _t: payload)
-        received = [t for (op, _), t in zip(emu.received, emu.received_ns, strict=True) if op == DRIVE_DIRECT]
-        return _figures(published, received)
+        bodies = (BodyPose("r1", 1.0, 1.0, 0.0), BodyPose("r2", 2.0, 1.0, 0.0))
+        published = _publish(bus, seconds, lambda k, t: encode(TrackerFrame(t, k, bodies)))
+        pairs = [(int.from_bytes(data, "big"), t) for (op, data), t in zip(emu.received, emu.received_ns, strict=True)]
+        return _figures(published, [t for _, t in pairs], [k for k, _ in pairs])
     finally:
         proc.kill()
         proc.wait(timeout=10)
@@ -184,8 +219,9 @@ def run(seconds: float = 60.0) -> dict[str, Any]:
     # The emulator's reading thread shares this process's GIL with the publisher: at CPython's 5 ms switch
     # interval it read commands late, which is the harness, not the daemon.
     sys.setswitchinterval(0.0005)
+    floor = platform_stalls(min(seconds, 10.0))
     with router() as bus:
-        bare = _bare_latency(bus, min(seconds, 10.0))
+        bare = _bare_latency(bus, seconds)
         ours = _daemon_latency(bus, seconds)
     out = {
         "latency_p50_ms": round(ours["write_p50"], 3),
@@ -196,7 +232,16 @@ def run(seconds: float = 60.0) -> dict[str, Any]:
         "missed_periods_read": ours["missed"],
         "period_jitter_p99_ms": round(ours["jitter_p99"], 3),
         "latency_bare_p50_ms": round(bare["p50"], 3),
+        "latency_bare_p99_ms": round(bare["p99"], 3),
+        "missed_periods_bare": bare["missed"],
         "latency_vs_bare_p50": round(ours["p50"] / bare["p50"], 2) if bare["p50"] > 0 else None,
+        "latency_vs_bare_p99": round(ours["write_p99"] / bare["p99"], 2) if bare["p99"] > 0 else None,
+        "daemon_p50_ms": round(ours["daemon_p50"], 3),
+        "daemon_p99_ms": round(ours["daemon_p99"], 3),
+        "daemon_max_ms": round(ours["daemon_max"], 3),
+        "daemon_late_ticks": ours["daemon_late"],
+        "platform_stalls_per_min": round(floor["per_min"], 1),
+        "platform_stall_max_ms": round(floor["max_ms"], 1),
     }
     print(
         f"runtime: frame → bytes written p50 {out['latency_p50_ms']} ms, p99 {out['latency_p99_ms']} ms, missed "
@@ -204,7 +249,11 @@ def run(seconds: float = 60.0) -> dict[str, Any]:
         f"{out['latency_read_p99_ms']} ms "
         f"(bare Zenoh + pty p50 {out['latency_bare_p50_ms']} ms, ratio {out['latency_vs_bare_p50']}); "
         f"missed periods {out['missed_periods']} of {round(seconds * RATE_HZ)}; "
-        f"period jitter p99 {out['period_jitter_p99_ms']} ms"
+        f"period jitter p99 {out['period_jitter_p99_ms']} ms\n"
+        f"runtime: the daemon's own part (frame received → bytes written) p50 {out['daemon_p50_ms']} ms, p99 "
+        f"{out['daemon_p99_ms']} ms, max {out['daemon_max_ms']} ms, {out['daemon_late_ticks']} ticks over a period; "
+        f"bare chain p99 {out['latency_bare_p99_ms']} ms, missed {out['missed_periods_bare']}; platform: a spinning "
+        f"process stalled > 5 ms {out['platform_stalls_per_min']} times/min, longest {out['platform_stall_max_ms']} ms"
     )
     return out
 

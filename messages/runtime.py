@@ -76,9 +76,13 @@ class BaseStatus:
         checksum_errors: sensor frames rejected for a bad checksum.
         deadman_stops: zero-speed commands sent because no fresh command came in time.
         reconnects: serial reconnections.
+        loop_ticks: control ticks timed since the daemon started.
+        loop_p50_ms, loop_p99_ms, loop_max_ms: the daemon's own time per tick, from the tracker frame reaching
+            it to the command's bytes written to the base [ms] (`tandem.loop_stats`).
+        loop_late: ticks whose own time exceeded the control period.
     """
 
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
 
     robot: str
     t_ns: int
@@ -91,6 +95,11 @@ class BaseStatus:
     checksum_errors: int
     deadman_stops: int
     reconnects: int
+    loop_ticks: int
+    loop_p50_ms: float
+    loop_p99_ms: float
+    loop_max_ms: float
+    loop_late: int
 
 
 @dataclass(frozen=True)

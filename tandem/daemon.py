@@ -29,6 +29,7 @@ from messages.runtime import BaseState, BaseStatus, EStop, SerialTraffic
 from messages.scenario import Scenario
 from messages.tracker import TrackerFrame
 from tandem.bus import Bus
+from tandem.loop_stats import LoopStats
 
 _log = logging.getLogger(__name__)
 NS = 1_000_000_000
@@ -75,6 +76,7 @@ class RobotDaemon:
         # Control ticks on every `decimation`-th frame, counted by the source's sequence number: frame stamps
         # jitter (a late frame, then an early one), and a time grid lost ticks to it (7 % at 100 Hz).
         self.decimation = max(1, round(scenario.tracker.rate_hz / scenario.control.rate_hz))
+        self.loop = LoopStats(round(NS / scenario.control.rate_hz))
         self._lock = threading.RLock()
         # Messages are published after the lock is released: publishing from under it could deadlock with
         # Zenoh's own threads, which deliver our callbacks (seen: a daemon frozen until SIGKILL).
@@ -141,7 +143,7 @@ class RobotDaemon:
     def on_frame(self, frame: TrackerFrame) -> None:
         """A tracker frame: update the estimate, and tick when the control period has come."""
         with self._locked():
-            self._last_frame_wall = self.clock()
+            received = self._last_frame_wall = self.clock()
             self._events(self.estimator.update(frame))
             self._cell_t_ns = max(self._cell_t_ns, frame.t_ns)
             if self._tracking_lost and frame.get(self.robot) is not None:
@@ -156,6 +158,7 @@ class RobotDaemon:
             self.missed_ticks += skipped
             self._next_seq += (skipped + 1) * self.decimation
             self._tick(frame.t_ns, frame.seq)
+            self.loop.add(self.clock() - received)
 
     def on_serial(self, direction: str, data: bytes) -> None:
         """The driver's tap: raw serial traffic goes to the log (called from inside driver calls, under the lock)."""
@@ -301,6 +304,11 @@ class RobotDaemon:
                     checksum_errors=d.checksum_errors,
                     deadman_stops=int(getattr(d, "deadman_stops", 0)),
                     reconnects=int(getattr(d, "reconnects", 0)),
+                    loop_ticks=self.loop.ticks,
+                    loop_p50_ms=self.loop.percentile_ms(50.0),
+                    loop_p99_ms=self.loop.percentile_ms(99.0),
+                    loop_max_ms=self.loop.max_ns / 1e6,
+                    loop_late=self.loop.late,
                 ),
             )
         )

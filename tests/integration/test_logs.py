@@ -48,6 +48,24 @@ def test_the_recorded_run_reads_back_with_the_mcap_reader(recorded: tuple[RunSum
     assert json.loads(manifest["git_revision"]) != ""
 
 
+def test_each_daemon_reports_its_own_loop_timing(recorded: tuple[RunSummary, Path]) -> None:
+    _, path = recorded
+    last: dict[str, dict[str, float]] = {}
+    ticks = {"r1": 0, "r2": 0}
+    for key, _t, payload in log_messages(path):
+        raw = json.loads(payload) if key.startswith("tandem/logs/robot/") else {}
+        if raw.get("type") == "BaseStatus":
+            last[raw["robot"]] = raw
+        elif raw.get("type") == "WheelCommand" and raw["tick"]:
+            ticks[raw["robot"]] += 1
+    for rid, status in last.items():
+        # Every tick is timed; the last status (2 Hz) misses at most the final half second of them.
+        assert 0.9 * ticks[rid] <= status["loop_ticks"] <= ticks[rid]
+        assert 0.0 < status["loop_p50_ms"] <= status["loop_p99_ms"] <= status["loop_max_ms"]
+        assert status["loop_p50_ms"] < 10.0  # a tick's own work is well inside a control period
+    assert set(last) == {"r1", "r2"}
+
+
 def test_replay_check_reproduces_every_command_of_a_sim_run(recorded: tuple[RunSummary, Path]) -> None:
     _, path = recorded
     result = check(load_run(path))

@@ -35,7 +35,7 @@ ALL: list[Any] = [
     WheelCommand("r2", 9, -0.1, 0.25, tick=True, frame_seq=12, schedule_t0_ns=5, reason="stale tracking"),
     Event(1, "executor.r1", "stale", "no fresh pose"),
     Estimate(7, (BodyState("part", 1.0, 2.0, 7.0, 0.0, 0.1, 0.0, 0.01, False),)),
-    BaseStatus("r1", 8, BaseState.FOLLOWING, "", "x+", 10.5, 11.0, 100, 2, 0, 1),
+    BaseStatus("r1", 8, BaseState.FOLLOWING, "", "x+", 10.5, 11.0, 100, 2, 0, 1, 500, 0.4, 1.2, 3.5, 0),
     EStop(0, "cli", "operator"),
     Plan(3, "assembly", ((0.0, 0.0, 0.0), (1.0, 0.0, 0.5)), (PlannedPush("x+", 0.5, (0.0, 0.0, 0.0)),), 1.25),
 ]
