@@ -3,8 +3,8 @@
 Recorder: the bus messages of a real recorded sim run (tracker frames, commands, serial traffic, status,
 events …, in their order and with their log times) go through `Recorder.record` (type lookup, JSON Schema
 channels, plus the Foxglove protobuf poses, transforms and logs it derives) and through a bare
-`mcap.Writer.add_message` with one channel per key, both zstd; best of three each. Replay: a real sim run of the tiny
-task is recorded, then re-executed; speed = recorded cell-clock seconds per wall second of `check`.
+`mcap.Writer.add_message` with one channel per key, both zstd; best of seven each, interleaved. Replay: a real sim
+run of the tiny task is recorded, then re-executed; speed = recorded cell-clock seconds per wall second of `check`.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def recorder_ratio(messages: Recorded) -> dict[str, float]:
     """Messages/s of both writers on the same messages, and ours over the bare one."""
     bare = ours = math.inf
     with tempfile.TemporaryDirectory() as d:
-        for k in range(3):
+        for k in range(7):  # best of seven: this machine's host takes its CPUs away for up to 100 ms at a time
             bare = min(bare, _bare(Path(d) / f"bare{k}.mcap", messages))
             ours = min(ours, _recorder(Path(d) / f"ours{k}.mcap", messages))
     n = len(messages)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -26,7 +27,6 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from messages.control import Event
-from messages.tracker import TrackerFrame
 
 WORLD = "world"
 NS = 1_000_000_000
@@ -38,39 +38,56 @@ def stamp(t_ns: int) -> Timestamp:
     return Timestamp(seconds=t_ns // NS, nanos=t_ns % NS)
 
 
-def _yaw(theta: float) -> Quaternion:
-    return Quaternion(x=0.0, y=0.0, z=math.sin(theta / 2.0), w=math.cos(theta / 2.0))
+Body = tuple[str, float, float, float]  # name, x [m], y [m], theta [rad]
 
 
-def poses(frame: TrackerFrame) -> list[tuple[str, PoseInFrame]]:
-    """(body name, pose in the world frame) for every body seen in the frame."""
-    return [
-        (
-            b.name,
-            PoseInFrame(
-                timestamp=stamp(frame.t_ns),
-                frame_id=WORLD,
-                pose=Pose(position=Vector3(x=b.x_m, y=b.y_m, z=0.0), orientation=_yaw(b.theta_rad)),
-            ),
-        )
-        for b in frame.bodies
-    ]
+class BodyViz:
+    """Per-body `PoseInFrame`s and the `FrameTransforms` of a tracker frame, serialized.
 
+    The messages are built once and refilled for every frame: building fresh nested protobuf messages (and a
+    validated `TrackerFrame` to read them from) cost the recorder a third of its throughput. The bytes are those
+    of freshly built messages.
+    """
 
-def transforms(frame: TrackerFrame) -> FrameTransforms:
-    """World → body transforms of every body seen."""
-    return FrameTransforms(
-        transforms=[
-            FrameTransform(
-                timestamp=stamp(frame.t_ns),
-                parent_frame_id=WORLD,
-                child_frame_id=b.name,
-                translation=Vector3(x=b.x_m, y=b.y_m, z=0.0),
-                rotation=_yaw(b.theta_rad),
+    def __init__(self) -> None:
+        self._poses: dict[str, PoseInFrame] = {}
+        self._transforms: dict[tuple[str, ...], FrameTransforms] = {}
+
+    def encode(self, t_ns: int, bodies: Sequence[Body]) -> tuple[list[tuple[str, bytes]], bytes]:
+        """(body name, serialized pose) for every body, and the serialized world → body transforms."""
+        seconds, nanos = divmod(t_ns, NS)
+        names = tuple(b[0] for b in bodies)
+        tf = self._transforms.get(names)
+        if tf is None:
+            tf = FrameTransforms(
+                transforms=[FrameTransform(parent_frame_id=WORLD, child_frame_id=name) for name in names]
             )
-            for b in frame.bodies
-        ]
-    )
+            if len(self._transforms) < 64:  # a few sets of visible bodies in practice; never unbounded
+                self._transforms[names] = tf
+        poses = []
+        for (name, x, y, theta), t in zip(bodies, tf.transforms, strict=True):
+            qz, qw = math.sin(theta / 2.0), math.cos(theta / 2.0)
+            m = self._poses.get(name)
+            if m is None:
+                m = self._poses[name] = PoseInFrame(frame_id=WORLD)
+            m.timestamp.seconds, m.timestamp.nanos = seconds, nanos
+            m.pose.position.x, m.pose.position.y = x, y
+            m.pose.orientation.z, m.pose.orientation.w = qz, qw
+            poses.append((name, m.SerializeToString()))
+            t.timestamp.seconds, t.timestamp.nanos = seconds, nanos
+            t.translation.x, t.translation.y = x, y
+            t.rotation.z, t.rotation.w = qz, qw
+        return poses, tf.SerializeToString()
+
+
+def frame_bodies(raw: dict[str, Any]) -> tuple[int, list[Body]]:
+    """Time and bodies of a tracker frame's JSON object, without building the message.
+
+    Raises:
+        KeyError, TypeError, ValueError: not a tracker frame.
+    """
+    bodies = [(str(b["name"]), float(b["x_m"]), float(b["y_m"]), float(b["theta_rad"])) for b in raw["bodies"]]
+    return int(raw["t_ns"]), bodies
 
 
 def log(event: Event) -> Log:

@@ -9,23 +9,27 @@ Channels:
 
 Log time is the recorder's wall clock when the sample arrived (ns since the UNIX epoch); publish time is the
 sample's Zenoh timestamp when it has one, else the log time. Samples arrive on Zenoh's threads and are queued;
-one writer thread writes them and closes the chunk (zstd) at least every `flush_period_s`, so a killed run loses
-at most about that much. The run manifest (version, git revision, resolved scenario, seeds, planner settings)
-is MCAP metadata `manifest`, written first; the plan is recorded as the `Plan` message on its key.
+one writer thread drains the queue every 5 ms and closes the chunk (zstd) at least every `flush_period_s`, so
+a killed run loses at most about that much. The run manifest (version, git revision, resolved scenario, seeds,
+planner settings) is MCAP metadata `manifest`, written first; the plan is recorded as the `Plan` message on its
+key.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import queue
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any, Protocol
 
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf.message import Message as ProtoMessage
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
@@ -53,6 +57,7 @@ class CellSubscriber(Protocol):
         ...
 
 
+POLL_S = 0.005  # the writer's sleep when it has drained everything [s]
 PROFILE = ""  # our own JSON channels plus Foxglove's protobuf ones: no single MCAP profile fits
 
 
@@ -67,9 +72,6 @@ def _sniff_type(payload: bytes) -> str:
     except ValueError:
         return ""
     return str(raw.get("type", "")) if isinstance(raw, dict) else ""
-
-
-_VISUALIZED = (TrackerFrame, Event, Plan)
 
 
 class Recorder:
@@ -109,10 +111,16 @@ class Recorder:
         self._viz_every = max(1, viz_every)
         self._frames_seen = 0
         self._clock = clock_ns
-        self._queue: queue.SimpleQueue[tuple[int, int, str, bytes] | None] = queue.SimpleQueue()
+        # Appending to a deque is atomic and wakes nobody; the writer drains it every `POLL_S`. A queue that woke
+        # the writer for every sample cost a thread switch per message (a third of the recorder's throughput).
+        self._pending: deque[tuple[int, int, str, bytes]] = deque()
+        self._stopping = threading.Event()
         self._channels: dict[tuple[str, str], int] = {}
         self._routes: dict[tuple[str, str], tuple[int, type[Any] | None]] = {}
         self._schemas: dict[str, int] = {}
+        self._by_key: dict[str, tuple[bytes, tuple[int, type[Any] | None]]] = {}
+        self._viz_channels: dict[str, int] = {}
+        self._bodies = foxglove.BodyViz()
         self.counts: Counter[str] = Counter()
         self.undecodable = 0
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
@@ -130,38 +138,41 @@ class Recorder:
         now = self._clock()
         ts = sample.timestamp
         published = round(ts.get_time().timestamp() * 1e9) if ts is not None else now
-        self._queue.put((now, published, str(sample.key_expr), sample.payload.to_bytes()))
+        self._pending.append((now, published, str(sample.key_expr), sample.payload.to_bytes()))
 
     def _on_token(self, key: str, alive: bool) -> None:
         now = self._clock()
         body = json.dumps({"type": "Liveliness", "version": Liveliness.VERSION, "key": key, "alive": alive})
-        self._queue.put((now, now, key, body.encode()))
+        self._pending.append((now, now, key, body.encode()))
 
     def record(self, key: str, payload: bytes, log_ns: int | None = None) -> None:
         """Record one message directly (what the bus would have delivered)."""
         now = self._clock() if log_ns is None else log_ns
-        self._queue.put((now, now, key, payload))
+        self._pending.append((now, now, key, payload))
 
     # -- the writer thread -------------------------------------------------------------------------------
 
     def _run(self) -> None:
         last_flush = time.monotonic_ns()
+        pending = self._pending
         while True:
-            try:
-                item = self._queue.get(timeout=self._flush_ns / 1e9 / 4)
-            except queue.Empty:
-                item = ()  # type: ignore[assignment]
-            if item is None:
-                break
-            if item:
+            stopping = self._stopping.is_set()  # read before draining: whatever came before close() is written
+            while pending:
+                item = pending.popleft()
                 try:
                     self._write(*item)
                 except Exception:  # one bad message must not end the recording
                     _log.exception("recorder could not write a message")
+                if time.monotonic_ns() - last_flush >= self._flush_ns:
+                    break
             if time.monotonic_ns() - last_flush >= self._flush_ns:
                 self._writer.flush()  # type: ignore[no-untyped-call]
                 self._file.flush()
                 last_flush = time.monotonic_ns()
+            if stopping and not pending:
+                break
+            if not pending:
+                self._stopping.wait(POLL_S)
 
     def _schema(self, name: str, encoding: str, data: bytes) -> int:
         sid = self._schemas.get(name)
@@ -181,29 +192,50 @@ class Recorder:
         return cid
 
     def _write(self, log_ns: int, publish_ns: int, key: str, payload: bytes) -> None:
-        type_name = _sniff_type(payload)
-        route = self._routes.get((key, type_name))
-        if route is None:
-            route = self._route(key, type_name)
-        cid, cls = route
-        self._writer.add_message(channel_id=cid, log_time=log_ns, publish_time=publish_ns, data=payload, sequence=0)
+        # A key carries one type: checking the payload's first bytes against the key's last type is a tenth of
+        # the cost of sniffing it.
+        known = self._by_key.get(key)
+        if known is not None and payload.startswith(known[0]):
+            cid, cls = known[1]
+        else:
+            type_name = _sniff_type(payload)
+            route = self._routes.get((key, type_name))
+            if route is None:
+                route = self._route(key, type_name)
+            cid, cls = route
+            if cls is not None:
+                self._by_key[key] = (b'{"type":"' + type_name.encode() + b'"', route)
+        self._writer.add_message(cid, log_ns, payload, publish_ns)
         self.counts[key] += 1
         if cls is None:
             self.undecodable += 1
             return
-        if cls not in _VISUALIZED:
-            return
         if cls is TrackerFrame:
             # Poses for the viewers from every `viz_every`-th frame (10 Hz of a 100 Hz tracker, whatever the sim
-            # speed): a part moving ≤ 0.11 m/s moves 1 cm between them, and decoding and converting every frame
-            # would cost the recorder most of its throughput. Every frame stays in its JSON channel.
+            # speed): a part moving ≤ 0.11 m/s moves 1 cm between them, and converting every frame would cost the
+            # recorder most of its throughput. Every frame stays in its JSON channel.
             self._frames_seen += 1
             if (self._frames_seen - 1) % self._viz_every:
                 return
-        try:
-            self._visualize(from_dict(cls, json.loads(payload)), log_ns)
-        except (MessageError, ValueError):
-            self.undecodable += 1
+            try:
+                t_ns, bodies = foxglove.frame_bodies(json.loads(payload))
+                poses, transforms = self._bodies.encode(t_ns, bodies)
+            except (KeyError, TypeError, ValueError):
+                self.undecodable += 1
+                return
+            for name, pose in poses:
+                self._viz(f"/viz/{name}/pose", PoseInFrame, pose, log_ns)
+            self._viz("/viz/tf", FrameTransforms, transforms, log_ns)
+        elif cls is Event or cls is Plan:
+            try:
+                message = from_dict(cls, json.loads(payload))
+            except (MessageError, ValueError):
+                self.undecodable += 1
+                return
+            if isinstance(message, Event):
+                self._viz("/viz/log", Log, foxglove.log(message).SerializeToString(), log_ns)
+            elif isinstance(message, Plan) and self._scene is not None:
+                self._viz("/viz/scene", SceneUpdate, self._scene(message).SerializeToString(), log_ns)
 
     def _route(self, key: str, type_name: str) -> tuple[int, type[Any] | None]:
         cls = MESSAGE_TYPES.get(type_name)
@@ -217,36 +249,25 @@ class Recorder:
         self._routes[(key, type_name)] = (cid, cls)
         return cid, cls
 
-    def _proto(self, topic: str, message: ProtoMessage, log_ns: int) -> None:
-        desc = message.DESCRIPTOR
-        cid = self._channel(
-            topic,
-            desc.full_name,
-            "protobuf",
-            lambda: build_file_descriptor_set(type(message)).SerializeToString(),
-            "protobuf",
-        )
-        self._writer.add_message(
-            channel_id=cid, log_time=log_ns, publish_time=log_ns, data=message.SerializeToString(), sequence=0
-        )
+    def _viz(self, topic: str, cls: type[ProtoMessage], data: bytes, log_ns: int) -> None:
+        cid = self._viz_channels.get(topic)
+        if cid is None:
+            cid = self._viz_channels[topic] = self._channel(
+                topic,
+                cls.DESCRIPTOR.full_name,
+                "protobuf",
+                lambda: build_file_descriptor_set(cls).SerializeToString(),
+                "protobuf",
+            )
+        self._writer.add_message(cid, log_ns, data, log_ns)
         self.counts[topic] += 1
-
-    def _visualize(self, message: Any, log_ns: int) -> None:
-        if isinstance(message, TrackerFrame):
-            for name, pose in foxglove.poses(message):
-                self._proto(f"/viz/{name}/pose", pose, log_ns)
-            self._proto("/viz/tf", foxglove.transforms(message), log_ns)
-        elif isinstance(message, Event):
-            self._proto("/viz/log", foxglove.log(message), log_ns)
-        elif isinstance(message, Plan) and self._scene is not None:
-            self._proto("/viz/scene", self._scene(message), log_ns)
 
     def close(self) -> None:
         """Write what is queued, finish the file (summary, indexes) and close it. Idempotent."""
         if self._closed:
             return
         self._closed = True
-        self._queue.put(None)
+        self._stopping.set()
         self._thread.join(timeout=30.0)
         self._writer.finish()  # type: ignore[no-untyped-call]
         self._file.close()

@@ -1,0 +1,96 @@
+"""The recorder on real MCAP files: channels by key and type, and the Foxglove poses it derives."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from mcap.reader import make_reader
+
+from logs.foxglove import WORLD, BodyViz, stamp
+from logs.recorder import Recorder
+from messages.codec import encode
+from messages.control import Event
+from messages.tracker import BodyPose, TrackerFrame
+
+
+def _fresh_pose(t_ns: int, x: float, y: float, theta: float) -> PoseInFrame:
+    q = Quaternion(x=0.0, y=0.0, z=math.sin(theta / 2.0), w=math.cos(theta / 2.0))
+    return PoseInFrame(
+        timestamp=stamp(t_ns), frame_id=WORLD, pose=Pose(position=Vector3(x=x, y=y, z=0.0), orientation=q)
+    )
+
+
+def test_reused_messages_serialize_as_freshly_built_ones() -> None:
+    viz = BodyViz()
+    frames = [
+        (1_500_000_000, [("part", 1.0, 2.0, 0.3), ("r1", -0.5, 0.25, -2.0)]),
+        (2_000_000_007, [("r1", 0.0, 0.0, 0.0)]),  # a body missing, zeros (proto3 omits them)
+        (3_000_000_000, [("part", 4.0, 5.0, math.pi), ("r1", 1.0, 1.0, 1.0)]),
+    ]
+    for t_ns, bodies in frames:
+        poses, transforms = viz.encode(t_ns, bodies)
+        assert [name for name, _ in poses] == [b[0] for b in bodies]
+        for (_, data), (_, x, y, th) in zip(poses, bodies, strict=True):
+            assert data == _fresh_pose(t_ns, x, y, th).SerializeToString()
+        expected = FrameTransforms(
+            transforms=[
+                FrameTransform(
+                    timestamp=stamp(t_ns),
+                    parent_frame_id=WORLD,
+                    child_frame_id=name,
+                    translation=Vector3(x=x, y=y, z=0.0),
+                    rotation=Quaternion(z=math.sin(th / 2.0), w=math.cos(th / 2.0)),
+                )
+                for name, x, y, th in bodies
+            ]
+        )
+        assert transforms == expected.SerializeToString()
+
+
+def test_channels_follow_key_and_type_and_poses_come_from_one_frame_in_ten(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    rec = Recorder(path, {"test": True}, viz_every=10)
+    key = "tandem/t/tracker/frame"
+    for k in range(25):
+        frame = TrackerFrame(k * 10_000_000, k, (BodyPose("part", 0.1 * k, 1.0, 0.5), BodyPose("r1", 2.0, 3.0, -1.0)))
+        rec.record(key, encode(frame), log_ns=1_000 + k)
+    # The same key carrying another type, then garbage: each on its own channel, nothing lost.
+    rec.record(key, encode(Event(5, "test", "odd", "an event on the frame key")), log_ns=2_000)
+    rec.record(key, b'{"type":"TrackerFrameX","version":1}', log_ns=2_001)
+    rec.record(key, b"\xff not json", log_ns=2_002)
+    rec.close()
+
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        assert summary.statistics is not None
+        by_channel = {
+            (
+                c.topic,
+                summary.schemas[c.schema_id].name if c.schema_id else "",
+            ): summary.statistics.channel_message_counts[i]
+            for i, c in summary.channels.items()
+        }
+        poses = [
+            PoseInFrame.FromString(m.data)
+            for _, c, m in reader.iter_messages(topics=["/viz/part/pose"])
+            if c.topic == "/viz/part/pose"
+        ]
+    assert by_channel[(key, "tandem.TrackerFrame")] == 25
+    assert by_channel[(key, "tandem.Event")] == 1
+    assert by_channel[(key, "tandem.Unknown")] == 2
+    assert by_channel[("/viz/part/pose", "foxglove.PoseInFrame")] == 3  # frames 0, 10, 20
+    assert by_channel[("/viz/tf", "foxglove.FrameTransforms")] == 3
+    assert by_channel[("/viz/log", "foxglove.Log")] == 1
+    assert [round(p.pose.position.x, 9) for p in poses] == [0.0, 1.0, 2.0]
+    assert poses[1].timestamp.seconds == 0
+    assert poses[1].timestamp.nanos == 100_000_000
+    assert rec.undecodable == 2
