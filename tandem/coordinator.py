@@ -98,6 +98,7 @@ class Coordinator:
         self._last_frame_wall = wall()
         self._alive: dict[str, bool] = dict.fromkeys(ROBOTS, False)
         self._fault = ""
+        self.last_status: dict[str, BaseStatus] = {}  # each robot's newest, for the run's summary
         self._active = False
         self.events: list[Event] = []
 
@@ -136,6 +137,7 @@ class Coordinator:
             self._set_fault(f"robot {robot} lost")
 
     def _on_status(self, status: BaseStatus) -> None:
+        self.last_status[status.robot] = status
         if status.state in (BaseState.STOPPED, BaseState.DISCONNECTED) and self._active:
             self._set_fault(f"robot {status.robot} stopped: {status.reason}")
 

@@ -21,6 +21,7 @@ from messages.scenario import HardwareSpec, Scenario
 from tandem.bus import router
 from tandem.coordinator import Coordinator
 from tandem.lockstep import ROBOTS
+from tandem.loop_stats import loop_report
 from tandem.sim_run import (
     RunSummary,
     daemon_command,
@@ -106,4 +107,5 @@ def run_hardware(
         scenario, result, sensed if sensed is not None else (nan, nan, nan), False, time.monotonic() - wall0, codes
     )
     out.log = None if recorder is None else str(recorder.path)
+    out.control_loop = loop_report(coordinator.last_status)
     return out

@@ -7,7 +7,11 @@ their bin (never optimistic by more than one bin, `BIN_NS`); the maximum is exac
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
+
+from messages.runtime import BaseStatus
 
 BIN_NS = 50_000
 BINS = 2000  # 0–100 ms in 50 µs bins; longer ones land in the last bin (the exact maximum is kept apart)
@@ -46,3 +50,17 @@ class LoopStats:
         k = int(np.searchsorted(np.cumsum(self._counts), rank))
         upper = self.max_ns if k >= BINS - 1 else (k + 1) * BIN_NS  # the overflow bin reaches the maximum
         return min(upper, self.max_ns) / 1e6
+
+
+def loop_report(statuses: Mapping[str, BaseStatus]) -> dict[str, dict[str, float]]:
+    """Each robot's loop timing from its last status, for a run's summary."""
+    return {
+        rid: {
+            "ticks": s.loop_ticks,
+            "p50_ms": s.loop_p50_ms,
+            "p99_ms": s.loop_p99_ms,
+            "max_ms": s.loop_max_ms,
+            "late": s.loop_late,
+        }
+        for rid, s in sorted(statuses.items())
+    }

@@ -29,6 +29,7 @@ from planner.path_planning import wrap
 from tandem.bus import Bus, router
 from tandem.coordinator import Coordinator, CoordinatorResult
 from tandem.lockstep import ROBOTS
+from tandem.loop_stats import loop_report
 from tandem.nominal_plan import nominal_plan
 from tandem.task import TaskModel
 
@@ -56,6 +57,7 @@ class RunSummary:
         sim_overruns: control periods the simulated world fell more than 0.1 s behind its clock.
         contact: who touched an obstacle first, when and where ("" without contact).
         daemons: exit status of each daemon process.
+        control_loop: each daemon's own loop timing (frame received → command written) from its last status.
     """
 
     success: bool
@@ -71,6 +73,7 @@ class RunSummary:
     sim_overruns: int = 0
     contact: str = ""
     daemons: dict[str, int | None] = field(default_factory=dict)
+    control_loop: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """The `--json` object."""
@@ -87,6 +90,7 @@ class RunSummary:
             "sim_overruns": self.sim_overruns,
             "contact": self.contact or None,
             "daemons": self.daemons,
+            "control_loop": self.control_loop,
         }
 
 
@@ -270,6 +274,7 @@ def run_sim(
     summary.sim_overruns = int(truth["overruns"])
     summary.contact = str(truth.get("contact", ""))
     summary.log = None if recorder is None else str(recorder.path)
+    summary.control_loop = loop_report(coordinator.last_status)
     return summary
 
 

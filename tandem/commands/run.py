@@ -79,6 +79,13 @@ def run(args: argparse.Namespace) -> int:
         f"log: {s.log or 'none'}",
         file=sys.stdout,
     )
+    for rid, loop in s.control_loop.items():
+        print(
+            f"  {rid} control loop (tracker frame in → wheel command written): p50 {loop['p50_ms']:.2f} ms, "
+            f"p99 {loop['p99_ms']:.2f} ms, max {loop['max_ms']:.1f} ms; {loop['late']:.0f} of {loop['ticks']:.0f} "
+            "ticks over a control period",
+            file=sys.stdout,
+        )
     if args.json:
         emit_json(s.to_json())
     return 0 if s.success else 1

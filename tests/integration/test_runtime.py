@@ -102,6 +102,11 @@ def test_the_task_runs_end_to_end_through_zenoh_and_ptys(tiny: tuple[Scenario, T
     assert summary.final_error_m <= 0.08
     assert not summary.obstacle_contact
     assert summary.daemons == {"r1": 0, "r2": 0}, "both daemons ended cleanly on SIGTERM"
+    # 25 Hz control of the cell clock, reported at 2 Hz: the last report covers all but the last half second.
+    assert set(summary.control_loop) == {"r1", "r2"}
+    for loop in summary.control_loop.values():
+        assert loop["ticks"] >= 0.9 * 25 * summary.sim_time_s
+        assert 0.0 < loop["p50_ms"] <= loop["p99_ms"] <= loop["max_ms"]
 
 
 def test_killing_a_daemon_mid_primitive_stops_the_other_robot_within_300_ms(
