@@ -1,7 +1,9 @@
 """Lockstep simulation speed: simulated seconds per wall second of one closed-loop +X push of 1 m.
 
 The whole stack runs in one process: simulated tracker (100 Hz) → estimator → follower (25 Hz) → bases →
-quasi-static mechanics. Best of three runs of the same trial (the machine's timing varies run to run).
+quasi-static mechanics. Best of five runs of the same trial: the host of this virtual machine takes its CPUs
+away for 5–100 ms about 100 times a minute (`platform_stalls_per_min` of the runtime bench), up to 9 % of a
+second.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from tandem.scenario_file import load_scenario
 REPO = Path(__file__).resolve().parents[1]
 
 
-def sim_speed(repeats: int = 3) -> dict[str, float]:
+def sim_speed(repeats: int = 5) -> dict[str, float]:
     """Simulated over wall time of one +X rollout at d = 1 m, and the trial's simulated duration."""
     scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
     best = math.inf
