@@ -410,6 +410,8 @@ class HardwareSpec:
         ports: robot id → serial device, for daemons this machine starts; empty when they run on the robots.
         listen: Zenoh endpoints the coordinator's router listens on (the robots connect to one of them).
         tracker: the tracker bridge this machine starts; None when another machine publishes the frames.
+        realtime: SCHED_FIFO priority of the daemons started here (`tandem daemon --realtime`); 0: the default
+            scheduler.
     """
 
     cell: str = "lab"
@@ -417,6 +419,7 @@ class HardwareSpec:
     ports: tuple[tuple[str, str], ...] = ()
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     tracker: HardwareTrackerSpec | None = None
+    realtime: int = 0
 
 
 @dataclass(frozen=True)

@@ -91,6 +91,7 @@ def run_hardware(
                     hw.cell,
                     HARDWARE_TRACKING_TIMEOUT_S,
                     hw.protocol,
+                    hw.realtime,
                 )
                 procs.append(subprocess.Popen(cmd, text=True, start_new_session=True))
             if hw.tracker is not None:

@@ -671,6 +671,7 @@ def _read_hardware(chk: _Checker, raw: Mapping[str, object]) -> HardwareSpec | N
         ports=_string_map(t, "ports", ("r1", "r2")),
         listen=endpoints,
         tracker=tracker,
+        realtime=t.integer("realtime", lo=0, hi=99) if t.raw("realtime") is not _MISSING else d.realtime,
     )
     t.close()
     return spec

@@ -113,10 +113,13 @@ def daemon_command(
     cell: str,
     tracking_timeout_s: float = SIM_TRACKING_TIMEOUT_S,
     protocol: str = "create2",
+    realtime: int = 0,
 ) -> list[str]:
-    """The command line of one robot daemon."""
+    """The command line of one robot daemon (`realtime`: its SCHED_FIFO priority, 0 for none)."""
     cmd = [sys.executable, "-m", "tandem.cli", "daemon", *_common(scenario_path, overrides, connect, cell)]
     cmd += ["--robot", robot, "--partner", partner, "--port", port, "--protocol", protocol]
+    if realtime:
+        cmd += ["--realtime", str(realtime)]
     return [*cmd, "--tracking-timeout", str(tracking_timeout_s)]
 
 

@@ -17,6 +17,7 @@ from messages.keys import CellKeys
 from tandem.bus import Bus, BusConfig
 from tandem.cli_common import UsageError, add_scenario_argument, scenario_from_args
 from tandem.daemon import DaemonSettings, RobotDaemon
+from tandem.realtime import RealtimeError, make_realtime
 
 _log = logging.getLogger(__name__)
 PROTOCOLS = ("create2",)
@@ -42,6 +43,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help=f"stop the base when no tracker frame came for S seconds (default: {DaemonSettings.tracking_timeout_s})",
     )
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on")
+    p.add_argument(
+        "--realtime",
+        type=int,
+        default=None,
+        metavar="PRIO",
+        help="run under SCHED_FIFO at PRIO (1-99; 50 is a usual choice) with memory locked; fails if not permitted",
+    )
     p.set_defaults(run=run)
 
 
@@ -76,6 +84,11 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    if args.realtime is not None:
+        try:
+            make_realtime(args.realtime)  # before any thread starts: they inherit the policy
+        except RealtimeError as err:
+            raise UsageError(f"--realtime {args.realtime}: {err}") from err
     # The tap needs the daemon, which needs the driver: the holder closes the loop once both exist.
     holder: list[RobotDaemon] = []
     driver = open_base(args.protocol, args.port, lambda d, b: holder[0].on_serial(d, b) if holder else None)

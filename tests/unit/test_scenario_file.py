@@ -160,13 +160,14 @@ def test_the_hardware_example_names_ports_tracker_and_endpoints() -> None:
     assert hw.listen == ("tcp/0.0.0.0:7447",)
     assert hw.tracker is not None
     assert dict(hw.tracker.bodies) == {"part": "lshape", "r1": "create1", "r2": "create2"}
+    assert hw.realtime == 0
 
 
 def test_a_bad_hardware_section_is_reported_field_by_field(tmp_path: Path) -> None:
     base = Path(__file__).parents[2] / "scenarios" / "assembly.toml"
     text = (
         f'extends = "{base}"\n[hardware]\ncell = "lab/1"\nports = {{ r3 = "/dev/ttyUSB0" }}\nlisten = []\n'
-        '[hardware.tracker]\nhost = "x"\n'
+        'realtime = 120\n[hardware.tracker]\nhost = "x"\n'
     )
     found = problems(write(tmp_path, text))
     joined = "\n".join(found)
@@ -175,3 +176,4 @@ def test_a_bad_hardware_section_is_reported_field_by_field(tmp_path: Path) -> No
     assert "hardware.listen: expected a non-empty list of Zenoh endpoints" in joined
     assert "hardware.tracker.system: expected a string, found <missing>" in joined
     assert "hardware.tracker.bodies: expected a table of cell body = tracker body" in joined
+    assert "hardware.realtime: expected an integer in [0, 99], found 120" in joined
