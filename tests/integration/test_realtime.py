@@ -19,8 +19,9 @@ SCHED_FIFO = 1  # the policy field of /proc/<pid>/task/<tid>/stat
 
 
 def _permitted() -> bool:
-    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
-    return subprocess.run([sys.executable, "-c", probe], capture_output=True, check=False).returncode == 0
+    """This user may use SCHED_FIFO and lock its memory (asked in a throw-away process)."""
+    probe = "from tandem.realtime import make_realtime; make_realtime(1)"
+    return subprocess.run([sys.executable, "-c", probe], capture_output=True, check=False, cwd=REPO).returncode == 0
 
 
 def _daemon(port: str, locators: list[str], *extra: str) -> list[str]:
@@ -44,7 +45,7 @@ def _policies(pid: int) -> dict[str, tuple[int, int]]:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SCHED_FIFO and /proc are Linux")
 def test_every_daemon_thread_runs_under_sched_fifo_with_memory_locked() -> None:
     if not _permitted():
-        pytest.skip("this user may not use SCHED_FIFO (no CAP_SYS_NICE, no rtprio limit)")
+        pytest.skip("this user may not use SCHED_FIFO or lock memory (no CAP_SYS_NICE/CAP_IPC_LOCK, no limits)")
     emu = Create2Emulator()
     with router() as bus:
         proc = subprocess.Popen(_daemon(emu.port, bus.locators(), "--realtime", "20"), stderr=subprocess.PIPE)
