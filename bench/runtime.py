@@ -14,9 +14,9 @@ A real `tandem daemon` process (control at 100 Hz) connects to a router in this 
 emulator on a real pseudo-terminal; this process publishes tracker frames at 100 Hz for `seconds`. Latency is
 the time from a frame's publication to the emulator reading the command it caused (CLOCK_MONOTONIC is
 system-wide, so both ends share it). A missed period is a frame without its command, or whose command came
-after the next frame was due. The baseline, measured in the same run, is a bare Zenoh subscriber process that
-writes 5 bytes to a pty for every frame: the transport and the serial line without our decoding, estimator,
-follower and driver.
+after the next frame was due. The baseline is a bare Zenoh subscriber process that writes 5 bytes (the frame's
+number) to its own pty for every frame: the transport and the serial line without our decoding, estimator,
+follower and driver. The two take turns in 10 s blocks on separate keys, so both see the same host.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from messages.codec import encode, from_dict
 from messages.control import WheelCommand
@@ -44,6 +45,8 @@ SCENARIO = REPO / "tests" / "data" / "tiny_task.toml"
 KEYS = CellKeys("bench")
 DRIVE_DIRECT = 145
 RATE_HZ = 100.0
+BLOCK_S = 10.0  # the two chains take turns in blocks this long
+BASE_SEQ = 1_000_000  # frame numbers of the daemon's measurement
 
 BARE = """
 import os, sys, time, zenoh, json
@@ -56,7 +59,7 @@ fd = os.open(sys.argv[1], os.O_RDWR | os.O_NOCTTY)
 s = zenoh.open(c)
 # The frame's number in the command's 4 data bytes: each write is attributed to the frame that caused it.
 sub = s.declare_subscriber(
-    "tandem/bench/tracker/frame",
+    "tandem/bare/tracker/frame",
     lambda sample: os.write(fd, b"\\x91" + (json.loads(sample.payload.to_bytes())["seq"] % 2**32).to_bytes(4, "big")),
 )
 print("up", flush=True)
@@ -80,8 +83,8 @@ def platform_stalls(seconds: float) -> dict[str, float]:
     return {"per_min": len(gaps) * 60.0 / seconds, "max_ms": max(gaps, default=0) / 1e6}
 
 
-def _publish(bus: Bus, seconds: float, payload_for: Any) -> list[int]:
-    """Frames at RATE_HZ for `seconds`; returns each frame's publication time [ns]."""
+def _publish(bus: Bus, key: str, seconds: float, payload_for: Any) -> list[int]:
+    """Frames on `key` at RATE_HZ for `seconds`; returns each frame's publication time [ns]."""
     period = round(1e9 / RATE_HZ)
     n = round(seconds * RATE_HZ)
     published = []
@@ -92,126 +95,148 @@ def _publish(bus: Bus, seconds: float, payload_for: Any) -> list[int]:
         if delay > 0:
             time.sleep(delay)
         t = time.monotonic_ns()
-        bus.publish_raw(KEYS.tracker_frame, payload_for(k, t))
+        bus.publish_raw(key, payload_for(k, t))
         published.append(t)
     time.sleep(0.1)
     return published
 
 
-def _figures(published: list[int], received: list[int], ticked: list[int] | None = None) -> dict[str, float]:
+def _figures(published: list[int], received: list[int], ticked: list[int]) -> dict[str, float]:
     """Latency, missed periods and period jitter from publication and reception times [ns].
 
-    With `ticked` (the frame numbers of the commands, in order: from the daemon's `cmd` messages, or the bare
-    baseline's data bytes), the k-th Drive Direct answers frame `ticked[k]`. Without it a command answers the
-    latest frame published before it. A missed period is a frame without its command, or a command that came after
-    the next frame was due.
+    The k-th command answers frame `ticked[k]` (from the daemon's `cmd` messages, or the bare baseline's data
+    bytes). A missed period is a frame without its command, or a command that came after the next frame was due.
     """
     pub = np.array(published, dtype=np.int64)
-    rec = np.array([t for t in received if t >= pub[0]], dtype=np.int64)
-    if ticked is None:
-        cause = np.searchsorted(pub, rec, side="right") - 1
-    else:
-        cause = np.array([k for k in ticked if 0 <= k < len(pub)][: len(rec)], dtype=np.int64)
-        rec = rec[: len(cause)]
+    pairs = [(k, t) for k, t in zip(ticked, received, strict=False) if 0 <= k < len(pub)]
+    cause = np.array([k for k, _ in pairs], dtype=np.int64)
+    rec = np.array([t for _, t in pairs], dtype=np.int64)
     latency_ms = (rec - pub[cause]) / 1e6
     period_ms = 1e3 / RATE_HZ
     answered = np.zeros(len(pub), dtype=bool)
     answered[cause] = True
-    late = int(np.count_nonzero(latency_ms > period_ms))
     intervals = np.diff(rec) / 1e6
+    intervals = intervals[intervals < 1e3 * BLOCK_S / 2]  # not across the other target's block
     return {
         "p50": float(np.percentile(latency_ms, 50)),
         "p99": float(np.percentile(latency_ms, 99)),
-        "missed": int(np.count_nonzero(~answered)) + late,
+        "missed": int(np.count_nonzero(~answered)) + int(np.count_nonzero(latency_ms > period_ms)),
         "jitter_p99": float(np.percentile(np.abs(intervals - period_ms), 99)) if len(intervals) else 0.0,
-        "commands": len(rec),
     }
 
 
-def _daemon_latency(bus: Bus, seconds: float) -> dict[str, float]:
-    emu = Create2Emulator()
-    cmd = [sys.executable, "-m", "tandem.cli", "daemon", str(SCENARIO), "--set", "control.rate_hz=100"]
-    cmd += ["--robot", "r1", "--partner", "r2", "--port", emu.port, "--cell", "bench"]
-    for loc in bus.locators():
-        cmd += ["--connect", loc]
-    proc = subprocess.Popen(cmd, stderr=subprocess.DEVNULL)
-    try:
-        if not emu.wait_for(DRIVE_DIRECT, 1, timeout_s=30.0):  # wake() sends one stop
+class _Daemon:
+    """A real `tandem daemon` on its own emulated base, and what it publishes about every tick."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.emu = Create2Emulator()
+        cmd = [sys.executable, "-m", "tandem.cli", "daemon", str(SCENARIO), "--set", "control.rate_hz=100"]
+        cmd += ["--robot", "r1", "--partner", "r2", "--port", self.emu.port, "--cell", "bench"]
+        # Frames pause while the bare baseline has its turn: no stale-tracking stop (an extra write) meanwhile.
+        cmd += ["--tracking-timeout", "3600"]
+        for loc in bus.locators():
+            cmd += ["--connect", loc]
+        self.proc = subprocess.Popen(cmd, stderr=subprocess.DEVNULL)
+        if not self.emu.wait_for(DRIVE_DIRECT, 1, timeout_s=30.0):  # wake() sends one stop
+            self.close()
             msg = "the daemon never woke the emulated base"
             raise RuntimeError(msg)
-        cmds: list[WheelCommand] = []
+        self.seqs: list[int] = []  # frame numbers of the tick commands, in order
         # Per tick the daemon publishes the bytes it wrote (SerialTraffic, stamped right after the write) and
         # then the command: the write time of each tick, on the same system-wide monotonic clock.
-        writes: list[tuple[int, int]] = []  # (frame_seq, write time [ns])
-        last_tx = [0]
-        statuses: list[BaseStatus] = []
-        lock = threading.Lock()
+        self.writes: list[tuple[int, int]] = []  # (frame number, write time [ns])
+        self.statuses: list[BaseStatus] = []
+        self._last_tx = 0
+        self.lock = threading.Lock()
+        bus.subscribe_raw(KEYS.robot("r1", "**"), self._on_robot)
+        self.before = 0
 
-        def on_robot(sample: Any) -> None:
-            raw = json.loads(sample.payload.to_bytes())
-            with lock:
-                if raw.get("type") == "SerialTraffic" and raw["direction"] == "tx" and raw["data_hex"][:2] == "91":
-                    last_tx[0] = int(raw["t_ns"])
-                elif raw.get("type") == "WheelCommand":
-                    cmd = from_dict(WheelCommand, raw)
-                    cmds.append(cmd)
-                    if cmd.tick:
-                        writes.append((cmd.frame_seq, last_tx[0]))
-                elif raw.get("type") == "BaseStatus":
-                    statuses.append(from_dict(BaseStatus, raw))
+    def _on_robot(self, sample: Any) -> None:
+        raw = json.loads(sample.payload.to_bytes())
+        with self.lock:
+            if raw.get("type") == "SerialTraffic" and raw["direction"] == "tx" and raw["data_hex"][:2] == "91":
+                self._last_tx = int(raw["t_ns"])
+            elif raw.get("type") == "WheelCommand":
+                cmd = from_dict(WheelCommand, raw)
+                if cmd.tick and cmd.frame_seq >= BASE_SEQ:
+                    self.seqs.append(cmd.frame_seq - BASE_SEQ)
+                    self.writes.append((cmd.frame_seq - BASE_SEQ, self._last_tx))
+            elif raw.get("type") == "BaseStatus":
+                self.statuses.append(from_dict(BaseStatus, raw))
 
-        bus.subscribe_raw(KEYS.robot("r1", "**"), on_robot)
-        time.sleep(1.0)  # subscriptions settle
-        before = len(emu.received_ns)
-        base = 1_000_000  # frame numbers of this measurement; the daemon's first tick is its first frame
-
-        def frame(k: int, t: int) -> bytes:
-            bodies = (BodyPose("r1", 1.0, 1.0, 0.0), BodyPose("r2", 2.0, 1.0, 0.0))
-            return encode(TrackerFrame(t, base + k, bodies))
-
-        published = _publish(bus, seconds, frame)
-        time.sleep(0.7)  # one more status (2 Hz) with every tick in it
-        pairs = list(zip(emu.received, emu.received_ns, strict=True))[before:]
+    def figures(self, published: list[int]) -> dict[str, float]:
+        pairs = list(zip(self.emu.received, self.emu.received_ns, strict=True))[self.before :]
         received = [t for (op, _), t in pairs if op == DRIVE_DIRECT]
-        with lock:
-            seqs = [c.frame_seq - base for c in cmds if c.tick and c.frame_seq >= base]
-            written = [(q - base, t) for q, t in writes if q >= base]
-        out = _figures(published, received, seqs)
+        with self.lock:
+            out = _figures(published, received, list(self.seqs))
+            written = list(self.writes)
+            last = self.statuses[-1]
         lat = np.array([(t - published[k]) / 1e6 for k, t in written if 0 <= k < len(published)])
         ticked = {k for k, _ in written}
-        period_ms = 1e3 / RATE_HZ
         out["write_p50"] = float(np.percentile(lat, 50))
         out["write_p99"] = float(np.percentile(lat, 99))
-        out["write_missed"] = sum(1 for k in range(len(published)) if k not in ticked) + int(np.sum(lat > period_ms))
-        with lock:
-            last = statuses[-1]
+        late = int(np.sum(lat > 1e3 / RATE_HZ))
+        out["write_missed"] = sum(1 for k in range(len(published)) if k not in ticked) + late
         out["daemon_p50"], out["daemon_p99"], out["daemon_max"] = last.loop_p50_ms, last.loop_p99_ms, last.loop_max_ms
         out["daemon_late"] = last.loop_late
-        out["daemon_ticks"] = last.loop_ticks
         return out
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)
-        emu.close()
+
+    def close(self) -> None:
+        self.proc.terminate()
+        self.proc.wait(timeout=10)
+        self.emu.close()
 
 
-def _bare_latency(bus: Bus, seconds: float) -> dict[str, float]:
-    emu = Create2Emulator()
-    proc = subprocess.Popen(
-        [sys.executable, "-c", BARE, emu.port, *bus.locators()], stdin=subprocess.PIPE, stdout=subprocess.PIPE
-    )
-    try:
-        assert proc.stdout is not None
-        proc.stdout.readline()
-        time.sleep(1.0)
-        bodies = (BodyPose("r1", 1.0, 1.0, 0.0), BodyPose("r2", 2.0, 1.0, 0.0))
-        published = _publish(bus, seconds, lambda k, t: encode(TrackerFrame(t, k, bodies)))
-        pairs = [(int.from_bytes(data, "big"), t) for (op, data), t in zip(emu.received, emu.received_ns, strict=True)]
+class _Bare:
+    """The baseline: a bare Zenoh subscriber process that writes each frame's number to a pty."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.emu = Create2Emulator()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", BARE, self.emu.port, *bus.locators()], stdin=subprocess.PIPE, stdout=subprocess.PIPE
+        )
+        assert self.proc.stdout is not None
+        self.proc.stdout.readline()
+
+    def figures(self, published: list[int]) -> dict[str, float]:
+        pairs = [
+            (int.from_bytes(data, "big"), t)
+            for (op, data), t in zip(self.emu.received, self.emu.received_ns, strict=True)
+            if op == DRIVE_DIRECT
+        ]
         return _figures(published, [t for _, t in pairs], [k for k, _ in pairs])
+
+    def close(self) -> None:
+        self.proc.kill()
+        self.proc.wait(timeout=10)
+        self.emu.close()
+
+
+def _interleaved(bus: Bus, seconds: float) -> tuple[dict[str, float], dict[str, float]]:
+    """Both chains, `seconds` each, in alternating blocks of BLOCK_S: the host's mood changes minute by minute,
+    and measured one after the other the two saw different machines (30 and 156 stalls a minute in two runs)."""
+    bodies = (BodyPose("r1", 1.0, 1.0, 0.0), BodyPose("r2", 2.0, 1.0, 0.0))
+    bare, ours = _Bare(bus), _Daemon(bus)
+    try:
+        time.sleep(1.0)  # subscriptions settle
+        ours.before = len(ours.emu.received_ns)
+        published: dict[str, list[int]] = {"bare": [], "ours": []}
+        keys = {"bare": "tandem/bare/tracker/frame", "ours": KEYS.tracker_frame}
+        base = {"bare": 0, "ours": BASE_SEQ}  # the daemon's first tick is its first frame
+        blocks = max(1, round(seconds / BLOCK_S))
+        for _ in tqdm(range(blocks), desc="runtime latency", unit="block", disable=None):
+            for name in ("bare", "ours"):
+                done = len(published[name])
+
+                def frame(k: int, t: int, n: str = name, first: int = done) -> bytes:
+                    return encode(TrackerFrame(t, base[n] + first + k, bodies))
+
+                published[name] += _publish(bus, keys[name], seconds / blocks, frame)
+        time.sleep(0.7)  # one more status (2 Hz) with every tick in it
+        return bare.figures(published["bare"]), ours.figures(published["ours"])
     finally:
-        proc.kill()
-        proc.wait(timeout=10)
-        emu.close()
+        ours.close()
+        bare.close()
 
 
 def run(seconds: float = 60.0) -> dict[str, Any]:
@@ -221,8 +246,7 @@ def run(seconds: float = 60.0) -> dict[str, Any]:
     sys.setswitchinterval(0.0005)
     floor = platform_stalls(min(seconds, 10.0))
     with router() as bus:
-        bare = _bare_latency(bus, seconds)
-        ours = _daemon_latency(bus, seconds)
+        bare, ours = _interleaved(bus, seconds)
     out = {
         "latency_p50_ms": round(ours["write_p50"], 3),
         "latency_p99_ms": round(ours["write_p99"], 3),
@@ -234,8 +258,9 @@ def run(seconds: float = 60.0) -> dict[str, Any]:
         "latency_bare_p50_ms": round(bare["p50"], 3),
         "latency_bare_p99_ms": round(bare["p99"], 3),
         "missed_periods_bare": bare["missed"],
+        # Like for like: both read by an emulator on the pty, in this process.
         "latency_vs_bare_p50": round(ours["p50"] / bare["p50"], 2) if bare["p50"] > 0 else None,
-        "latency_vs_bare_p99": round(ours["write_p99"] / bare["p99"], 2) if bare["p99"] > 0 else None,
+        "latency_vs_bare_p99": round(ours["p99"] / bare["p99"], 2) if bare["p99"] > 0 else None,
         "daemon_p50_ms": round(ours["daemon_p50"], 3),
         "daemon_p99_ms": round(ours["daemon_p99"], 3),
         "daemon_max_ms": round(ours["daemon_max"], 3),
@@ -243,17 +268,19 @@ def run(seconds: float = 60.0) -> dict[str, Any]:
         "platform_stalls_per_min": round(floor["per_min"], 1),
         "platform_stall_max_ms": round(floor["max_ms"], 1),
     }
+    n = round(seconds * RATE_HZ)
     print(
         f"runtime: frame → bytes written p50 {out['latency_p50_ms']} ms, p99 {out['latency_p99_ms']} ms, missed "
-        f"{out['missed_periods']}; → read by the emulator p50 {out['latency_read_p50_ms']} ms, p99 "
-        f"{out['latency_read_p99_ms']} ms "
-        f"(bare Zenoh + pty p50 {out['latency_bare_p50_ms']} ms, ratio {out['latency_vs_bare_p50']}); "
-        f"missed periods {out['missed_periods']} of {round(seconds * RATE_HZ)}; "
-        f"period jitter p99 {out['period_jitter_p99_ms']} ms\n"
+        f"{out['missed_periods']} of {n}; → read by the emulator p50 {out['latency_read_p50_ms']} ms, p99 "
+        f"{out['latency_read_p99_ms']} ms, missed {out['missed_periods_read']}; period jitter p99 "
+        f"{out['period_jitter_p99_ms']} ms\n"
+        f"runtime: bare Zenoh + pty, interleaved with it, read by the emulator: p50 {out['latency_bare_p50_ms']} ms, "
+        f"p99 {out['latency_bare_p99_ms']} ms, missed {out['missed_periods_bare']} of {n} (ours/bare p50 "
+        f"{out['latency_vs_bare_p50']}, p99 {out['latency_vs_bare_p99']})\n"
         f"runtime: the daemon's own part (frame received → bytes written) p50 {out['daemon_p50_ms']} ms, p99 "
         f"{out['daemon_p99_ms']} ms, max {out['daemon_max_ms']} ms, {out['daemon_late_ticks']} ticks over a period; "
-        f"bare chain p99 {out['latency_bare_p99_ms']} ms, missed {out['missed_periods_bare']}; platform: a spinning "
-        f"process stalled > 5 ms {out['platform_stalls_per_min']} times/min, longest {out['platform_stall_max_ms']} ms"
+        f"platform: a spinning process stalled > 5 ms {out['platform_stalls_per_min']} times/min, longest "
+        f"{out['platform_stall_max_ms']} ms"
     )
     return out
 
