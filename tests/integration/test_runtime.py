@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from logs.reader import scan_log
 from messages.control import WheelCommand
 from messages.runtime import EStop
 from messages.scenario import Scenario
@@ -168,17 +169,32 @@ def _cell_processes(cell: str) -> list[int]:
     return [int(p) for p in out.stdout.split() if int(p) != os.getpid()]
 
 
-def test_sigterm_to_tandem_run_leaves_nothing_running() -> None:
+def test_sigterm_to_tandem_run_leaves_nothing_running_and_a_complete_log(tmp_path: Path) -> None:
+    log = tmp_path / "interrupted.mcap"
     cmd = [sys.executable, "-m", "tandem.cli", "run", str(TINY), "--cell", "sigterm", "--speed", str(SPEED)]
+    cmd += ["--log", str(log)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def commanded() -> bool:
+        # The log, read while it is written (chunks close every second): both robots' commands in it.
+        return log.exists() and {f"tandem/sigterm/robot/{r}/cmd" for r in ("r1", "r2")} <= {
+            c.topic for c in scan_log(log).channels.values()
+        }
+
     try:
         # The run, the sim cell and both daemons carry `--cell sigterm` on their command lines.
         assert wait_for(lambda: len(_cell_processes("sigterm")) >= 4, timeout=90.0)
-        time.sleep(1.0)
+        assert wait_for(commanded, timeout=60.0, step=0.25), "the robots were never commanded"
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=30)
         assert proc.returncode == 130
         assert wait_for(lambda: not _cell_processes("sigterm"), timeout=10.0), _cell_processes("sigterm")
+        # The interrupted run's log was closed properly (footer, summary), up to the stop it caused.
+        scan = scan_log(log)
+        assert scan.complete, scan.stopped_at
+        topics = {c.topic for c in scan.channels.values()}
+        assert {"tandem/sigterm/tracker/frame", "tandem/sigterm/estop"} <= topics, sorted(topics)
+        assert scan.metadata["manifest"]["backend"] == "sim"
     finally:
         proc.kill()
         proc.wait(timeout=10)
