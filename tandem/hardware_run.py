@@ -108,5 +108,5 @@ def run_hardware(
         scenario, result, sensed if sensed is not None else (nan, nan, nan), False, time.monotonic() - wall0, codes
     )
     out.log = None if recorder is None else str(recorder.path)
-    out.control_loop = loop_report(coordinator.last_status)
+    out.control_loop = loop_report(coordinator.last_status, 1e3 / scenario.control.rate_hz)
     return out

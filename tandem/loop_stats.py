@@ -52,10 +52,11 @@ class LoopStats:
         return min(upper, self.max_ns) / 1e6
 
 
-def loop_report(statuses: Mapping[str, BaseStatus]) -> dict[str, dict[str, float]]:
-    """Each robot's loop timing from its last status, for a run's summary."""
+def loop_report(statuses: Mapping[str, BaseStatus], period_ms: float) -> dict[str, dict[str, float]]:
+    """Each robot's loop timing from its last status, for a run's summary (`late`: ticks over `period_ms`)."""
     return {
         rid: {
+            "period_ms": period_ms,
             "ticks": s.loop_ticks,
             "p50_ms": s.loop_p50_ms,
             "p99_ms": s.loop_p99_ms,

@@ -277,7 +277,7 @@ def run_sim(
     summary.sim_overruns = int(truth["overruns"])
     summary.contact = str(truth.get("contact", ""))
     summary.log = None if recorder is None else str(recorder.path)
-    summary.control_loop = loop_report(coordinator.last_status)
+    summary.control_loop = loop_report(coordinator.last_status, 1e3 / scenario.control.rate_hz)
     return summary
 
 

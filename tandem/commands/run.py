@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"  {rid} control loop (tracker frame in → wheel command written): p50 {loop['p50_ms']:.2f} ms, "
             f"p99 {loop['p99_ms']:.2f} ms, max {loop['max_ms']:.1f} ms; {loop['late']:.0f} of {loop['ticks']:.0f} "
-            "ticks over a control period",
+            f"ticks over the {loop['period_ms']:.0f} ms control period",
             file=sys.stdout,
         )
     if args.json:

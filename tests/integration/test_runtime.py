@@ -106,6 +106,7 @@ def test_the_task_runs_end_to_end_through_zenoh_and_ptys(tiny: tuple[Scenario, T
     # 25 Hz control of the cell clock, reported at 2 Hz: the last report covers all but the last half second.
     assert set(summary.control_loop) == {"r1", "r2"}
     for loop in summary.control_loop.values():
+        assert loop["period_ms"] == 40.0
         assert loop["ticks"] >= 0.9 * 25 * summary.sim_time_s
         assert 0.0 < loop["p50_ms"] <= loop["p99_ms"] <= loop["max_ms"]
 
