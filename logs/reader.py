@@ -49,6 +49,7 @@ class LogScan:
         start_ns, end_ns: first and last log time [ns].
         complete: the file ended with its footer (it was closed properly).
         stopped_at: why the scan stopped early ("" when complete).
+        last_status: each robot's last `BaseStatus` (its JSON object), for the control-loop figures.
     """
 
     path: Path
@@ -59,6 +60,7 @@ class LogScan:
     end_ns: int = 0
     complete: bool = False
     stopped_at: str = ""
+    last_status: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def duration_s(self) -> float:
@@ -78,7 +80,29 @@ class LogScan:
                 for c in sorted(self.channels.values(), key=lambda c: c.topic)
             ],
             "metadata": self.metadata,
+            "control_loop": self.control_loop(),
         }
+
+    def control_loop(self) -> dict[str, dict[str, float]]:
+        """Each robot's loop timing from its last status (robots whose daemon predates it are left out)."""
+        out = {}
+        for rid, status in sorted(self.last_status.items()):
+            figures = {k[len("loop_") :]: status[k] for k in LOOP_FIELDS if k in status}
+            if len(figures) == len(LOOP_FIELDS):
+                out[rid] = figures
+        return out
+
+
+LOOP_FIELDS = ("loop_ticks", "loop_p50_ms", "loop_p99_ms", "loop_max_ms", "loop_late")
+
+
+def _keep_status(scan: LogScan, data: bytes) -> None:
+    try:
+        status = json.loads(data)
+    except ValueError:
+        return  # a mangled message stays counted; it just has no figures to give
+    if isinstance(status, dict) and isinstance(status.get("robot"), str):
+        scan.last_status[status["robot"]] = status
 
 
 def _decoded(meta: dict[str, str]) -> dict[str, Any]:
@@ -107,6 +131,8 @@ def records(path: Path, scan: LogScan) -> Iterator[Any]:
                     info = scan.channels.get(record.channel_id)
                     if info is not None:
                         info.messages += 1
+                        if info.schema == "tandem.BaseStatus":
+                            _keep_status(scan, record.data)
                     if scan.messages == 0 or record.log_time < scan.start_ns:
                         scan.start_ns = record.log_time
                     scan.end_ns = max(scan.end_ns, record.log_time)

@@ -35,6 +35,11 @@ def _print(scan: LogScan) -> None:
             print(f"  manifest.{key} = {manifest[key]}")
     if "scenario" in manifest:
         print(f"  manifest.scenario = {manifest['scenario'].get('name', '?')!r} (resolved, {len(manifest)} keys)")
+    for rid, loop in scan.control_loop().items():
+        print(
+            f"  {rid} control loop (last status): p50 {loop['p50_ms']:.2f} ms, p99 {loop['p99_ms']:.2f} ms, max "
+            f"{loop['max_ms']:.1f} ms; {loop['late']} of {loop['ticks']} ticks over a control period"
+        )
 
 
 def run_info(args: argparse.Namespace) -> int:

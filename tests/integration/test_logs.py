@@ -64,6 +64,10 @@ def test_each_daemon_reports_its_own_loop_timing(recorded: tuple[RunSummary, Pat
         assert 0.0 < status["loop_p50_ms"] <= status["loop_p99_ms"] <= status["loop_max_ms"]
         assert status["loop_p50_ms"] < 10.0  # a tick's own work is well inside a control period
     assert set(last) == {"r1", "r2"}
+    # `tandem logs info` reports the same figures from the same last statuses.
+    loops = scan_log(path).control_loop()
+    assert {rid: loop["p99_ms"] for rid, loop in loops.items()} == {rid: s["loop_p99_ms"] for rid, s in last.items()}
+    assert {rid: loop["ticks"] for rid, loop in loops.items()} == {rid: s["loop_ticks"] for rid, s in last.items()}
 
 
 def test_replay_check_reproduces_every_command_of_a_sim_run(recorded: tuple[RunSummary, Path]) -> None:
