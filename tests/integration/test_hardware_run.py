@@ -61,3 +61,6 @@ def test_hardware_backend_drives_named_ports_and_an_estop_stops_both(tmp_path: P
         assert pressed["stopped"] - pressed["t"] < 0.3
         assert summary.outcome == "aborted: e-stop from test: button"
         assert summary.daemons == {"r1": 0, "r2": 0}
+        # Both daemons reported their loop timing before the e-stop ended the run.
+        assert set(summary.control_loop) == {"r1", "r2"}
+        assert all(loop["ticks"] > 0 for loop in summary.control_loop.values())
