@@ -161,7 +161,10 @@ def closest_boundary_points(vertices: F64, query: F64) -> ClosestPoints:
         lower edge index, so the result is deterministic.
     """
     a = vertices[:, None, :, :]  # (B,1,n,2)
-    d = np.roll(vertices, -1, axis=1)[:, None, :, :] - a
+    # Index arrays instead of np.roll and np.take_along_axis: the same values, a fraction of the per-call cost
+    # on the tiny arrays of one simulated world (this function runs once per physics step).
+    nxt = vertices[:, _next_index(vertices.shape[1]), :]
+    d = nxt[:, None, :, :] - a
     length2 = np.einsum("...i,...i->...", d, d)
     rel = query[:, :, None, :] - a  # (B,m,n,2)
     t = np.clip(np.einsum("...i,...i->...", rel, d) / length2, 0.0, 1.0)
@@ -169,20 +172,27 @@ def closest_boundary_points(vertices: F64, query: F64) -> ClosestPoints:
     diff = query[:, :, None, :] - foot
     dist2 = np.einsum("...i,...i->...", diff, diff)
     k = np.argmin(dist2, axis=-1)  # first minimum: lower edge index wins ties
-    take = k[..., None]
-    dist = np.sqrt(np.take_along_axis(dist2, take, axis=-1)[..., 0])
-    point = np.take_along_axis(foot, take[..., None], axis=-2)[..., 0, :]
-    arc = np.take_along_axis(t * np.sqrt(length2), take, axis=-1)[..., 0]
-    inside = _inside_batched(vertices, query)
+    b_idx, m_idx = np.indices(k.shape, sparse=True)
+    dist = np.sqrt(dist2[b_idx, m_idx, k])
+    point = foot[b_idx, m_idx, k]
+    arc = t[b_idx, m_idx, k] * np.sqrt(length2[b_idx, 0, k])
+    inside = _inside_batched(vertices, query, nxt)
     return ClosestPoints(distance=dist, point=point, edge=k.astype(np.int64), arc=arc, inside=inside)
 
 
-def _inside_batched(vertices: F64, query: F64) -> B8:
-    """Even-odd point-in-polygon for `(B, n, 2)` polygons and `(B, m, 2)` points."""
+def _next_index(n: int) -> I64:
+    """Index of each vertex's successor around a polygon of `n` vertices (what np.roll(…, -1) gives)."""
+    return (np.arange(n) + 1) % n
+
+
+def _inside_batched(vertices: F64, query: F64, nxt: F64 | None = None) -> B8:
+    """Even-odd point-in-polygon for `(B, n, 2)` polygons and `(B, m, 2)` points (`nxt`: successor vertices)."""
+    if nxt is None:
+        nxt = vertices[:, _next_index(vertices.shape[1]), :]
     x1 = vertices[:, None, :, 0]
     y1 = vertices[:, None, :, 1]
-    x2 = np.roll(vertices, -1, axis=1)[:, None, :, 0]
-    y2 = np.roll(vertices, -1, axis=1)[:, None, :, 1]
+    x2 = nxt[:, None, :, 0]
+    y2 = nxt[:, None, :, 1]
     qx = query[..., 0:1]
     qy = query[..., 1:2]
     straddle = (y1 > qy) != (y2 > qy)

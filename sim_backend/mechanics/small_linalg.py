@@ -17,14 +17,14 @@ F64 = NDArray[np.float64]
 
 def cross3(a: F64, b: F64) -> F64:
     """Cross product of stacks of 3-vectors (last axis)."""
-    return np.stack(
-        (
-            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
-        ),
-        axis=-1,
-    )
+    # Filled in place rather than np.stack'ed: the same values, and a third of the cost on a single world's
+    # tiny arrays, where numpy's per-call overhead is the whole cost.
+    x = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out = np.empty((*x.shape, 3), dtype=x.dtype)
+    out[..., 0] = x
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def dot(a: F64, b: F64) -> F64:
@@ -73,4 +73,9 @@ def rot2(theta: F64 | float) -> F64:
     """Rotation matrices R(θ) with shape `(..., 2, 2)`."""
     c = np.cos(theta)
     s = np.sin(theta)
-    return np.stack((np.stack((c, -s), axis=-1), np.stack((s, c), axis=-1)), axis=-2)
+    out = np.empty((*np.shape(c), 2, 2))
+    out[..., 0, 0] = c
+    out[..., 0, 1] = -s
+    out[..., 1, 0] = s
+    out[..., 1, 1] = c
+    return out
