@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from executor.trajectory import Reference
+from executor.trajectory import Reference, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -64,10 +64,6 @@ class FollowerOutput:
     wheel_saturated: bool
 
 
-def _wrap(a: float) -> float:
-    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
-
-
 def follow(x_m: float, y_m: float, psi_rad: float, ref: Reference, gains: FollowerGains) -> FollowerOutput:
     """Wheel speeds that drive the robot at (x, y, ψ) onto `ref`."""
     c, s = math.cos(psi_rad), math.sin(psi_rad)
@@ -75,7 +71,7 @@ def follow(x_m: float, y_m: float, psi_rad: float, ref: Reference, gains: Follow
     if ref.vx_m_s == 0.0 and ref.vy_m_s == 0.0 and not ref.push:
         ex, ey = ref.x_m - x_m, ref.y_m - y_m
         v = k * (c * ex + s * ey)
-        omega = ref.facing_rate_rad_s + k * _wrap(ref.facing_rad - psi_rad)
+        omega = ref.facing_rate_rad_s + k * wrap_angle(ref.facing_rad - psi_rad)
     else:
         ell = -gains.offset_m if ref.reverse else gains.offset_m
         px, py = x_m + ell * c, y_m + ell * s

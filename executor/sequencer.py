@@ -29,6 +29,7 @@ from shapely.geometry import Point, Polygon
 from shapely.geometry.polygon import orient
 
 from executor.profile import Trapezoid
+from executor.trajectory import wrap_angle
 from messages.control import Event, Schedule, Segment, SegmentKind
 from messages.scenario import ControlSpec, Scenario
 from planner.primitives import PartGeometry, PrimitiveGeometry
@@ -73,10 +74,6 @@ def push_speed_cap(scenario: Scenario) -> float:
     return math.sqrt(c * scenario.errors.E_t_m * scenario.mechanics.g_m_s2 * scenario.friction.mu_s_range[0])
 
 
-def _wrap(a: float) -> float:
-    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
-
-
 class _Builder:
     """Appends contiguous segments for one robot."""
 
@@ -88,7 +85,7 @@ class _Builder:
     def turn_to(self, facing: float, rate: float) -> None:
         # A turn is its own segment with a moving reference heading: a hold whose heading jumps would make the
         # point-offset follower translate the robot (by up to 2ℓ for a half turn) instead of turning it.
-        delta = abs(_wrap(facing - self.facing))
+        delta = abs(wrap_angle(facing - self.facing))
         if delta > 1e-6:
             self.segments.append(
                 Segment(

@@ -61,7 +61,8 @@ def segment_end(seg: Segment) -> tuple[float, float, float]:
     return segment_point(seg, seg.length_m)
 
 
-def _wrap(a: float) -> float:
+def wrap_angle(a: float) -> float:
+    """a wrapped to (−π, π] (the executor's one copy: the follower and the sequencer use it too)."""
     return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
 
 
@@ -84,7 +85,7 @@ def reference(schedule: Schedule, t_ns: int) -> Reference:
             if seg.kind is SegmentKind.HOLD:
                 return Reference(seg.x_m, seg.y_m, 0.0, 0.0, seg.heading_rad, 0.0, seg.reverse, i, seg.push, False)
             if seg.kind is SegmentKind.TURN:
-                sweep = _wrap(seg.heading_rad - seg.start_angle_rad)
+                sweep = wrap_angle(seg.heading_rad - seg.start_angle_rad)
                 rate = sweep / seg.duration_s if seg.duration_s > 0.0 else 0.0
                 facing = seg.start_angle_rad + rate * local
                 return Reference(seg.x_m, seg.y_m, 0.0, 0.0, facing, rate, seg.reverse, i, seg.push, False)
