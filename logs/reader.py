@@ -19,6 +19,8 @@ from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from messages.runtime import loop_figures
+
 
 @dataclass
 class ChannelInfo:
@@ -85,15 +87,8 @@ class LogScan:
 
     def control_loop(self) -> dict[str, dict[str, float]]:
         """Each robot's loop timing from its last status (robots whose daemon predates it are left out)."""
-        out = {}
-        for rid, status in sorted(self.last_status.items()):
-            figures = {k[len("loop_") :]: status[k] for k in LOOP_FIELDS if k in status}
-            if len(figures) == len(LOOP_FIELDS):
-                out[rid] = figures
-        return out
-
-
-LOOP_FIELDS = ("loop_ticks", "loop_p50_ms", "loop_p99_ms", "loop_max_ms", "loop_late")
+        figures = {rid: loop_figures(status) for rid, status in sorted(self.last_status.items())}
+        return {rid: f for rid, f in figures.items() if f}
 
 
 def _keep_status(scan: LogScan, data: bytes) -> None:

@@ -6,9 +6,10 @@ clock in simulation), so every process agrees on it without reading a wall clock
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import ClassVar
+from typing import Any, ClassVar
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,17 @@ class BaseStatus:
     loop_p99_ms: float
     loop_max_ms: float
     loop_late: int
+
+
+LOOP_FIELDS = ("loop_ticks", "loop_p50_ms", "loop_p99_ms", "loop_max_ms", "loop_late")
+"""`BaseStatus`'s loop-timing fields; a report names each without its `loop_` prefix (`ticks`, `p99_ms` …)."""
+
+
+def loop_figures(status: Mapping[str, Any]) -> dict[str, float]:
+    """The loop-timing fields of a `BaseStatus` as a JSON object, named without `loop_` ({} when it has none)."""
+    if not all(k in status for k in LOOP_FIELDS):
+        return {}
+    return {k.removeprefix("loop_"): status[k] for k in LOOP_FIELDS}
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,6 @@ from messages.scenario import HardwareSpec, Scenario
 from tandem.bus import router
 from tandem.coordinator import Coordinator
 from tandem.lockstep import ROBOTS
-from tandem.loop_stats import loop_report
 from tandem.sim_run import (
     RunSummary,
     daemon_command,
@@ -104,9 +103,7 @@ def run_hardware(
     codes = {rid: p.returncode for (rid, _), p in zip(hw.ports, procs, strict=False)}
     sensed = result.sensed_final
     nan = float("nan")
-    out = summarize(
-        scenario, result, sensed if sensed is not None else (nan, nan, nan), False, time.monotonic() - wall0, codes
-    )
+    part = sensed if sensed is not None else (nan, nan, nan)
+    out = summarize(scenario, result, part, False, time.monotonic() - wall0, codes, coordinator.last_status)
     out.log = None if recorder is None else str(recorder.path)
-    out.control_loop = loop_report(coordinator.last_status, 1e3 / scenario.control.rate_hz)
     return out

@@ -8,10 +8,11 @@ their bin (never optimistic by more than one bin, `BIN_NS`); the maximum is exac
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import asdict
 
 import numpy as np
 
-from messages.runtime import BaseStatus
+from messages.runtime import BaseStatus, loop_figures
 
 BIN_NS = 50_000
 BINS = 2000  # 0–100 ms in 50 µs bins; longer ones land in the last bin (the exact maximum is kept apart)
@@ -54,14 +55,13 @@ class LoopStats:
 
 def loop_report(statuses: Mapping[str, BaseStatus], period_ms: float) -> dict[str, dict[str, float]]:
     """Each robot's loop timing from its last status, for a run's summary (`late`: ticks over `period_ms`)."""
-    return {
-        rid: {
-            "period_ms": period_ms,
-            "ticks": s.loop_ticks,
-            "p50_ms": s.loop_p50_ms,
-            "p99_ms": s.loop_p99_ms,
-            "max_ms": s.loop_max_ms,
-            "late": s.loop_late,
-        }
-        for rid, s in sorted(statuses.items())
-    }
+    return {rid: {"period_ms": period_ms, **loop_figures(asdict(s))} for rid, s in sorted(statuses.items())}
+
+
+def loop_line(robot: str, loop: Mapping[str, float], source: str) -> str:
+    """One robot's loop figures as a line of a command's human-readable output (`source`: where they come from)."""
+    period = f"the {loop['period_ms']:.0f} ms control period" if "period_ms" in loop else "a control period"
+    return (
+        f"  {robot} control loop ({source}): p50 {loop['p50_ms']:.2f} ms, p99 {loop['p99_ms']:.2f} ms, max "
+        f"{loop['max_ms']:.1f} ms; {loop['late']:.0f} of {loop['ticks']:.0f} ticks over {period}"
+    )

@@ -15,7 +15,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +23,7 @@ from typing import Any
 
 from logs.recorder import Recorder
 from messages.keys import CellKeys
-from messages.runtime import EStop, PlannedPush
+from messages.runtime import BaseStatus, EStop, PlannedPush
 from messages.scenario import Scenario
 from planner.path_planning import wrap
 from tandem.bus import Bus, router
@@ -272,12 +272,17 @@ def run_sim(
         codes = {rid: p.returncode for rid, p in daemons.items()}
         truth = _last_json(sim.stdout.read())
     summary = summarize(
-        scenario, result, tuple(truth["part"]), bool(truth["obstacle_contact"]), time.monotonic() - wall0, codes
+        scenario,
+        result,
+        tuple(truth["part"]),
+        bool(truth["obstacle_contact"]),
+        time.monotonic() - wall0,
+        codes,
+        coordinator.last_status,
     )
     summary.sim_overruns = int(truth["overruns"])
     summary.contact = str(truth.get("contact", ""))
     summary.log = None if recorder is None else str(recorder.path)
-    summary.control_loop = loop_report(coordinator.last_status, 1e3 / scenario.control.rate_hz)
     return summary
 
 
@@ -288,6 +293,7 @@ def summarize(
     touched: bool,
     wall_s: float,
     codes: dict[str, int | None],
+    statuses: Mapping[str, BaseStatus],
 ) -> RunSummary:
     task = scenario.task
     assert task is not None
@@ -309,4 +315,5 @@ def summarize(
         obstacle_contact=touched,
         model_violations=sum(p.violation for p in result.primitives),
         daemons=codes,
+        control_loop=loop_report(statuses, 1e3 / scenario.control.rate_hz),
     )

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from logs.reader import LogScan, recover, scan_log
 from tandem.cli_common import UsageError, add_json_option, emit_json, require_file
+from tandem.loop_stats import loop_line
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -36,10 +37,7 @@ def _print(scan: LogScan) -> None:
     if "scenario" in manifest:
         print(f"  manifest.scenario = {manifest['scenario'].get('name', '?')!r} (resolved, {len(manifest)} keys)")
     for rid, loop in scan.control_loop().items():
-        print(
-            f"  {rid} control loop (last status): p50 {loop['p50_ms']:.2f} ms, p99 {loop['p99_ms']:.2f} ms, max "
-            f"{loop['max_ms']:.1f} ms; {loop['late']} of {loop['ticks']} ticks over a control period"
-        )
+        print(loop_line(rid, loop, "last status"))
 
 
 def run_info(args: argparse.Namespace) -> int:

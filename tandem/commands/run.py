@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from tandem.cli_common import UsageError, add_json_option, emit_json, resolve_path
+from tandem.loop_stats import loop_line
 from tandem.rerun_live import RerunTap
 from tandem.run_log import default_log_path, open_recorder
 from tandem.scenario_file import load_scenario
@@ -80,12 +81,7 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stdout,
     )
     for rid, loop in s.control_loop.items():
-        print(
-            f"  {rid} control loop (tracker frame in → wheel command written): p50 {loop['p50_ms']:.2f} ms, "
-            f"p99 {loop['p99_ms']:.2f} ms, max {loop['max_ms']:.1f} ms; {loop['late']:.0f} of {loop['ticks']:.0f} "
-            f"ticks over the {loop['period_ms']:.0f} ms control period",
-            file=sys.stdout,
-        )
+        print(loop_line(rid, loop, "tracker frame in → wheel command written"), file=sys.stdout)
     if args.json:
         emit_json(s.to_json())
     return 0 if s.success else 1
