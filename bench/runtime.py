@@ -39,6 +39,7 @@ from messages.runtime import BaseStatus
 from messages.tracker import BodyPose, TrackerFrame
 from sim_backend.create2_emulator import Create2Emulator
 from tandem.bus import Bus, router
+from tandem.sim_run import daemon_command
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "tests" / "data" / "tiny_task.toml"
@@ -130,12 +131,10 @@ class _Daemon:
 
     def __init__(self, bus: Bus) -> None:
         self.emu = Create2Emulator()
-        cmd = [sys.executable, "-m", "tandem.cli", "daemon", str(SCENARIO), "--set", "control.rate_hz=100"]
-        cmd += ["--robot", "r1", "--partner", "r2", "--port", self.emu.port, "--cell", "bench"]
         # Frames pause while the bare baseline has its turn: no stale-tracking stop (an extra write) meanwhile.
-        cmd += ["--tracking-timeout", "3600"]
-        for loc in bus.locators():
-            cmd += ["--connect", loc]
+        cmd = daemon_command(
+            SCENARIO, ["control.rate_hz=100"], "r1", "r2", self.emu.port, bus.locators(), "bench", 3600.0
+        )
         self.proc = subprocess.Popen(cmd, stderr=subprocess.DEVNULL)
         if not self.emu.wait_for(DRIVE_DIRECT, 1, timeout_s=30.0):  # wake() sends one stop
             self.close()

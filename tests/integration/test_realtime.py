@@ -11,6 +11,7 @@ import pytest
 
 from sim_backend.create2_emulator import Create2Emulator
 from tandem.bus import router
+from tandem.sim_run import daemon_command
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = REPO / "tests" / "data" / "tiny_task.toml"
@@ -25,10 +26,7 @@ def _permitted() -> bool:
 
 
 def _daemon(port: str, locators: list[str], *extra: str) -> list[str]:
-    cmd = [sys.executable, "-m", "tandem.cli", "daemon", str(TINY), "--robot", "r1", "--port", port, "--cell", "rt"]
-    for loc in locators:
-        cmd += ["--connect", loc]
-    return [*cmd, *extra]
+    return [*daemon_command(TINY, [], "r1", "r2", port, locators, "rt"), *extra]
 
 
 def _policies(pid: int) -> dict[str, tuple[int, int]]:
@@ -83,8 +81,6 @@ def test_an_impossible_priority_is_refused_before_anything_starts() -> None:
 
 
 def test_the_hardware_sections_priority_reaches_the_daemons_it_starts() -> None:
-    from tandem.sim_run import daemon_command
-
     with_rt = daemon_command(TINY, [], "r1", "r2", "/dev/ttyUSB0", ["tcp/127.0.0.1:7447"], "lab", 0.25, realtime=50)
     without = daemon_command(TINY, [], "r1", "r2", "/dev/ttyUSB0", ["tcp/127.0.0.1:7447"], "lab", 0.25)
     assert with_rt[with_rt.index("--realtime") + 1] == "50"
