@@ -1,11 +1,10 @@
 """The on-robot daemon: tracker frames and schedules in, wheel commands to the base out.
 
 Control ticks are driven by the tracker frames (every tracker_rate / control_rate-th frame, on the frames'
-cell-clock time), so the same schedule gives the same commands in real time, in a faster-than-real-time sim and in
-replay, and a command
-leaves a few hundred microseconds after the frame that caused it. A watchdog thread on the monotonic clock
-covers what frames cannot: when frames stop (stale tracking) the base is stopped; the driver's dead-man sends
-zero when no command came in time; a lost serial port is reopened with back-off.
+cell-clock time), so the same schedule gives the same commands in real time, in a faster-than-real-time sim and
+in replay, and a command leaves a few hundred microseconds after the frame that caused it. A watchdog thread on
+the monotonic clock covers what frames cannot: when frames stop (stale tracking) the base is stopped; the
+driver's dead-man sends zero when no command came in time; a lost serial port is reopened with back-off.
 
 Every state change is an `Event` on `tandem/<cell>/events`; the status goes out on every change and at 2 Hz.
 """
