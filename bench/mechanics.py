@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from geometry.part import PartGeometry
 from planner.contact_samples import random_problems, stack_problems
-from planner.primitives import PartGeometry
 from sim_backend.mechanics.contact_solver import solve_contacts
 from tandem.scenario_file import load_scenario
 

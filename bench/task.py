@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from geometry.part import PartGeometry
 from planner.path_planning import PlannerName, _solve, correction_footprint, plan_path
-from planner.primitives import PartGeometry
 from planner.workspace import WorkspaceChecker
 from tandem.scenario_file import load_scenario
 from tandem.task import prepare_task, run_task

@@ -11,14 +11,9 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
+from geometry.se2 import wrap_angle
+from geometry.units import NS
 from messages.control import Event
-
-NS = 1_000_000_000
-
-
-def wrap_angle(a: float) -> float:
-    """a wrapped to (−π, π]."""
-    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from executor.trajectory import Reference, wrap_angle
+from executor.trajectory import Reference
+from geometry.se2 import wrap_angle
 
 
 @dataclass(frozen=True)

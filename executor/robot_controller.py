@@ -21,11 +21,10 @@ from estimator.body_filter import BodyEstimate
 from executor.follower import FollowerGains, follow
 from executor.sequencer import push_speed_cap
 from executor.trajectory import reference
+from geometry.units import NS
 from messages.control import Event, Schedule, WheelCommand
 from messages.runtime import BaseState
 from messages.scenario import Scenario
-
-NS = 1_000_000_000
 
 
 def follower_gains(scenario: Scenario) -> FollowerGains:

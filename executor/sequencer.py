@@ -29,15 +29,14 @@ from shapely.geometry import Point, Polygon
 from shapely.geometry.polygon import orient
 
 from executor.profile import Trapezoid
-from executor.trajectory import wrap_angle
+from geometry.linalg import F64
+from geometry.part import PartGeometry
+from geometry.polygon import closest_boundary_points
+from geometry.se2 import transform_points, wrap_angle
 from messages.control import Event, Schedule, Segment, SegmentKind
 from messages.scenario import ControlSpec, Scenario
-from planner.primitives import PartGeometry, PrimitiveGeometry
+from planner.primitives import PrimitiveGeometry
 from planner.workspace import WorkspaceChecker
-from sim_backend.mechanics.geometry import closest_boundary_points, transform_points
-from sim_backend.mechanics.small_linalg import F64
-
-NS = 1_000_000_000
 
 
 class PlanningError(ValueError):

@@ -6,9 +6,9 @@ import math
 from dataclasses import dataclass
 
 from executor.profile import Trapezoid
+from geometry.se2 import wrap_angle
+from geometry.units import NS
 from messages.control import Schedule, Segment, SegmentKind
-
-NS = 1_000_000_000
 
 
 @dataclass(frozen=True)
@@ -59,11 +59,6 @@ def segment_point(seg: Segment, s_m: float) -> tuple[float, float, float]:
 def segment_end(seg: Segment) -> tuple[float, float, float]:
     """End point and final direction of travel of a segment."""
     return segment_point(seg, seg.length_m)
-
-
-def wrap_angle(a: float) -> float:
-    """a wrapped to (−π, π] (the executor's one copy: the follower and the sequencer use it too)."""
-    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
 
 
 def _facing(direction: float, reverse: bool) -> float:

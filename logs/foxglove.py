@@ -26,10 +26,10 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 
+from geometry.units import NS
 from messages.control import Event
 
 WORLD = "world"
-NS = 1_000_000_000
 _LEVELS = {"stop": Log.Level.WARNING, "abort": Log.Level.ERROR, "stale": Log.Level.WARNING}
 
 

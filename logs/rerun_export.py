@@ -44,6 +44,9 @@ import rerun as rr
 import rerun.blueprint as rrb
 from mcap.records import Channel, Message, Metadata
 
+from geometry.linalg import F64
+from geometry.part import PartGeometry
+from geometry.se2 import compose
 from logs.reader import LogScan, records
 from messages.codec import MessageError, build, from_dict
 from messages.control import Event, Schedule, WheelCommand
@@ -52,9 +55,8 @@ from messages.runtime import ContactForces, EStop, Liveliness, Plan
 from messages.scenario import Scenario
 from messages.tracker import BodyPose, TrackerFrame
 from planner.bounds import BoundsError, reachable_box
-from planner.primitives import PartGeometry, PrimitiveGeometry, scenario_primitive
-from planner.tracking import box_corners, compose
-from sim_backend.mechanics.small_linalg import F64
+from planner.primitives import PrimitiveGeometry, scenario_primitive
+from planner.tracking import box_corners
 
 _log = logging.getLogger(__name__)
 

@@ -33,9 +33,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from geometry.linalg import F64, cross2, rot2
+from geometry.part import PartGeometry
 from messages.scenario import BoundsForm, Scenario
-from planner.primitives import PartGeometry, PrimitiveGeometry
-from sim_backend.mechanics.small_linalg import F64, cross2, rot2
+from planner.primitives import PrimitiveGeometry
 
 
 class BoundsError(ValueError):

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from geometry.linalg import F64
+from geometry.part import PartGeometry
 from messages.scenario import Scenario
-from planner.primitives import PartGeometry, primitive_geometry
-from planner.uncertainty import random_support_sets
+from planner.primitives import primitive_geometry
 from sim_backend.mechanics.contact_problem import build_problem, contact_geometry
 from sim_backend.mechanics.contact_solver import ContactProblem
-from sim_backend.mechanics.small_linalg import F64
 from sim_backend.mechanics.support_friction import support_loads
+from sim_backend.mechanics.supports import random_support_sets
 
 
 def primitive_problem(

@@ -26,12 +26,11 @@ from enum import StrEnum
 import numpy as np
 from shapely.geometry import Polygon
 
+from geometry.linalg import F64
+from geometry.part import PartGeometry
+from geometry.se2 import Pose, wrap_angle
 from messages.scenario import Scenario
-from planner.primitives import PartGeometry
 from planner.workspace import Footprint, WorkspaceChecker, angle_steps
-from sim_backend.mechanics.small_linalg import F64
-
-Pose = tuple[float, float, float]
 
 
 class PlannerName(StrEnum):
@@ -45,11 +44,6 @@ class PathPlanningError(ValueError):
     """An infeasible request: start or goal in collision, outside the workspace, or no path in time."""
 
 
-def wrap(a: float) -> float:
-    """a wrapped to (−π, π]."""
-    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
-
-
 def edge_orientation(a: Pose, b: Pose) -> float:
     """The orientation for translating a → b: a body axis along the edge, closest to both ends' orientations."""
     dx, dy = b[0] - a[0], b[1] - a[1]
@@ -57,7 +51,7 @@ def edge_orientation(a: Pose, b: Pose) -> float:
         return a[2]
     psi = math.atan2(dy, dx)
     options = [psi - k * 0.5 * math.pi for k in range(4)]
-    return min(options, key=lambda t: (abs(wrap(a[2] - t)) + abs(wrap(b[2] - t)), wrap(t)))
+    return min(options, key=lambda t: (abs(wrap_angle(a[2] - t)) + abs(wrap_angle(b[2] - t)), wrap_angle(t)))
 
 
 def motion_poses(a: Pose, b: Pose, radius_m: float, step_m: float) -> F64:
@@ -66,7 +60,7 @@ def motion_poses(a: Pose, b: Pose, radius_m: float, step_m: float) -> F64:
     te = edge_orientation(a, b)
     out = []
     for start, end, at in ((a[2], te, a), (te, b[2], b)):
-        span = wrap(end - start)
+        span = wrap_angle(end - start)
         n = angle_steps(span, radius_m, step_m)
         for k in range(n + 1):
             out.append((at[0], at[1], start + span * k / n))
@@ -118,11 +112,11 @@ class PartPath:
             te = edge_orientation(a, b)
             pa = (a[0], a[1], te)
             pb = (b[0], b[1], te)
-            if abs(wrap(te - a[2])) > 1e-9:
+            if abs(wrap_angle(te - a[2])) > 1e-9:
                 legs.append(Leg("rotate", a, pa))
             if math.hypot(b[0] - a[0], b[1] - a[1]) > 1e-9:
                 legs.append(Leg("translate", pa, pb))
-            if abs(wrap(b[2] - te)) > 1e-9:
+            if abs(wrap_angle(b[2] - te)) > 1e-9:
                 legs.append(Leg("rotate", pb, b))
         return legs
 
@@ -162,7 +156,9 @@ def correction_footprint(scenario: Scenario, part: PartGeometry) -> Footprint:
 def aligned_orientation(theta: float, a: Pose, b: Pose) -> float:
     """Of the four orientations with a body axis along a → b, the one closest to `theta`."""
     psi = math.atan2(b[1] - a[1], b[0] - a[0])
-    return wrap(min((psi - k * 0.5 * math.pi for k in range(4)), key=lambda t: (abs(wrap(t - theta)), wrap(t))))
+    return wrap_angle(
+        min((psi - k * 0.5 * math.pi for k in range(4)), key=lambda t: (abs(wrap_angle(t - theta)), wrap_angle(t)))
+    )
 
 
 EdgeCheck = Callable[[Pose, Pose], bool]
@@ -198,7 +194,7 @@ def rotation_cost(states: tuple[Pose, ...]) -> float:
     total = 0.0
     for a, b in itertools.pairwise(states):
         te = edge_orientation(a, b)
-        total += abs(wrap(te - a[2])) + abs(wrap(b[2] - te))
+        total += abs(wrap_angle(te - a[2])) + abs(wrap_angle(b[2] - te))
     return total
 
 
@@ -247,7 +243,7 @@ def smooth_orientations(
             continue
         for k in range(len(best) - 1):
             a, b = best[k], best[k + 1]
-            if abs(wrap(edge_orientation(a, b) - a[2])) < math.radians(1.0):
+            if abs(wrap_angle(edge_orientation(a, b) - a[2])) < math.radians(1.0):
                 continue
             for corner in _staircase(a, b):
                 trial = _assign_orientations([*best[: k + 1], corner, *best[k + 1 :]], {}, edge_ok)
@@ -413,7 +409,7 @@ def _solve(
     for st, pose in ((s, start), (g, goal)):
         st.setX(pose[0])
         st.setY(pose[1])
-        st.setYaw(wrap(pose[2]))
+        st.setYaw(wrap_angle(pose[2]))
     ss.setStartAndGoalStates(s, g)
     ss.setPlanner(og.RRTConnect(si) if name is PlannerName.RRTCONNECT else og.PRM(si))
     ss.solve(limit)

@@ -13,43 +13,10 @@ from typing import cast
 
 import numpy as np
 
-from messages.scenario import PartSpec, PrimitiveSpec, Scenario
-from sim_backend.mechanics.geometry import I64, EdgeFrames, edge_frames, radius_of_gyration, signed_area
-from sim_backend.mechanics.small_linalg import F64, cross2, rot2
-
-
-@dataclass(frozen=True)
-class PartGeometry:
-    """Derived geometry of the part.
-
-    Attributes:
-        vertices: `(n, 2)` vertices [m; body frame].
-        edges: per-edge frames in the body frame.
-        mass_kg: mass [kg].
-        area_m2: area [m²].
-        radius_of_gyration_m: ρ_g about the COM [m] (the R of Eq. 8).
-        circumradius_m: largest vertex distance from the COM [m].
-    """
-
-    vertices: F64
-    edges: EdgeFrames
-    mass_kg: float
-    area_m2: float
-    radius_of_gyration_m: float
-    circumradius_m: float
-
-    @classmethod
-    def from_spec(cls, spec: PartSpec) -> PartGeometry:
-        """Body-frame geometry of a part specification."""
-        v = np.array(spec.vertices_m, dtype=np.float64) - np.array(spec.com_m)
-        return cls(
-            vertices=v,
-            edges=edge_frames(v),
-            mass_kg=spec.mass_kg,
-            area_m2=abs(signed_area(v)),
-            radius_of_gyration_m=radius_of_gyration(v, np.zeros(2)),
-            circumradius_m=float(np.max(np.hypot(v[:, 0], v[:, 1]))),
-        )
+from geometry.linalg import F64, cross2, rot2
+from geometry.part import PartGeometry
+from geometry.polygon import I64
+from messages.scenario import PrimitiveSpec, Scenario
 
 
 @dataclass(frozen=True)

@@ -17,12 +17,12 @@ from typing import Any
 import numpy as np
 from scipy.stats import beta
 
+from geometry.linalg import F64
 from messages.scenario import BoundsForm, Scenario
 from planner.bounds import BoundsError, Box, reachable_box
 from planner.primitives import scenario_primitive
 from planner.rollout import CAUSES, ProgressFn, RolloutResult, simulate_primitive
 from planner.uncertainty import draw_uncertainty, nominal_uncertainty
-from sim_backend.mechanics.small_linalg import F64
 
 
 def primitive_rng(seed: int, primitive: str) -> np.random.Generator:

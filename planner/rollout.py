@@ -22,13 +22,15 @@ from enum import StrEnum
 import numpy as np
 from numpy.typing import NDArray
 
+from geometry.linalg import F64
+from geometry.part import PartGeometry
+from geometry.polygon import cast_disk
+from geometry.se2 import transform_points
 from messages.scenario import Scenario
-from planner.primitives import PartGeometry, PrimitiveGeometry
+from planner.primitives import PrimitiveGeometry
 from planner.uncertainty import UncertaintySamples
 from sim_backend.mechanics.contact_problem import ContactGeometry
 from sim_backend.mechanics.contact_solver import ContactSolutions
-from sim_backend.mechanics.geometry import cast_disk, transform_points
-from sim_backend.mechanics.small_linalg import F64
 from sim_backend.mechanics.stepper import ContactState, PartBatch, StepSettings, advance_pose, solve_state
 from sim_backend.mechanics.support_friction import support_loads
 

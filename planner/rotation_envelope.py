@@ -16,13 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from geometry.linalg import F64
 from messages.scenario import Scenario
 from planner.bounds import Box
 from planner.primitives import scenario_primitive
 from planner.robustness import primitive_rng
 from planner.rollout import ProgressFn, StepTrace, simulate_primitive
 from planner.uncertainty import draw_uncertainty
-from sim_backend.mechanics.small_linalg import F64
 
 
 @dataclass(frozen=True)

@@ -23,28 +23,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from geometry.linalg import F64
+from geometry.part import PartGeometry
+from geometry.se2 import Pose, compose, relative, wrap_angle
 from messages.scenario import Scenario
 from planner.bounds import BoundsError, Box, nominal_rotation, reachable_box
-from planner.path_planning import Leg, PartPath, wrap
-from planner.primitives import PartGeometry, PrimitiveGeometry, primitive_geometry
+from planner.path_planning import Leg, PartPath
+from planner.primitives import PrimitiveGeometry, primitive_geometry
 from planner.rotation_envelope import RotationEnvelope
 from planner.workspace import Footprint, WorkspaceChecker
-from sim_backend.mechanics.small_linalg import F64
-
-Pose = tuple[float, float, float]
-
-
-def compose(pose: Pose, rel: Pose) -> Pose:
-    """The pose `rel` given in the frame of `pose`, expressed in the world."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return pose[0] + c * rel[0] - s * rel[1], pose[1] + s * rel[0] + c * rel[1], pose[2] + rel[2]
-
-
-def relative(origin: Pose, pose: Pose) -> Pose:
-    """`pose` in the frame of `origin`."""
-    c, s = math.cos(origin[2]), math.sin(origin[2])
-    dx, dy = pose[0] - origin[0], pose[1] - origin[1]
-    return c * dx + s * dy, -s * dx + c * dy, pose[2] - origin[2]
 
 
 def box_corners(box: Box) -> F64:
@@ -207,7 +194,7 @@ class PathTracker:
                 continue
             u = prim.push_direction
             heading = sensed[2] + math.atan2(u[1], u[0])
-            off = abs(wrap(heading - direction))
+            off = abs(wrap_angle(heading - direction))
             if off < err:
                 best, err = name, off
         return best, err
@@ -247,7 +234,7 @@ class PathTracker:
             self.leg += 1
         goal = self.goal
         err_m = math.hypot(sensed[0] - goal[0], sensed[1] - goal[1])
-        err_rad = abs(wrap(sensed[2] - goal[2]))
+        err_rad = abs(wrap_angle(sensed[2] - goal[2]))
         if err_m <= tol_m and err_rad <= tol_rad:
             return Done(err_m, err_rad)
         # At the end of the path but off the goal: one more corrective push toward it.
@@ -272,7 +259,7 @@ class PathTracker:
         trk = self.scenario.tracking
         last = self.leg == len(self.legs) - 1
         if leg.kind == "rotate":
-            need = wrap(leg.end[2] - sensed[2])
+            need = wrap_angle(leg.end[2] - sensed[2])
             tolerance = tol_rad if last else trk.heading_tolerance_rad
             if abs(need) <= tolerance:
                 return True, []
@@ -286,7 +273,7 @@ class PathTracker:
         remaining = length - along
         finish = tol_m if last else trk.lateral_tolerance_m
         candidates: list[Action] = []
-        head_err = wrap(leg.end[2] - sensed[2])
+        head_err = wrap_angle(leg.end[2] - sensed[2])
         if abs(head_err) > trk.heading_tolerance_rad:
             candidates += _some(self._orient(sensed, head_err, reasons))
         if abs(cross) > trk.lateral_tolerance_m or (last and remaining <= finish and abs(cross) > tol_m):
@@ -331,7 +318,7 @@ class PathTracker:
     def _correct_at_goal(self, sensed: Pose, tol_m: float, tol_rad: float, reasons: list[str]) -> list[Action]:
         goal = self.goal
         candidates: list[Action] = []
-        need = wrap(goal[2] - sensed[2])
+        need = wrap_angle(goal[2] - sensed[2])
         if abs(need) > tol_rad:
             candidates += _some(self._orient(sensed, need, reasons))
         dx, dy = goal[0] - sensed[0], goal[1] - sensed[1]

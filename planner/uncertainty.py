@@ -12,18 +12,16 @@ worst case rather than a sample of it.
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from geometry.linalg import F64
+from geometry.part import PartGeometry
 from messages.scenario import Scenario
-from planner.primitives import PartGeometry
-from sim_backend.mechanics.geometry import points_inside
-from sim_backend.mechanics.small_linalg import F64
-from sim_backend.mechanics.support_friction import support_loads
+from sim_backend.mechanics.supports import random_support_sets, vertex_support_sets
 
 
 @dataclass(frozen=True)
@@ -79,35 +77,6 @@ def _biased_disk(rng: np.random.Generator, radius: float, shape: tuple[int, ...]
     r = np.where(on_edge, radius, radius * np.sqrt(rng.random(shape)))
     angle = rng.uniform(-math.pi, math.pi, shape)
     return np.stack((r * np.cos(angle), r * np.sin(angle)), axis=-1)
-
-
-def vertex_support_sets(part: PartGeometry, min_barycentric: float) -> F64:
-    """Every triple of part vertices whose triangle holds the COM with weights ≥ `min_barycentric`, `(M, 3, 2)`."""
-    sets = []
-    for combo in itertools.combinations(range(len(part.vertices)), 3):
-        pts = part.vertices[list(combo)]
-        w = support_loads(pts, 1.0)
-        if np.all(np.isfinite(w)) and np.min(w) >= min_barycentric:
-            sets.append(pts)
-    return np.array(sets).reshape(-1, 3, 2)
-
-
-def random_support_sets(part: PartGeometry, n: int, min_barycentric: float, rng: np.random.Generator) -> F64:
-    """`n` triples of points uniform in the part footprint holding the COM with weights ≥ `min_barycentric`."""
-    lo = part.vertices.min(axis=0)
-    hi = part.vertices.max(axis=0)
-    out: list[F64] = []
-    have = 0
-    while have < n:
-        batch = max(64, 4 * (n - have))
-        pts = rng.uniform(lo, hi, (batch, 3, 2))
-        inside = points_inside(part.vertices, pts.reshape(-1, 2)).reshape(batch, 3).all(axis=1)
-        w = support_loads(pts, 1.0)
-        ok = inside & np.all(np.isfinite(w), axis=1) & (np.nan_to_num(np.min(w, axis=1), nan=-1.0) >= min_barycentric)
-        good = pts[ok][: n - have]
-        out.append(good)
-        have += len(good)
-    return np.concatenate(out, axis=0)
 
 
 def draw_uncertainty(

@@ -14,8 +14,8 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry import Polygon, box
 
+from geometry.linalg import F64
 from messages.scenario import WorkspaceSpec
-from sim_backend.mechanics.small_linalg import F64
 
 
 @dataclass(frozen=True)

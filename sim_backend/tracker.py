@@ -12,9 +12,9 @@ import math
 
 import numpy as np
 
+from geometry.linalg import F64
 from messages.scenario import ErrorSpec, TrackerSpec
 from messages.tracker import BodyPose, TrackerFrame
-from sim_backend.mechanics.small_linalg import F64
 
 
 def _in_disk(rng: np.random.Generator, radius: float) -> tuple[float, float]:

@@ -19,15 +19,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from geometry.linalg import F64
+from geometry.part import PartGeometry
+from geometry.units import NS
 from messages.scenario import Scenario
-from planner.primitives import PartGeometry
 from sim_backend.mechanics.contact_solver import ContactMode
-from sim_backend.mechanics.small_linalg import F64
 from sim_backend.mechanics.stepper import ContactState, PartBatch, StepSettings, solve_state_persistent
 from sim_backend.mechanics.support_friction import support_loads
+from sim_backend.mechanics.supports import random_support_sets
 from sim_backend.velocity_bias import VelocityBias
-
-NS = 1_000_000_000
 
 
 def _advance(x: float, y: float, th: float, vx: float, vy: float, om: float, dt: float) -> tuple[float, float, float]:
@@ -100,8 +100,6 @@ class SimWorld:
             robot_poses: true robot poses (x, y, ψ).
             supports_body: `(3, 2)` support points [m; body frame]; drawn from E_s when None.
         """
-        from planner.uncertainty import random_support_sets
-
         self.scenario = scenario
         self.part = part
         fr, er = scenario.friction, scenario.errors

@@ -19,12 +19,13 @@ from dataclasses import dataclass, field
 
 from estimator.cell_estimator import CellEstimator, filter_limits
 from executor.sequencer import PrimitivePlan
+from geometry.part import PartGeometry
+from geometry.units import NS
 from messages.control import Event
 from messages.keys import CellKeys
 from messages.runtime import BaseState, BaseStatus, BodyState, Estimate, EStop, Plan, PlannedPush
 from messages.scenario import Scenario
 from messages.tracker import TrackerFrame
-from planner.primitives import PartGeometry
 from planner.tracking import Done, PathTracker, Stuck, violates
 from planner.workspace import WorkspaceChecker
 from tandem.bus import Bus
@@ -32,7 +33,6 @@ from tandem.lockstep import BODIES, ROBOTS
 from tandem.task import PrimitiveRecord, TaskModel, primitive_feasibility
 
 _log = logging.getLogger(__name__)
-NS = 1_000_000_000
 
 
 class TaskAbortedError(RuntimeError):

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from drivers.base import DifferentialBase, LinkState
 from estimator.cell_estimator import CellEstimator, filter_limits
 from executor.robot_controller import RobotController, follower_gains
+from geometry.units import NS
 from messages.codec import Versioned
 from messages.control import Event, Schedule, WheelCommand
 from messages.keys import CellKeys
@@ -31,7 +32,6 @@ from tandem.bus import Bus
 from tandem.loop_stats import LoopStats
 
 _log = logging.getLogger(__name__)
-NS = 1_000_000_000
 
 
 @dataclass(frozen=True)

@@ -19,25 +19,20 @@ from estimator.cell_estimator import CellEstimator, filter_limits
 from executor.robot_controller import RobotController, follower_gains
 from executor.sequencer import PrimitivePlan, plan_primitive
 from executor.trajectory import reference
+from geometry.linalg import F64
+from geometry.part import PartGeometry
+from geometry.se2 import relative
+from geometry.units import NS
 from messages.control import Event
 from messages.scenario import Scenario
 from messages.tracker import TrackerFrame
 from planner.bounds import Box
-from planner.primitives import PartGeometry, PrimitiveGeometry, scenario_primitive
-from sim_backend.mechanics.small_linalg import F64
+from planner.primitives import PrimitiveGeometry, scenario_primitive
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
 
-NS = 1_000_000_000
 ROBOTS = ("r1", "r2")
 BODIES = ("part", "r1", "r2")
-
-
-def in_frame(origin: tuple[float, float, float], pose: tuple[float, float, float]) -> tuple[float, float, float]:
-    """`pose` expressed in the frame of `origin` (x, y, θ; θ not wrapped)."""
-    c, s = math.cos(origin[2]), math.sin(origin[2])
-    dx, dy = pose[0] - origin[0], pose[1] - origin[1]
-    return c * dx + s * dy, -s * dx + c * dy, pose[2] - origin[2]
 
 
 @dataclass(frozen=True)
@@ -218,11 +213,11 @@ def run_trial(
     loop.run_for(window + 0.1)
     t = world.t_ns
     after = loop.estimator.sense("part", t, window)
-    final = in_frame(start, world.part_pose)
+    final = relative(start, world.part_pose)
     nan = math.nan
-    measured = in_frame(start, (after.x_m, after.y_m, after.theta_rad)) if after is not None else (nan, nan, nan)
+    measured = relative(start, (after.x_m, after.y_m, after.theta_rad)) if after is not None else (nan, nan, nan)
     inside = None if box is None else bool(box.contains(np.array([final]))[0])
-    path = np.array([in_frame(start, p) for p in loop.ticks])
+    path = np.array([relative(start, p) for p in loop.ticks])
     events = Counter(e.kind for e in loop.events)
     if world.wheel_clips:
         events["wheel_clip"] = world.wheel_clips

@@ -17,13 +17,12 @@ import numpy as np
 
 from executor.sequencer import PlanningError, PrimitivePlan
 from executor.trajectory import reference
+from geometry.part import PartGeometry
+from geometry.se2 import Pose, compose
 from messages.scenario import Scenario
-from planner.primitives import PartGeometry
-from planner.tracking import Action, Done, PathTracker, Stuck, compose
+from planner.tracking import Action, Done, PathTracker, Stuck
 from planner.workspace import WorkspaceChecker
 from tandem.task import TaskModel, park_robots, primitive_feasibility
-
-Pose = tuple[float, float, float]
 
 
 @dataclass(frozen=True)

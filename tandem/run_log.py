@@ -9,11 +9,11 @@ from typing import Any
 
 from google.protobuf.message import Message as ProtoMessage
 
+from geometry.part import PartGeometry
 from logs import foxglove
 from logs.recorder import Recorder
 from messages.runtime import Plan
 from messages.scenario import Scenario
-from planner.primitives import PartGeometry
 from tandem import __version__
 
 REPO = Path(__file__).resolve().parents[1]

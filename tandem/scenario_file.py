@@ -17,6 +17,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from geometry.polygon import centroid, contains_point, self_intersection, signed_area
 from messages.scenario import (
     BaseSpec,
     BoundsSpec,
@@ -42,7 +43,6 @@ from messages.scenario import (
     TrackingSpec,
     WorkspaceSpec,
 )
-from sim_backend.mechanics.geometry import centroid, contains_point, self_intersection, signed_area
 from sim_backend.mechanics.support_friction import support_loads
 
 SCHEMA_VERSION = 1

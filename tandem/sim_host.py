@@ -18,11 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from geometry.part import PartGeometry
+from geometry.units import NS
 from messages.keys import CellKeys
 from messages.runtime import ContactForces
 from messages.scenario import Scenario
 from messages.tracker import TrackerFrame
-from planner.primitives import PartGeometry
 from planner.workspace import Footprint, WorkspaceChecker
 from sim_backend.create2_emulator import Create2Emulator
 from sim_backend.tracker import SimTracker
@@ -32,7 +33,6 @@ from tandem.lockstep import BODIES, ROBOTS
 from tandem.task import park_robots
 
 _log = logging.getLogger(__name__)
-NS = 1_000_000_000
 
 
 @dataclass(frozen=True)

@@ -21,11 +21,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from geometry.se2 import wrap_angle
 from logs.recorder import Recorder
 from messages.keys import CellKeys
 from messages.runtime import BaseStatus, EStop, PlannedPush
 from messages.scenario import Scenario
-from planner.path_planning import wrap
 from tandem.bus import Bus, router
 from tandem.coordinator import Coordinator, CoordinatorResult
 from tandem.lockstep import ROBOTS
@@ -299,7 +299,7 @@ def summarize(
     assert task is not None
     goal = task.goal
     err_m = math.hypot(part[0] - goal[0], part[1] - goal[1])
-    err_deg = math.degrees(abs(wrap(part[2] - goal[2]))) if math.isfinite(part[2]) else math.nan
+    err_deg = math.degrees(abs(wrap_angle(part[2] - goal[2]))) if math.isfinite(part[2]) else math.nan
     within = err_m <= task.goal_tolerance_m and math.radians(err_deg) <= task.goal_tolerance_rad
     outcome = result.outcome
     if outcome == "goal" and not within:

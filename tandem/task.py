@@ -19,18 +19,19 @@ from typing import Any
 import numpy as np
 
 from executor.sequencer import PlanningError, PrimitivePlan, plan_primitive
+from geometry.linalg import F64
+from geometry.part import PartGeometry
+from geometry.se2 import Pose, wrap_angle
+from geometry.units import NS
 from messages.scenario import Scenario
-from planner.path_planning import PartPath, Pose, plan_path, wrap
-from planner.primitives import PartGeometry, scenario_primitive
+from planner.path_planning import PartPath, plan_path
+from planner.primitives import scenario_primitive
 from planner.rotation_envelope import RotationEnvelope, rotation_envelope
 from planner.tracking import Action, Done, PathTracker, Stuck, violates
 from planner.workspace import Footprint, WorkspaceChecker
-from sim_backend.mechanics.small_linalg import F64
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
 from tandem.lockstep import BODIES, ROBOTS, Lockstep
-
-NS = 1_000_000_000
 
 
 @dataclass(frozen=True)
@@ -265,7 +266,7 @@ def run_task(scenario: Scenario, model: TaskModel, seed: int, run: int) -> RunRe
     goal = task.goal
     true = world.part_pose
     err_m = math.hypot(true[0] - goal[0], true[1] - goal[1])
-    err_deg = math.degrees(abs(wrap(true[2] - goal[2])))
+    err_deg = math.degrees(abs(wrap_angle(true[2] - goal[2])))
     within = err_m <= task.goal_tolerance_m and math.radians(err_deg) <= task.goal_tolerance_rad
     if outcome == "goal" and not within:
         outcome = "missed_goal"

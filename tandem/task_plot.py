@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
+from geometry.part import PartGeometry
+from geometry.se2 import compose
 from messages.scenario import Scenario
-from planner.primitives import PartGeometry
-from planner.tracking import compose
 from tandem.nominal_plan import NominalPlan
 from tandem.task import RunResult, TaskModel
 

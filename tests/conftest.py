@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from geometry.part import PartGeometry
 from messages.scenario import Scenario
-from planner.primitives import PartGeometry
 from tandem.scenario_file import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]

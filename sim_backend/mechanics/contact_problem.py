@@ -12,9 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from geometry.linalg import F64, rot2
+from geometry.polygon import B8, I64, closest_boundary_points
+from geometry.se2 import transform_points
 from sim_backend.mechanics.contact_solver import ContactProblem
-from sim_backend.mechanics.geometry import B8, I64, closest_boundary_points, transform_points
-from sim_backend.mechanics.small_linalg import F64, rot2
 
 
 @dataclass(frozen=True)

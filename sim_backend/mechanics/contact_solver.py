@@ -40,7 +40,7 @@ from typing import cast
 import numpy as np
 from numpy.typing import NDArray
 
-from sim_backend.mechanics.small_linalg import F64, cross3, dot, solve3_cols, solve3_rows
+from geometry.linalg import F64, cross3, dot, solve3_cols, solve3_rows
 from sim_backend.mechanics.support_friction import friction_wrench, support_velocities
 
 B8 = NDArray[np.bool_]

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from geometry.linalg import F64, rot2
 from sim_backend.mechanics.contact_problem import ContactGeometry, build_problem, contact_geometry
 from sim_backend.mechanics.contact_solver import (
     DEFAULT_SETTINGS,
@@ -29,7 +30,6 @@ from sim_backend.mechanics.contact_solver import (
     mode_group,
     solve_contacts,
 )
-from sim_backend.mechanics.small_linalg import F64, rot2
 from sim_backend.mechanics.support_friction import dissipation
 
 

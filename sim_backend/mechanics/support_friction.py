@@ -22,7 +22,7 @@ from typing import cast
 
 import numpy as np
 
-from sim_backend.mechanics.small_linalg import F64, solve3_rows
+from geometry.linalg import F64, solve3_rows
 
 #: Below this |ξ̃| [m/s] the part is at rest and w_f is taken as 0 (D is not differentiable at ξ = 0).
 REST_SPEED_M_S = 1e-30

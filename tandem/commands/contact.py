@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
+from geometry.linalg import F64
+from geometry.polygon import self_intersection, signed_area
 from sim_backend.mechanics.contact_problem import ContactGeometry, build_problem, contact_geometry
 from sim_backend.mechanics.contact_solver import ContactProblem, solve_contacts
-from sim_backend.mechanics.geometry import self_intersection, signed_area
-from sim_backend.mechanics.small_linalg import F64
 from sim_backend.mechanics.support_friction import SupportError, support_loads_checked
 from tandem.cli_common import UsageError, add_json_option, emit_json
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from planner.primitives import PartGeometry
+from geometry.part import PartGeometry
 from tandem.cli_common import add_json_option, add_scenario_options, emit_json, scenario_from_args
 
 

@@ -20,12 +20,12 @@ from drivers.base import DifferentialBase, LinkState, OdometrySample
 from drivers.create2.driver import Create2Driver
 from drivers.create2.oi import MM_PER_COUNT, Opcode
 from drivers.errors import NotConnectedError, PortLostError, PortOpenError
+from geometry.units import NS
 from sim_backend.create2_emulator import Create2Emulator, OIMode
 from tandem.cli import main
 
 pytestmark = pytest.mark.timeout(30)
 
-NS = 1_000_000_000
 WAIT_S = 3.0  # generous: the machine may be busy; a passing test waits a few ms
 
 

@@ -10,9 +10,10 @@ import sys
 import numpy as np
 import pytest
 
+from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.bounds import reachable_box
-from planner.primitives import PartGeometry, scenario_primitive
+from planner.primitives import scenario_primitive
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
 from tandem.lockstep import BODIES, run_trial

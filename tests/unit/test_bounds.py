@@ -6,9 +6,10 @@ import math
 
 import pytest
 
+from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.bounds import BoundsError, reachable_box, switching_cycles
-from planner.primitives import PartGeometry, scenario_primitive
+from planner.primitives import scenario_primitive
 from planner.robustness import rollout_nominal
 from tandem.scenario_file import load_scenario
 from tests.conftest import SCENARIO

@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
+from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.contact_samples import primitive_problem, random_problems, stack_problems
-from planner.primitives import PartGeometry
 from sim_backend.mechanics.contact_solver import (
     SLN,
     SLP,

@@ -7,8 +7,8 @@ import math
 import pytest
 
 from estimator.body_filter import BodyFilter, FilterLimits
+from geometry.units import NS
 
-NS = 1_000_000_000
 LIMITS = FilterLimits(
     max_speed_m_s=1.0, max_spin_rad_s=4.0, position_noise_m=0.02, angle_noise_rad=0.087, stale_after_s=0.2
 )

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.primitives import PartGeometry
-from sim_backend.mechanics.geometry import (
+from geometry.part import PartGeometry
+from geometry.polygon import (
     cast_disk,
     centroid,
     closest_boundary_points,

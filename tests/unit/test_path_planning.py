@@ -10,6 +10,7 @@ import sys
 import numpy as np
 import pytest
 
+from geometry.part import PartGeometry
 from messages.scenario import ObstacleSpec, Scenario
 from planner.path_planning import (
     PathPlanningError,
@@ -19,7 +20,6 @@ from planner.path_planning import (
     planning_footprint,
     rotation_cost,
 )
-from planner.primitives import PartGeometry
 from planner.workspace import WorkspaceChecker
 from tandem.scenario_file import load_scenario
 from tests.conftest import REPO

@@ -7,10 +7,10 @@ import pytest
 from estimator.body_filter import BodyEstimate
 from executor.follower import FollowerGains
 from executor.robot_controller import RobotController
+from geometry.units import NS
 from messages.control import Schedule, Segment, SegmentKind
 from messages.runtime import BaseState
 
-NS = 1_000_000_000
 GAINS = FollowerGains(gain_per_s=2.0, offset_m=0.1, wheel_base_m=0.235, wheel_speed_max_m_s=0.5, push_speed_max_m_s=0.2)
 # Drive 1 m along +x at 0.1 m/s from t0 = 1 s.
 LINE = Schedule(

@@ -10,12 +10,13 @@ import pytest
 from executor.profile import Trapezoid
 from executor.sequencer import PlanningError, plan_primitive, sample_path
 from executor.trajectory import reference, segment_end
+from geometry.part import PartGeometry
+from geometry.polygon import closest_boundary_points
+from geometry.se2 import transform_points
+from geometry.units import NS
 from messages.control import SegmentKind
 from messages.scenario import Scenario
-from planner.primitives import PartGeometry, scenario_primitive
-from sim_backend.mechanics.geometry import closest_boundary_points, transform_points
-
-NS = 1_000_000_000
+from planner.primitives import scenario_primitive
 
 STILL = (SegmentKind.HOLD, SegmentKind.TURN)
 

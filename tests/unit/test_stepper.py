@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from geometry.part import PartGeometry
 from messages.scenario import Scenario
-from planner.primitives import PartGeometry, scenario_primitive
+from planner.primitives import scenario_primitive
 from planner.robustness import rollout_nominal
 from sim_backend.mechanics.stepper import advance_pose, body_displacement
 

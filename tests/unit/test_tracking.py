@@ -9,12 +9,13 @@ import math
 import numpy as np
 import pytest
 
+from geometry.part import PartGeometry
+from geometry.se2 import compose
 from messages.scenario import Scenario, TaskSpec, WorkspaceSpec
 from planner.bounds import Box
 from planner.path_planning import PartPath
-from planner.primitives import PartGeometry
 from planner.rotation_envelope import RotationEnvelope, rotation_envelope
-from planner.tracking import Action, Done, PathTracker, Stuck, box_corners, compose, distance_to_polyline, violates
+from planner.tracking import Action, Done, PathTracker, Stuck, box_corners, distance_to_polyline, violates
 from planner.workspace import WorkspaceChecker
 
 

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from geometry.part import PartGeometry
+from geometry.polygon import contains_point
 from messages.scenario import Scenario
-from planner.primitives import PartGeometry
 from planner.robustness import primitive_rng
-from planner.uncertainty import draw_uncertainty, vertex_support_sets
-from sim_backend.mechanics.geometry import contains_point
+from planner.uncertainty import draw_uncertainty
 from sim_backend.mechanics.support_friction import support_loads
+from sim_backend.mechanics.supports import vertex_support_sets
 
 
 def test_draws_stay_inside_the_uncertainty_set(scenario: Scenario, part: PartGeometry) -> None:

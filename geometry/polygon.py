@@ -12,7 +12,7 @@ from typing import cast
 import numpy as np
 from numpy.typing import NDArray
 
-from sim_backend.mechanics.small_linalg import F64, cross2, rot2
+from geometry.linalg import F64, cross2
 
 B8 = NDArray[np.bool_]
 I64 = NDArray[np.int64]
@@ -114,20 +114,6 @@ def edge_frames(vertices: F64) -> EdgeFrames:
     e = d / length[:, None]
     n_in = np.stack((e[:, 1], -e[:, 0]), axis=-1)
     return EdgeFrames(start=vertices.copy(), direction=e, length=length, inward_normal=n_in)
-
-
-def transform_points(pose: F64, points: F64) -> F64:
-    """Map body-frame points into the world.
-
-    Args:
-        pose: `(..., 3)` poses (x, y, theta).
-        points: `(..., n, 2)` body-frame points (broadcast against `pose`).
-
-    Returns:
-        `(..., n, 2)` world-frame points.
-    """
-    R = rot2(pose[..., 2])
-    return cast(F64, np.einsum("...ij,...nj->...ni", R, points) + pose[..., None, :2])
 
 
 @dataclass(frozen=True)
