@@ -11,6 +11,9 @@ Conventions (stated once here, referred to everywhere else):
   at the origin). The *body frame* has its origin at the centre of mass and the drawing frame's axes
   (paper §III-B). A part pose q = (x, y, theta) places the body frame in the world frame.
 - Vertices are listed clockwise (interior on the right); edge k runs from vertex k to vertex k+1 (mod n).
+
+A field's default here is the only definition of that optional value: where a scenario file leaves the key
+out, the loader takes the dataclass default, and other readers (`tandem contact`) take theirs from here too.
 """
 
 from __future__ import annotations
@@ -28,6 +31,26 @@ BoundsForm = Literal["printed", "corrected"]
 
 #: Canonical primitive names of Table I, in table order (+X, +Y, −X, −Y, +θ, −θ). ASCII, never a leading dash.
 TABLE_I_NAMES: tuple[str, ...] = ("x+", "y+", "x-", "y-", "theta+", "theta-")
+
+
+def field_default(cls: type[Any], name: str) -> Any:
+    """The default of field `name` of dataclass `cls` (for a field with a default factory, a fresh value).
+
+    The one place a reader of scenarios (the loader, a command) gets an optional value from.
+
+    Raises:
+        TypeError: `cls` has no field `name`, or that field has no default.
+    """
+    for f in dataclasses.fields(cls):
+        if f.name != name:
+            continue
+        if f.default is not dataclasses.MISSING:
+            return f.default
+        if f.default_factory is not dataclasses.MISSING:
+            return f.default_factory()
+        break
+    msg = f"{cls.__name__}.{name} has no default"
+    raise TypeError(msg)
 
 
 @dataclass(frozen=True)
@@ -105,8 +128,8 @@ class SupportSpec:
     """
 
     nominal_m: tuple[Point, Point, Point]
-    min_barycentric: float
-    include_vertex_sets: bool
+    min_barycentric: float = 0.05
+    include_vertex_sets: bool = True
 
 
 @dataclass(frozen=True)
@@ -121,12 +144,15 @@ class PhiSpec:
             smallest μ_s.
         eq8_factor: the factor c ("≪" would be a c well below 1).
         vertex_clearance_m: each contact must stay on its nominal edge at least this far from both ends.
+
+    `eq8_form` and `eq8_factor` have defaults, so they are keyword-only (the required `vertex_clearance_m`
+    follows them).
     """
 
     lambda_min_N: float
     t_max_N: float
-    eq8_form: Eq8Form
-    eq8_factor: float
+    eq8_form: Eq8Form = field(default="printed", kw_only=True)
+    eq8_factor: float = field(default=1.0, kw_only=True)
     vertex_clearance_m: float
 
 
@@ -140,8 +166,8 @@ class SamplingSpec:
         dwell_mean_s: mean dwell time of the piecewise-constant robot velocity error [s].
     """
 
-    boundary_fraction: float
-    dwell_mean_s: float
+    boundary_fraction: float = 0.5
+    dwell_mean_s: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -156,10 +182,10 @@ class MechanicsSpec:
             `sim_backend.mechanics.support_friction`).
     """
 
-    dt_s: float
-    g_m_s2: float
-    contact_gap_m: float
-    smoothing: float
+    dt_s: float = 0.05
+    g_m_s2: float = 9.81
+    contact_gap_m: float = 0.005
+    smoothing: float = 1e-5
 
 
 @dataclass(frozen=True)
@@ -168,13 +194,16 @@ class BoundsSpec:
 
     Attributes:
         form: `corrected` (default) or `printed`.
-        ratchet_m: Δd of Eq. 12 as printed (undefined in the paper; the corrected form derives it) [m].
+        ratchet_m: Δd of Eq. 12 as printed (undefined in the paper; the corrected form derives it) [m]. No
+            default here: a scenario file that leaves it out gets its own `errors.E_d_m`.
         overshoot_m: δ_os, allowance for overshoot along the push in the corrected Eq. 13 [m].
+
+    `form` has a default, so it is keyword-only (the required `ratchet_m` follows it).
     """
 
-    form: BoundsForm
+    form: BoundsForm = field(default="corrected", kw_only=True)
     ratchet_m: float
-    overshoot_m: float
+    overshoot_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -369,8 +398,8 @@ class TaskSpec:
     start: tuple[float, float, float]
     goal: tuple[float, float, float]
     E_p_m: float
-    goal_tolerance_m: float
-    goal_tolerance_rad: float
+    goal_tolerance_m: float = 0.05
+    goal_tolerance_rad: float = math.radians(5.0)
     approach_heading_rad: float | None = None
     approach_length_m: float = 0.0
 
@@ -389,13 +418,13 @@ class HardwareTrackerSpec:
 
     Attributes:
         system: motioncapture type (`vicon`, `optitrack`, `qualisys`, `vrpn`, `mock` …).
-        host: tracker host name or address.
+        host: tracker host name or address (keyword-only: it has a default, the required `bodies` follows).
         bodies: cell body (`part`, `r1`, `r2`) → the tracker's rigid-body name.
         options: further motioncapture settings (e.g. the mock's `rigid_bodies`).
     """
 
     system: str
-    host: str
+    host: str = field(default="localhost", kw_only=True)
     bodies: tuple[tuple[str, str], ...]
     options: tuple[tuple[str, str], ...] = ()
 
@@ -424,10 +453,13 @@ class HardwareSpec:
 
 @dataclass(frozen=True)
 class Scenario:
-    """One cell: everything the mechanics, the robustness check and the planner need."""
+    """One cell: everything the mechanics, the robustness check and the planner need.
+
+    `description` has a default, so it is keyword-only (the required sections follow it).
+    """
 
     name: str
-    description: str
+    description: str = field(default="", kw_only=True)
     part: PartSpec
     robot: RobotSpec
     friction: FrictionSpec

@@ -3,6 +3,8 @@
 Every problem is reported as `FILE:LINE: FIELD: expected …, found …` (or `--set FIELD=…` for an override),
 and every problem in the file is found, not only the first. Overrides (`--set key.path=value`) are applied to
 the parsed file before validation, so they are checked exactly like the file.
+
+A key left out takes its dataclass field's default (`messages.scenario`): no default is written here.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from messages.scenario import (
     TrackerSpec,
     TrackingSpec,
     WorkspaceSpec,
+    field_default,
 )
 from sim_backend.mechanics.support_friction import support_loads
 
@@ -194,6 +197,17 @@ class _Table:
         if bad:
             self.chk.add(self.key(name), desc, value)
         return x
+
+    def angle(
+        self, name: str, *, default_rad: float | None = None, lo: float | None = None, hi: float | None = None
+    ) -> float:
+        """A key given in degrees, returned in radians; a missing key is `default_rad` exactly (not converted twice).
+
+        `lo` and `hi` are in degrees; the lower bound is open.
+        """
+        if default_rad is not None and self.raw(name) is _MISSING:
+            return default_rad
+        return math.radians(self.number(name, lo=lo, hi=hi, lo_open=lo is not None, unit="deg"))
 
     def integer(self, name: str, *, lo: int, hi: int) -> int:
         value = self.raw(name)
@@ -403,8 +417,8 @@ def _check_kind(chk: _Checker, prefix: str, kind: str, part: PartSpec, robots: l
 def _read_supports(chk: _Checker, raw: Mapping[str, object], part: PartSpec | None) -> SupportSpec:
     t = _Table(chk, raw.get("supports", _MISSING), "supports")
     pts = t.points("nominal_m", min_count=3, exact=3)
-    min_bary = t.number("min_barycentric", default=0.05, lo=0.0, hi=1.0 / 3.0)
-    vsets = t.boolean("include_vertex_sets", default=True)
+    min_bary = t.number("min_barycentric", default=field_default(SupportSpec, "min_barycentric"), lo=0.0, hi=1.0 / 3.0)
+    vsets = t.boolean("include_vertex_sets", default=field_default(SupportSpec, "include_vertex_sets"))
     t.close()
     if pts is None:
         nan: Point = (math.nan, math.nan)
@@ -521,21 +535,14 @@ def _read_planning(chk: _Checker, raw: Mapping[str, object]) -> PlanningSpec:
 def _read_tracking(chk: _Checker, raw: Mapping[str, object]) -> TrackingSpec:
     d = TrackingSpec()
     t = _Table(chk, raw.get("tracking", _MISSING), "tracking", required=False)
-    heading = t.number(
-        "heading_tolerance_deg",
-        default=math.degrees(d.heading_tolerance_rad),
-        lo=0.0,
-        lo_open=True,
-        hi=90.0,
-        unit="deg",
-    )
+    heading = t.angle("heading_tolerance_deg", default_rad=d.heading_tolerance_rad, lo=0.0, hi=90.0)
     limit = t.raw("max_primitives")
     max_prims = d.max_primitives
     if limit is not _MISSING:
         t.used.discard("max_primitives")
         max_prims = t.integer("max_primitives", lo=1, hi=100_000)
     spec = TrackingSpec(
-        heading_tolerance_rad=math.radians(heading),
+        heading_tolerance_rad=heading,
         lateral_tolerance_m=t.number("lateral_tolerance_m", default=d.lateral_tolerance_m, lo=0.0, unit="m"),
         min_push_m=t.number("min_push_m", default=d.min_push_m, lo=0.0, lo_open=True, unit="m"),
         push_step_m=t.number("push_step_m", default=d.push_step_m, lo=0.0, lo_open=True, unit="m"),
@@ -594,10 +601,12 @@ def _read_task(chk: _Checker, raw: Mapping[str, object]) -> TaskSpec | None:
     start = pose("start")
     goal = pose("goal")
     e_p = t.number("E_p_m", lo=0.0, lo_open=True, unit="m")
-    tol = t.number("goal_tolerance_m", default=0.05, lo=0.0, lo_open=True, unit="m")
-    tol_deg = t.number("goal_tolerance_deg", default=5.0, lo=0.0, lo_open=True, unit="deg")
-    heading: float | None = None
-    length = 0.0
+    tol = t.number(
+        "goal_tolerance_m", default=field_default(TaskSpec, "goal_tolerance_m"), lo=0.0, lo_open=True, unit="m"
+    )
+    tol_rad = t.angle("goal_tolerance_deg", default_rad=field_default(TaskSpec, "goal_tolerance_rad"), lo=0.0)
+    heading: float | None = field_default(TaskSpec, "approach_heading_rad")
+    length: float = field_default(TaskSpec, "approach_length_m")
     if "approach" in t.data:
         at = _Table(chk, t.raw("approach"), "task.approach")
         h_deg = at.number("heading_deg", unit="deg")
@@ -618,7 +627,7 @@ def _read_task(chk: _Checker, raw: Mapping[str, object]) -> TaskSpec | None:
         goal=goal,
         E_p_m=e_p,
         goal_tolerance_m=tol,
-        goal_tolerance_rad=math.radians(tol_deg),
+        goal_tolerance_rad=tol_rad,
         approach_heading_rad=heading,
         approach_length_m=length,
     )
@@ -658,7 +667,7 @@ def _read_hardware(chk: _Checker, raw: Mapping[str, object]) -> HardwareSpec | N
         tt = _Table(chk, tr_raw, t.key("tracker"))
         tracker = HardwareTrackerSpec(
             system=tt.string("system"),
-            host=tt.string("host", default="localhost"),
+            host=tt.string("host", default=field_default(HardwareTrackerSpec, "host")),
             bodies=_string_map(tt, "bodies", None),
             options=_string_map(tt, "options", None),
         )
@@ -684,7 +693,7 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
     if version != SCHEMA_VERSION:
         chk.add("schema_version", f"{SCHEMA_VERSION}", "<missing>" if version is _MISSING else version)
     name = top.string("name")
-    description = top.string("description", default="")
+    description = top.string("description", default=field_default(Scenario, "description"))
     for section in (
         "part",
         "robot",
@@ -742,12 +751,13 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
     )
     et.close()
 
+    md = MechanicsSpec()
     mt = _Table(chk, raw.get("mechanics", _MISSING), "mechanics", required=False)
     mechanics = MechanicsSpec(
-        dt_s=mt.number("dt_s", default=0.05, lo=0.0, lo_open=True, hi=1.0, unit="s"),
-        g_m_s2=mt.number("g_m_s2", default=9.81, lo=0.0, lo_open=True, unit="m/s²"),
-        contact_gap_m=mt.number("contact_gap_m", default=0.005, lo=0.0, unit="m"),
-        smoothing=mt.number("smoothing", default=1e-5, lo=0.0, lo_open=True, hi=1e-2),
+        dt_s=mt.number("dt_s", default=md.dt_s, lo=0.0, lo_open=True, hi=1.0, unit="s"),
+        g_m_s2=mt.number("g_m_s2", default=md.g_m_s2, lo=0.0, lo_open=True, unit="m/s²"),
+        contact_gap_m=mt.number("contact_gap_m", default=md.contact_gap_m, lo=0.0, unit="m"),
+        smoothing=mt.number("smoothing", default=md.smoothing, lo=0.0, lo_open=True, hi=1e-2),
     )
     mt.close()
 
@@ -757,24 +767,28 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
     phi = PhiSpec(
         lambda_min_N=pt.number("lambda_min_N", lo=0.0, unit="N"),
         t_max_N=pt.number("t_max_N", lo=0.0, lo_open=True, unit="N"),
-        eq8_form=cast(Any, pt.string("eq8_form", default="printed", choices=("printed", "energy"))),
-        eq8_factor=pt.number("eq8_factor", default=1.0, lo=0.0, lo_open=True),
+        eq8_form=cast(
+            Any, pt.string("eq8_form", default=field_default(PhiSpec, "eq8_form"), choices=("printed", "energy"))
+        ),
+        eq8_factor=pt.number("eq8_factor", default=field_default(PhiSpec, "eq8_factor"), lo=0.0, lo_open=True),
         vertex_clearance_m=pt.number("vertex_clearance_m", lo=0.0, unit="m"),
     )
     pt.close()
 
+    sd = SamplingSpec()
     st = _Table(chk, raw.get("sampling", _MISSING), "sampling", required=False)
     sampling = SamplingSpec(
-        boundary_fraction=st.number("boundary_fraction", default=0.5, lo=0.0, hi=1.0),
-        dwell_mean_s=st.number("dwell_mean_s", default=2.0, lo=0.0, lo_open=True, unit="s"),
+        boundary_fraction=st.number("boundary_fraction", default=sd.boundary_fraction, lo=0.0, hi=1.0),
+        dwell_mean_s=st.number("dwell_mean_s", default=sd.dwell_mean_s, lo=0.0, lo_open=True, unit="s"),
     )
     st.close()
 
     bt = _Table(chk, raw.get("bounds", _MISSING), "bounds", required=False)
     bounds = BoundsSpec(
-        form=cast(Any, bt.string("form", default="corrected", choices=("printed", "corrected"))),
+        form=cast(Any, bt.string("form", default=field_default(BoundsSpec, "form"), choices=("printed", "corrected"))),
+        # Δd has no dataclass default: left out, it is this scenario's own E_d.
         ratchet_m=bt.number("ratchet_m", default=errors.E_d_m, lo=0.0, unit="m"),
-        overshoot_m=bt.number("overshoot_m", default=0.0, lo=0.0, unit="m"),
+        overshoot_m=bt.number("overshoot_m", default=field_default(BoundsSpec, "overshoot_m"), lo=0.0, unit="m"),
     )
     bt.close()
 

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import ast
+import dataclasses
 import math
 from pathlib import Path
+from typing import Any, cast
 
 import pytest
 
+from messages.scenario import MechanicsSpec, PhiSpec, field_default
+from tandem import scenario_file
 from tandem.scenario_file import ScenarioError, load_scenario, parse_override
 from tests.conftest import SCENARIO
 
@@ -177,3 +182,150 @@ def test_a_bad_hardware_section_is_reported_field_by_field(tmp_path: Path) -> No
     assert "hardware.tracker.system: expected a string, found <missing>" in joined
     assert "hardware.tracker.bodies: expected a table of cell body = tracker body" in joined
     assert "hardware.realtime: expected an integer in [0, 99], found 120" in joined
+
+
+# Only what a scenario must say: every other key is left out, so the loader has to supply its default.
+MINIMAL = """\
+schema_version = 1
+name = "minimal"
+
+[part]
+vertices_m = [[0.0, 1.0], [0.4, 1.0], [0.4, 0.4], [1.0, 0.4], [1.0, 0.0], [0.0, 0.0]]
+mass_kg = 2.5
+
+[robot]
+radius_m = 0.15
+mass_kg = 8.6
+
+[friction]
+mu_s_range = [0.06, 0.10]
+mu_s_nominal = 0.08
+mu_c_range = [0.58, 0.62]
+mu_c_nominal = 0.6
+
+[errors]
+E_t_m = 0.02
+E_theta_deg = 5.0
+E_d_m = 0.03
+E_v_m_s = 0.01
+
+[supports]
+nominal_m = [[0.05, 0.95], [0.95, 0.05], [0.05, 0.05]]
+
+[phi]
+lambda_min_N = 0.05
+t_max_N = 5.0
+vertex_clearance_m = 0.01
+
+[[primitives]]
+name = "x+"
+kind = "translation"
+distance_m = 1.0
+robot1 = { vertex = 5, s_m = 0.9, v_m_s = 0.1, phi_rad = 0.0 }
+robot2 = { vertex = 5, s_m = 0.1, v_m_s = 0.1, phi_rad = 0.0 }
+"""
+
+# The optional sections, each with only its required keys.
+OPTIONAL_SECTIONS = """
+[workspace]
+bounds_m = [0.0, 0.0, 10.0, 5.0]
+
+[task]
+start = { x_m = 2.0, y_m = 2.0, theta_deg = 0.0 }
+goal = { x_m = 8.0, y_m = 2.0, theta_deg = 0.0 }
+E_p_m = 0.2
+
+[hardware]
+
+[hardware.tracker]
+system = "mock"
+bodies = { part = "lshape" }
+"""
+
+
+def defaults_not_taken(obj: object, path: str, given: set[str]) -> tuple[list[str], int]:
+    """Fields of `obj` (recursively) that have a dataclass default but were loaded as something else.
+
+    Returns the mismatches (`path: loaded … ≠ default …`) and how many fields were compared. Fields in `given`
+    (sections the file does write) and fields outside comparison (`source`) are not compared themselves, only
+    their fields are.
+    """
+    bad: list[str] = []
+    compared = 0
+    for f in dataclasses.fields(cast(Any, obj)):
+        value = getattr(obj, f.name)
+        where = f"{path}.{f.name}" if path else f.name
+        has_default = f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+        if has_default and f.compare and where not in given:
+            default = field_default(type(obj), f.name)
+            compared += 1
+            if value != default or type(value) is not type(default):
+                bad.append(f"{where}: loaded {value!r} ≠ default {default!r}")
+        children = value if isinstance(value, tuple) else (value,)
+        for k, child in enumerate(children):
+            if dataclasses.is_dataclass(child) and not isinstance(child, type):
+                sub = f"{where}[{k}]" if isinstance(value, tuple) else where
+                more, n = defaults_not_taken(child, sub, given)
+                bad += more
+                compared += n
+    return bad, compared
+
+
+@pytest.mark.parametrize(
+    ("extra", "given", "at_least"),
+    [
+        ("", set(), 50),
+        (OPTIONAL_SECTIONS, {"workspace", "task", "hardware", "hardware.tracker"}, 60),
+    ],
+    ids=["required sections only", "with the optional sections"],
+)
+def test_every_key_left_out_takes_its_dataclass_default(
+    tmp_path: Path, extra: str, given: set[str], at_least: int
+) -> None:
+    """The loader and `messages.scenario` agree on every default: it has none of its own."""
+    s = load_scenario(write(tmp_path, MINIMAL + extra))
+    bad, compared = defaults_not_taken(s, "", given)
+    assert bad == []
+    assert compared >= at_least  # the walk reached every section (58 fields without the optional ones)
+
+
+def test_some_defaults_by_their_numbers(tmp_path: Path) -> None:
+    s = load_scenario(write(tmp_path, MINIMAL + OPTIONAL_SECTIONS))
+    assert (s.mechanics.dt_s, s.mechanics.g_m_s2, s.mechanics.contact_gap_m, s.mechanics.smoothing) == (
+        0.05,
+        9.81,
+        0.005,
+        1e-5,
+    )
+    assert s.tracking.heading_tolerance_rad == math.radians(6.0)  # exactly: not through degrees and back
+    assert s.task is not None
+    assert s.task.goal_tolerance_rad == math.radians(5.0)
+    assert s.hardware is not None
+    assert s.hardware.tracker is not None
+    assert s.hardware.tracker.host == "localhost"
+
+
+def test_a_left_out_ratchet_is_the_scenarios_own_e_d(tmp_path: Path) -> None:
+    """Δd is the one default without a dataclass value: it is the file's `errors.E_d_m`."""
+    assert load_scenario(write(tmp_path, MINIMAL)).bounds.ratchet_m == 0.03
+    text = MINIMAL.replace("E_d_m = 0.03", "E_d_m = 0.05")
+    assert load_scenario(write(tmp_path, text)).bounds.ratchet_m == 0.05
+
+
+def test_the_loader_writes_no_default_of_its_own() -> None:
+    """No `default=<literal>` in the loader: a default written there could drift from the dataclass's."""
+    source = Path(scenario_file.__file__)
+    literals = [
+        f"{source}:{node.lineno}: default={ast.unparse(kw.value)}"
+        for node in ast.walk(ast.parse(source.read_text(encoding="utf-8")))
+        if isinstance(node, ast.Call)
+        for kw in node.keywords
+        if kw.arg == "default" and isinstance(kw.value, ast.Constant | ast.UnaryOp)
+    ]
+    assert literals == []
+
+
+def test_field_default_refuses_a_field_without_one() -> None:
+    assert field_default(MechanicsSpec, "smoothing") == 1e-5
+    with pytest.raises(TypeError, match=r"PhiSpec\.t_max_N has no default"):
+        field_default(PhiSpec, "t_max_N")
