@@ -3,6 +3,7 @@
 The bytes come from the pure codec in `drivers.create2.oi`; this module owns the port, the link state, the
 dead-man stop and reconnection. Time is injected: `clock_ns` stamps drive commands and samples, and
 `service(now_ns)` / `reconnect(now_ns)` take the current time from the caller, so tests run on a fake clock.
+The class-level `wheel_limits()` and `quantize()` need no port: replay quantises through them.
 """
 
 from __future__ import annotations
@@ -11,13 +12,25 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from typing import Literal, Protocol
+from typing import ClassVar, Protocol, Self
 
 import serial  # type: ignore[import-untyped]  # pyserial ships no type stubs
 
-from drivers.base import DifferentialBase, LinkState, OdometrySample
+from drivers.base import (
+    BACKOFF_INITIAL_S,
+    BACKOFF_MAX_S,
+    BaseCounters,
+    BaseMode,
+    DifferentialBase,
+    LinkState,
+    OdometrySample,
+    ReconnectBackoff,
+    SerialTap,
+    WheelLimits,
+)
 from drivers.create2.oi import (
     BAUD_RATE,
+    MAX_WHEEL_SPEED_MM_S,
     EncoderOdometry,
     Opcode,
     PacketId,
@@ -33,12 +46,6 @@ logger = logging.getLogger(__name__)
 
 DEADMAN_S = 0.2
 """Default dead-man delay [s]: the base is stopped when no fresh drive command came for this long."""
-
-BACKOFF_INITIAL_S = 0.1
-"""First wait between failed reconnection attempts [s]; it doubles after each failure."""
-
-BACKOFF_MAX_S = 2.0
-"""Longest wait between reconnection attempts [s]."""
 
 WRITE_TIMEOUT_S = 1.0
 """A base that does not take 5 bytes in this long is treated as lost [s].
@@ -119,6 +126,7 @@ class Create2Driver(DifferentialBase):
     last command: only the base's own bumper/cliff reflexes (Safe mode) or a person can stop it then.
 
     Attributes:
+        PROTOCOL: "create2", its name in `drivers.registry`.
         port: device path or pyserial URL (may change through `reconnect(port=...)`).
         deadman_stops: zero commands sent by the dead-man.
         disconnects: times the port was lost.
@@ -127,15 +135,17 @@ class Create2Driver(DifferentialBase):
         last_error: the most recent port failure, if any.
     """
 
+    PROTOCOL: ClassVar[str] = "create2"
+
     def __init__(
         self,
         port: str,
         *,
-        mode: Literal["safe", "full"] = "safe",
+        mode: BaseMode = "safe",
         deadman_s: float = DEADMAN_S,
         clock_ns: Callable[[], int] = time.monotonic_ns,
         opener: PortOpener = open_serial,
-        tap: Callable[[str, bytes], None] | None = None,
+        tap: SerialTap | None = None,
     ) -> None:
         """Configure the driver; no I/O happens before `wake()`.
 
@@ -172,15 +182,57 @@ class Create2Driver(DifferentialBase):
         self._right = EncoderOdometry()
         self._last_drive_ns: int | None = None
         self._moving = False  # the last command on the wire was non-zero: the dead-man is armed
-        self._backoff_s = BACKOFF_INITIAL_S
-        self._next_attempt_ns: int | None = None  # None: the next reconnect() tries at once
+        self._backoff = ReconnectBackoff(BACKOFF_INITIAL_S, BACKOFF_MAX_S)
         self.deadman_stops = 0
         self.disconnects = 0
         self.reconnects = 0
         self.reconnect_attempts = 0
         self.last_error: PortLostError | PortOpenError | None = None
 
-    # -- DifferentialBase -------------------------------------------------------------------------------
+    # -- DifferentialBase: class-level facts ------------------------------------------------------------
+
+    @classmethod
+    def for_port(cls, port: str, *, mode: BaseMode = "safe", tap: SerialTap | None = None) -> Self:
+        """A driver for the Create 2 on `port` with the default dead-man and the system clock; no I/O yet.
+
+        Args:
+            port: device path (e.g. `/dev/ttyUSB0`) or pyserial URL.
+            mode: OI mode to drive in ("safe" or "full").
+            tap: sees the raw serial traffic.
+        """
+        return cls(port, mode=mode, tap=tap)
+
+    @classmethod
+    def wheel_limits(cls) -> WheelLimits:
+        """±500 mm/s per wheel, in steps of 1 mm/s (Drive Direct's signed 16-bit mm/s)."""
+        return WheelLimits(max_speed_m_s=MAX_WHEEL_SPEED_MM_S / 1000.0, resolution_m_s=0.001)
+
+    @classmethod
+    def quantize(cls, left_m_s: float, right_m_s: float) -> tuple[float, float]:
+        """The speeds Drive Direct sends: rounded to mm/s, clamped to ±500 mm/s (a clamp is logged).
+
+        Args:
+            left_m_s: left wheel speed [m/s], positive forward.
+            right_m_s: right wheel speed [m/s], positive forward.
+
+        Returns:
+            The speeds on the wire (left, right) [m/s], e.g. (0.1234, -0.7) -> (0.123, -0.5).
+
+        Raises:
+            ValueError: a speed is not finite.
+        """
+        left_mm_s, right_mm_s = cls._wire_mm_s(left_m_s, right_m_s)
+        return left_mm_s / 1000.0, right_mm_s / 1000.0
+
+    @staticmethod
+    def _wire_mm_s(left_m_s: float, right_m_s: float) -> tuple[int, int]:
+        """The Drive Direct speeds [mm/s] of a command [m/s]; the one place the rounding is spelled."""
+        if not (math.isfinite(left_m_s) and math.isfinite(right_m_s)):
+            msg = f"wheel speeds must be finite, got left {left_m_s} m/s, right {right_m_s} m/s"
+            raise ValueError(msg)
+        return clamp_mm_s(round(left_m_s * 1000.0)), clamp_mm_s(round(right_m_s * 1000.0))
+
+    # -- DifferentialBase: the link ----------------------------------------------------------------------
 
     @property
     def state(self) -> LinkState:
@@ -203,6 +255,19 @@ class Create2Driver(DifferentialBase):
         return self._parser.garbage_bytes
 
     @property
+    def counters(self) -> BaseCounters:
+        """The stream parser's, the dead-man's and the reconnection counters now."""
+        return BaseCounters(
+            frames=self._parser.frames,
+            checksum_errors=self._parser.checksum_errors,
+            garbage_bytes=self._parser.garbage_bytes,
+            deadman_stops=self.deadman_stops,
+            disconnects=self.disconnects,
+            reconnects=self.reconnects,
+            reconnect_attempts=self.reconnect_attempts,
+        )
+
+    @property
     def left_mm(self) -> float:
         """Left wheel travel reported by the base since the first frame after `wake()` [mm]."""
         return self._left.travel_mm
@@ -215,7 +280,7 @@ class Create2Driver(DifferentialBase):
     @property
     def next_attempt_ns(self) -> int | None:
         """Earliest time of the next reconnection attempt [ns; the driver's clock], None for "at once"."""
-        return self._next_attempt_ns
+        return self._backoff.next_attempt_ns
 
     def wake(self) -> None:
         """Open the port if needed, then send Start, Safe (or Full), a stream request for packets 43 and 44,
@@ -248,13 +313,9 @@ class Create2Driver(DifferentialBase):
             NotConnectedError: closed or disconnected (also when this very write found the port lost).
             ValueError: a speed is not finite.
         """
-        if not (math.isfinite(left_m_s) and math.isfinite(right_m_s)):
-            msg = f"wheel speeds must be finite, got left {left_m_s} m/s, right {right_m_s} m/s"
-            raise ValueError(msg)
+        left_mm_s, right_mm_s = self._wire_mm_s(left_m_s, right_m_s)  # ValueError first: a bug, not a link fault
         if self._state is not LinkState.CONNECTED:
             raise NotConnectedError(self.port, self._state.value)
-        left_mm_s = clamp_mm_s(round(left_m_s * 1000.0))
-        right_mm_s = clamp_mm_s(round(right_m_s * 1000.0))
         if not self._write(drive_direct(left_mm_s, right_mm_s)):
             raise NotConnectedError(self.port, self._state.value) from self.last_error
         self._last_drive_ns = self._clock_ns()
@@ -335,7 +396,8 @@ class Create2Driver(DifferentialBase):
         """Try to reopen a lost port and re-wake the base, with exponential back-off between attempts.
 
         The first attempt after a loss happens at once; after each failure the next is allowed
-        `BACKOFF_INITIAL_S` later, doubling up to `BACKOFF_MAX_S` (0.1, 0.2, 0.4, 0.8, 1.6, 2, 2 … s). Calls
+        `BACKOFF_INITIAL_S` later, doubling up to `BACKOFF_MAX_S` (0.1, 0.2, 0.4, 0.8, 1.6, 2, 2 … s; see
+        `ReconnectBackoff`). Calls
         before that time return False without touching the port. On success the odometry takes the next
         frame as a new origin (the base may have rebooted), keeping the travel counted so far.
 
@@ -356,8 +418,8 @@ class Create2Driver(DifferentialBase):
             raise NotConnectedError(self.port, self._state.value)
         if port is not None and port != self.port:
             self.port = port
-            self._next_attempt_ns = None
-        if self._next_attempt_ns is not None and now_ns < self._next_attempt_ns:
+            self._backoff.allow_now()
+        if not self._backoff.due(now_ns):
             return False
         self.reconnect_attempts += 1
         try:
@@ -375,8 +437,7 @@ class Create2Driver(DifferentialBase):
             return False
         self._state = LinkState.CONNECTED
         self.reconnects += 1
-        self._backoff_s = BACKOFF_INITIAL_S
-        self._next_attempt_ns = None
+        self._backoff.reset()
         logger.warning("reconnected to the base on %s (attempt %d)", self.port, self.reconnect_attempts)
         return True
 
@@ -417,15 +478,13 @@ class Create2Driver(DifferentialBase):
         self.disconnects += 1
         self._state = LinkState.DISCONNECTED
         self._moving = False
-        self._backoff_s = BACKOFF_INITIAL_S
-        self._next_attempt_ns = None
+        self._backoff.reset()
         self._close_port()
         return lost
 
     def _schedule_retry(self, now_ns: int) -> None:
-        logger.info("reconnect to %s failed (%s); next attempt in %.1f s", self.port, self.last_error, self._backoff_s)
-        self._next_attempt_ns = now_ns + round(self._backoff_s * _NS_PER_S)
-        self._backoff_s = min(2.0 * self._backoff_s, BACKOFF_MAX_S)
+        wait_s = self._backoff.failed(now_ns)
+        logger.info("reconnect to %s failed (%s); next attempt in %.1f s", self.port, self.last_error, wait_s)
 
     def _drain(self) -> None:
         """Let the last commands reach the base before the port closes (a closing port may drop its output)."""

@@ -12,22 +12,11 @@ import argparse
 import math
 import sys
 import time
-from collections.abc import Callable, Mapping
-from types import MappingProxyType
 
 from drivers.base import DifferentialBase, OdometrySample
 from drivers.errors import DriverError, NotConnectedError, PortOpenError
+from drivers.registry import DEFAULT_PROTOCOL, open_base, protocol_names
 from tandem.cli_common import UsageError, add_json_option, emit_json
-
-
-def _create2(port: str, mode: str) -> DifferentialBase:
-    from drivers.create2.driver import Create2Driver  # lazy: pyserial loads only when a base is driven
-
-    return Create2Driver(port, mode="full" if mode == "full" else "safe")
-
-
-PROTOCOLS: Mapping[str, Callable[[str, str], DifferentialBase]] = MappingProxyType({"create2": _create2})
-"""Base protocols by name: a factory taking the port and the mode ("safe" or "full")."""
 
 COMMAND_PERIOD_S = 0.05
 """Drive commands are re-sent this often [s], well inside the driver's 0.2 s dead-man."""
@@ -49,7 +38,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p = sub.add_parser("drive", help="drive a base at fixed wheel speeds for a while and report its odometry")
     p.add_argument("--port", required=True, metavar="DEV", help="serial device or pyserial URL, e.g. /dev/ttyUSB0")
     p.add_argument(
-        "--protocol", default="create2", help=f"base protocol: {', '.join(sorted(PROTOCOLS))} (default: create2)"
+        "--protocol",
+        default=DEFAULT_PROTOCOL,
+        help=f"base protocol: {', '.join(protocol_names())} (default: {DEFAULT_PROTOCOL})",
     )
     p.add_argument(
         "--mode", choices=("safe", "full"), default="safe", help="OI mode: safe keeps the base's reflexes (default)"
@@ -67,9 +58,8 @@ def run(args: argparse.Namespace) -> int:
     Raises:
         UsageError: unknown protocol, bad numbers, a port that cannot be opened, or a base that does not stream.
     """
-    factory = PROTOCOLS.get(args.protocol)
-    if factory is None:
-        msg = f"unknown --protocol {args.protocol!r}; choose from: {', '.join(sorted(PROTOCOLS))}"
+    if args.protocol not in protocol_names():
+        msg = f"unknown --protocol {args.protocol!r}; choose from: {', '.join(protocol_names())}"
         raise UsageError(msg)
     if not (args.duration > 0.0 and math.isfinite(args.duration)):
         msg = f"--duration must be > 0 s, got {args.duration}"
@@ -77,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.left) and math.isfinite(args.right)):
         msg = f"--left and --right must be finite mm/s, got {args.left} and {args.right}"
         raise UsageError(msg)
-    base = factory(args.port, args.mode)
+    base = open_base(args.protocol, args.port, mode="full" if args.mode == "full" else "safe")
     try:
         base.wake()
     except PortOpenError as err:

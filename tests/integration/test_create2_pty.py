@@ -147,6 +147,12 @@ def test_drive_rounds_to_mm_s_clamps_to_500_and_returns_what_it_sent(driver: Cre
     assert wheels.wait_for_commands(1) == [(0.5, -0.123)]
 
 
+def test_drive_sends_what_quantize_says_without_a_port(driver: Create2Driver, wheels: FakeWheels) -> None:
+    for left, right in ((0.1234, -0.7), (0.0996, 0.31449), (-0.5004, 0.0)):
+        assert driver.drive(left, right) == Create2Driver.quantize(left, right)
+    assert wheels.wait_for_commands(3) == [(0.123, -0.5), (0.1, 0.314), (-0.5, 0.0)]
+
+
 def test_drive_rejects_speeds_that_are_not_finite(driver: Create2Driver) -> None:
     with pytest.raises(ValueError, match="finite"):
         driver.drive(float("nan"), 0.0)
@@ -209,6 +215,7 @@ def test_the_dead_man_sends_zero_once_after_0_2_s_without_a_fresh_command(
     assert driver.deadman_stops == 1
     driver.service(clock.set_s(11.25))
     assert driver.deadman_stops == 2
+    assert driver.counters.deadman_stops == 2
     driver.close()  # its Stop comes after everything above on the same byte stream
     assert emulator.wait_for(Opcode.STOP)
     # wake's zero, drive, dead-man zero, drive, dead-man zero, close's zero
@@ -279,6 +286,10 @@ def test_reconnect_backs_off_from_0_1_s_doubling_to_2_s_then_wakes_a_new_port(
         assert emu2.wait_for(Opcode.DRIVE_DIRECT, count=2)
         assert emu2.wheel_speeds_mm_s == (100, 200)
         poll_until(driver, lambda: driver.frames >= 2, "frames from the new port")
+        counters = driver.counters  # what the daemon's status reports, through the base interface
+        assert (counters.disconnects, counters.reconnects, counters.reconnect_attempts) == (1, 1, 9)
+        assert counters.frames == driver.frames >= 2
+        assert counters.checksum_errors == 0
         driver.close()
 
 
