@@ -10,6 +10,7 @@ Stops, and how they end:
 - e-stop, loss of the coordinator: latched; only `reset()` (a new task) clears it;
 - loss of the partner robot while a primitive is under way (team stop): latched for this schedule; a new
   schedule clears it.
+Every reason is a `messages.stop_reason.StopReason` (its text on the wire, e-stops with their detail).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from geometry.units import NS
 from messages.control import Event, Schedule, WheelCommand
 from messages.runtime import BaseState
 from messages.scenario import Scenario
+from messages.stop_reason import StopReason
 
 
 def follower_gains(scenario: Scenario) -> FollowerGains:
@@ -46,7 +48,7 @@ class ControlOutput:
     Attributes:
         command: wheel speeds to send.
         state: following, idle or stopped.
-        reason: why stopped ("" otherwise).
+        reason: why stopped (a `StopReason`, with its detail for an e-stop; "" otherwise).
         events: what changed this tick.
     """
 
@@ -67,7 +69,7 @@ class RobotController:
         self.source = f"executor.{robot}"
         self.schedule: Schedule | None = None
         self._latched = ""
-        self._team_stop = ""
+        self._team_stop: StopReason = StopReason.NONE
         self._partner_alive = True
         self._limited = False
         self._saturated = False
@@ -77,10 +79,14 @@ class RobotController:
     def set_schedule(self, schedule: Schedule | None) -> None:
         """Follow `schedule` from now on (None: hold still). A new schedule clears a team stop."""
         self.schedule = schedule
-        self._team_stop = ""
+        self._team_stop = StopReason.NONE
 
     def latch_stop(self, reason: str) -> None:
-        """Stop until `reset()` (e-stop, lost coordinator)."""
+        """Stop until `reset()` (e-stop, lost coordinator, scenario mismatch); the first reason is kept.
+
+        Args:
+            reason: a latched `StopReason`, or the text of one with its detail (`estop_reason(...)`).
+        """
         if not self._latched:
             self._latched = reason
 
@@ -92,13 +98,21 @@ class RobotController:
     def reset(self) -> None:
         """Clear latched stops (a new task)."""
         self._latched = ""
-        self._team_stop = ""
+        self._team_stop = StopReason.NONE
 
     def partner(self, alive: bool, t_ns: int) -> None:
         """The partner robot's liveliness; losing it during a primitive is a team stop."""
         self._partner_alive = alive
         if not alive and self.active(t_ns):
-            self._team_stop = "partner robot lost during a primitive"
+            self._team_stop = StopReason.PARTNER_LOST
+
+    def impose_team_stop(self, stopped: bool) -> None:
+        """Set the team stop as a recorded tick had it (replay: the partner's liveliness is an input there).
+
+        Args:
+            stopped: the recorded tick was stopped for the partner's loss.
+        """
+        self._team_stop = StopReason.PARTNER_LOST if stopped else StopReason.NONE
 
     def active(self, t_ns: int) -> bool:
         """A schedule is under way at `t_ns` (started and not finished)."""
@@ -111,8 +125,8 @@ class RobotController:
         """The wheel command at `t_ns` from this robot's pose estimate."""
         events: list[Event] = []
         if not self._partner_alive and self.active(t_ns) and not self._team_stop:
-            self._team_stop = "partner robot lost during a primitive"
-        stop = self._latched or self._team_stop
+            self._team_stop = StopReason.PARTNER_LOST
+        stop: str = self._latched or self._team_stop
         state = BaseState.STOPPED
         if not stop:
             stop, state, left, right = self._follow(estimate, t_ns, events)
@@ -128,15 +142,15 @@ class RobotController:
     def _follow(self, est: BodyEstimate | None, t_ns: int, events: list[Event]) -> tuple[str, BaseState, float, float]:
         sched = self.schedule
         if sched is None:
-            return "", BaseState.IDLE, 0.0, 0.0
+            return StopReason.NONE, BaseState.IDLE, 0.0, 0.0
         if t_ns > sched.t0_ns + round(sched.duration_s * NS) + self.hold_after_end_ns:
             # Past its end a schedule is stale: the base rests (as lockstep does while the part is sensed).
-            return "", BaseState.IDLE, 0.0, 0.0
+            return StopReason.NONE, BaseState.IDLE, 0.0, 0.0
         if est is None or est.stale:
             if not self._stale:
                 events.append(Event(t_ns, self.source, "stale", "no fresh pose: base stopped"))
             self._stale = True
-            return "stale tracking", BaseState.STOPPED, 0.0, 0.0
+            return StopReason.STALE_TRACKING, BaseState.STOPPED, 0.0, 0.0
         self._stale = False
         ref = reference(sched, t_ns)
         out = follow(est.x_m, est.y_m, est.theta_rad, ref, self.gains)
@@ -145,8 +159,8 @@ class RobotController:
             events, t_ns, self.source, out.wheel_saturated, self._saturated, "wheel_saturation", "wheel limit"
         )
         if not (math.isfinite(out.left_m_s) and math.isfinite(out.right_m_s)):
-            return "non-finite command", BaseState.STOPPED, 0.0, 0.0
-        return "", BaseState.FOLLOWING, out.left_m_s, out.right_m_s
+            return StopReason.NON_FINITE_COMMAND, BaseState.STOPPED, 0.0, 0.0
+        return StopReason.NONE, BaseState.FOLLOWING, out.left_m_s, out.right_m_s
 
 
 def _edge(events: list[Event], t_ns: int, source: str, now: bool, before: bool, kind: str, what: str) -> bool:

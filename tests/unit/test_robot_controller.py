@@ -10,6 +10,7 @@ from executor.robot_controller import RobotController
 from geometry.units import NS
 from messages.control import Schedule, Segment, SegmentKind
 from messages.runtime import BaseState
+from messages.stop_reason import StopReason
 
 GAINS = FollowerGains(gain_per_s=2.0, offset_m=0.1, wheel_base_m=0.235, wheel_speed_max_m_s=0.5, push_speed_max_m_s=0.2)
 # Drive 1 m along +x at 0.1 m/s from t0 = 1 s.
@@ -89,3 +90,22 @@ def test_the_final_point_is_held_briefly_then_the_base_rests(ctl: RobotControlle
     rest = ctl.tick(at(0.95, end + NS), end + NS)
     assert rest.state is BaseState.IDLE
     assert (rest.command.left_m_s, rest.command.right_m_s) == (0.0, 0.0)
+
+
+def test_every_stop_is_a_stop_reason(ctl: RobotController) -> None:
+    assert ctl.tick(at(0.0, 3 * NS, stale=True), 3 * NS).reason is StopReason.STALE_TRACKING
+    assert ctl.tick(at(0.0, 3 * NS), 3 * NS).reason is StopReason.NONE
+    ctl.partner(False, 4 * NS)
+    assert ctl.tick(at(0.3, 4 * NS), 4 * NS).reason is StopReason.PARTNER_LOST
+
+
+def test_an_imposed_team_stop_holds_exactly_while_imposed(ctl: RobotController) -> None:
+    # Replay's view: the partner's liveliness is not re-executed, the recorded team stop is an input.
+    moving = ctl.tick(at(0.0, 3 * NS), 3 * NS)
+    assert moving.command.left_m_s > 0.05
+    ctl.impose_team_stop(True)
+    held = ctl.tick(at(0.0, 3 * NS), 3 * NS)
+    assert (held.state, held.reason) == (BaseState.STOPPED, StopReason.PARTNER_LOST)
+    assert (held.command.left_m_s, held.command.right_m_s) == (0.0, 0.0)
+    ctl.impose_team_stop(False)
+    assert ctl.tick(at(0.0, 3 * NS), 3 * NS).command == moving.command
