@@ -4,7 +4,15 @@ Re-execution (`check`) rebuilds each robot's controller from the log alone: the 
 manifest, the tracker frames in sequence order, the robot's schedules, and for every control tick the recorded
 command's inputs (the frame that triggered it, the schedule in effect, an external stop if there was one). Each
 tick's wheel command is recomputed with the same estimator and executor code the daemon ran, quantised as the
-base protocol does, and compared with the recorded one bit for bit.
+base named in the log does (`drivers.registry`), and compared with the recorded one bit for bit.
+
+The base of each robot is the `protocol` of its daemon's `BaseStatus`; a log from before that field (status
+version 2) names it only in the manifest: the scenario's `[hardware].protocol` for a hardware run, and a
+Create 2 for a sim run (the simulated backend emulates nothing else).
+
+Recorded stop reasons (`messages.stop_reason`) are inputs as far as they came from outside the controller:
+latched ones (e-stop, lost coordinator, scenario mismatch) are latched again; a team stop (partner lost during a
+primitive) is imposed on exactly the ticks that recorded it, as it holds only until the next schedule.
 """
 
 from __future__ import annotations
@@ -19,18 +27,18 @@ from typing import Any
 from mcap.reader import make_reader
 from mcap.records import Channel, Message
 
-from drivers.create2.oi import clamp_mm_s
+from drivers.registry import DEFAULT_PROTOCOL, UnknownProtocolError, base_class
 from estimator.cell_estimator import CellEstimator, filter_limits
 from executor.robot_controller import RobotController, follower_gains
 from logs.reader import LogScan, records
 from messages.codec import MessageError, build, from_dict
 from messages.control import Schedule, WheelCommand
 from messages.scenario import Scenario
+from messages.stop_reason import StopReason
 from messages.tracker import TrackerFrame
 
-# Stops the controller decides from its own inputs; any other recorded reason came from outside (e-stop,
-# lost coordinator, team stop) and is re-applied as it was.
-_INTERNAL = {"", "stale tracking", "non-finite command"}
+Quantizer = Callable[[float, float], tuple[float, float]]
+"""(left, right) [m/s] → what the base sends for them [m/s]."""
 
 
 class ReplayError(ValueError):
@@ -46,12 +54,20 @@ class RecordedRun:
         frames: tracker frames by sequence number.
         schedules: robot → {t0_ns: schedule}.
         commands: robot → the recorded tick commands, in order.
+        protocols: robot → the base protocol its daemon reported (robots absent: see `default_protocol`).
+        default_protocol: the base of a robot whose daemon did not say (logs from before `BaseStatus` v3).
     """
 
     scenario: Scenario
     frames: dict[int, TrackerFrame] = field(default_factory=dict)
     schedules: dict[str, dict[int, Schedule]] = field(default_factory=dict)
     commands: dict[str, list[WheelCommand]] = field(default_factory=dict)
+    protocols: dict[str, str] = field(default_factory=dict)
+    default_protocol: str = DEFAULT_PROTOCOL
+
+    def protocol(self, robot: str) -> str:
+        """The base protocol that drove `robot`."""
+        return self.protocols.get(robot, self.default_protocol)
 
 
 def log_messages(path: Path) -> Iterator[tuple[str, int, bytes]]:
@@ -83,7 +99,7 @@ def load_run(path: Path) -> RecordedRun:
     except MessageError as err:
         msg = f"{path}: the manifest's scenario does not load: {err}"
         raise ReplayError(msg) from err
-    run = RecordedRun(scenario)
+    run = RecordedRun(scenario, default_protocol=_manifest_protocol(manifest, scenario))
     for topic, _t, data in log_messages(path):
         if not topic.startswith("tandem/"):
             continue
@@ -103,9 +119,34 @@ def load_run(path: Path) -> RecordedRun:
                 c = from_dict(WheelCommand, raw)
                 if c.tick:
                     run.commands.setdefault(c.robot, []).append(c)
+            elif kind == "BaseStatus":
+                # Read raw, not decoded: a status of any version names its robot, and from v3 its base.
+                robot, protocol = raw.get("robot"), raw.get("protocol")
+                if isinstance(robot, str) and isinstance(protocol, str) and protocol:
+                    run.protocols[robot] = protocol
         except MessageError:
             continue  # counted by the recorder already; not an input of any tick
     return run
+
+
+def _manifest_protocol(manifest: dict[str, Any], scenario: Scenario) -> str:
+    """The base protocol the manifest implies: the hardware section's on hardware, a Create 2 in simulation."""
+    if manifest.get("backend") == "hardware" and scenario.hardware is not None:
+        return scenario.hardware.protocol
+    return DEFAULT_PROTOCOL
+
+
+def quantizer(protocol: str) -> Quantizer:
+    """How a base of `protocol` quantises a command (`DifferentialBase.quantize`).
+
+    Raises:
+        ReplayError: the protocol is not registered (a log from a build with another base type).
+    """
+    try:
+        return base_class(protocol).quantize
+    except UnknownProtocolError as err:
+        msg = f"the log's base protocol cannot be re-quantised: {err}"
+        raise ReplayError(msg) from err
 
 
 @dataclass
@@ -163,13 +204,30 @@ class CheckResult:
         }
 
 
-def quantize_create2(left_m_s: float, right_m_s: float) -> tuple[float, float]:
-    """What the Create 2 driver sends for a command (mm/s, clamped)."""
-    return clamp_mm_s(round(left_m_s * 1000.0)) / 1000.0, clamp_mm_s(round(right_m_s * 1000.0)) / 1000.0
+def apply_recorded_stop(ctl: RobotController, reason: str) -> None:
+    """Give the controller the external part of a tick's recorded stop reason, before re-executing the tick.
+
+    Internal reasons (none, stale tracking, non-finite command) are recomputed, not applied. Latched ones, and a
+    text no version sent (a latched stop is the safe reading of an unknown one), are latched as recorded. A team
+    stop holds on exactly the ticks that recorded it.
+    """
+    kind = StopReason.of(reason)
+    if kind is None or kind.latched:
+        ctl.latch_stop(reason)
+    ctl.impose_team_stop(kind is StopReason.PARTNER_LOST)
 
 
-def check(run: RecordedRun, quantize: Callable[[float, float], tuple[float, float]] = quantize_create2) -> CheckResult:
-    """Re-execute every recorded tick; see the module docstring."""
+def check(run: RecordedRun, quantize: Quantizer | None = None) -> CheckResult:
+    """Re-execute every recorded tick; see the module docstring.
+
+    Args:
+        run: the recorded inputs and commands.
+        quantize: one quantiser for every robot; None (the default) quantises each robot through its base
+            protocol as the log names it (`RecordedRun.protocol`).
+
+    Raises:
+        ReplayError: a robot's base protocol is not registered.
+    """
     started = time.perf_counter()
     result = CheckResult()
     seqs = sorted(run.frames)
@@ -177,6 +235,7 @@ def check(run: RecordedRun, quantize: Callable[[float, float], tuple[float, floa
     for robot, cmds in sorted(run.commands.items()):
         if not cmds:
             continue
+        wire = quantize if quantize is not None else quantizer(run.protocol(robot))
         ctl = RobotController(robot, follower_gains(run.scenario))
         est = CellEstimator((robot,), filter_limits(run.scenario))
         by_seq = {c.frame_seq: c for c in cmds}
@@ -199,10 +258,9 @@ def check(run: RecordedRun, quantize: Callable[[float, float], tuple[float, floa
                     continue
                 ctl.set_schedule(sched)
                 current_t0 = cmd.schedule_t0_ns
-            if cmd.reason not in _INTERNAL:
-                ctl.latch_stop(cmd.reason)
+            apply_recorded_stop(ctl, cmd.reason)
             out = ctl.tick(est.estimate(robot, frame.t_ns), frame.t_ns)
-            again = quantize(out.command.left_m_s, out.command.right_m_s)
+            again = wire(out.command.left_m_s, out.command.right_m_s)
             result.ticks += 1
             t_lo = frame.t_ns if t_lo is None else min(t_lo, frame.t_ns)
             t_hi = frame.t_ns if t_hi is None else max(t_hi, frame.t_ns)

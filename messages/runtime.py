@@ -66,6 +66,8 @@ class BaseState(StrEnum):
 class BaseStatus:
     """A robot daemon's report, published at a few hertz and on every state change.
 
+    Version 3 added `protocol`, so that replay quantises through the base that drove the robot.
+
     Attributes:
         robot: robot id.
         t_ns: cell-clock time of the newest tracker frame seen [ns] (0 before the first).
@@ -81,9 +83,10 @@ class BaseStatus:
         loop_p50_ms, loop_p99_ms, loop_max_ms: the daemon's own time per tick, from the tracker frame reaching
             it to the command's bytes written to the base [ms] (`tandem.loop_stats`).
         loop_late: ticks whose own time exceeded the control period.
+        protocol: the base protocol the daemon drives (`drivers.registry`, e.g. `create2`).
     """
 
-    VERSION: ClassVar[int] = 2
+    VERSION: ClassVar[int] = 3
 
     robot: str
     t_ns: int
@@ -101,6 +104,7 @@ class BaseStatus:
     loop_p99_ms: float
     loop_max_ms: float
     loop_late: int
+    protocol: str = ""
 
 
 LOOP_FIELDS = ("loop_ticks", "loop_p50_ms", "loop_p99_ms", "loop_max_ms", "loop_late")
