@@ -1,4 +1,4 @@
-"""`tandem contact FILE.json`: every solution of one quasi-static contact configuration.
+"""`tandem contact FILE.json [--scenario FILE]`: every solution of one quasi-static contact configuration.
 
 Input (JSON object; units SI, angles rad):
 
@@ -9,7 +9,8 @@ Input (JSON object; units SI, angles rad):
     mu_s, mu_c      number          part–floor and robot–part friction coefficients
     robot_radius_m  number          robot disk radius
     robots          [{"center": [x, y], "velocity": [vx, vy]} × 2]   [m; m/s; world frame]
-    optional: g_m_s2 (9.81), contact_gap_m (0.005), smoothing (1e-5), dt_s (absent: no gap/h term)
+    optional: g_m_s2, contact_gap_m, smoothing (absent: the scenario's [mechanics] values, `--scenario`),
+              dt_s (absent: no gap/h term)
 """
 
 from __future__ import annotations
@@ -26,10 +27,18 @@ import numpy as np
 
 from geometry.linalg import F64
 from geometry.polygon import self_intersection, signed_area
+from messages.scenario import MechanicsSpec
 from sim_backend.mechanics.contact_problem import ContactGeometry, build_problem, contact_geometry
 from sim_backend.mechanics.contact_solver import ContactProblem, solve_contacts
 from sim_backend.mechanics.support_friction import SupportError, support_loads_checked
-from tandem.cli_common import UsageError, add_json_option, emit_json
+from tandem.cli_common import (
+    UsageError,
+    add_json_option,
+    add_scenario_options,
+    emit_json,
+    existing_file,
+    scenario_from_args,
+)
 
 _KNOWN = {
     "polygon",
@@ -99,8 +108,13 @@ class _Reader:
         return arr
 
 
-def read_contact_input(path: Path) -> ContactInput:
+def read_contact_input(path: Path, mechanics: MechanicsSpec | None = None) -> ContactInput:
     """Parse and validate a `tandem contact` input file.
+
+    Args:
+        path: the JSON file.
+        mechanics: where `g_m_s2`, `contact_gap_m` and `smoothing` come from when the file leaves them out
+            (the command passes its scenario's; default: the `MechanicsSpec` defaults).
 
     Raises:
         UsageError: unreadable file, invalid JSON, or a field that is missing or wrong (the message names the
@@ -138,9 +152,10 @@ def read_contact_input(path: Path) -> ContactInput:
         raise r.fail("robots", 'two objects {"center": [x, y], "velocity": [vx, vy]}', robots)
     centres = np.array([r.array(rb.get("center"), f"robots[{i}].center", (2,)) for i, rb in enumerate(robots)])
     velocities = np.array([r.array(rb.get("velocity"), f"robots[{i}].velocity", (2,)) for i, rb in enumerate(robots)])
-    g = r.number(data, "g_m_s2", positive=True) if "g_m_s2" in data else 9.81
-    gap = r.number(data, "contact_gap_m", lo=0.0) if "contact_gap_m" in data else 0.005
-    smoothing = r.number(data, "smoothing", positive=True) if "smoothing" in data else 1e-5
+    m = mechanics or MechanicsSpec()
+    g = r.number(data, "g_m_s2", positive=True) if "g_m_s2" in data else m.g_m_s2
+    gap = r.number(data, "contact_gap_m", lo=0.0) if "contact_gap_m" in data else m.contact_gap_m
+    smoothing = r.number(data, "smoothing", positive=True) if "smoothing" in data else m.smoothing
     dt = r.number(data, "dt_s", positive=True) if data.get("dt_s") is not None else None
     try:
         support_loads_checked(supports, mass * g)
@@ -207,14 +222,21 @@ def solve_input(cfg: ContactInput) -> dict[str, Any]:
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register `tandem contact`."""
     p = sub.add_parser("contact", help="solve one contact configuration (JSON) and print every solution")
-    p.add_argument("file", help="configuration file (JSON; format in the README and `tandem contact --help`)")
+    p.add_argument(
+        "file",
+        type=existing_file,
+        metavar="FILE.json",
+        help="configuration file (JSON; format in the README and `tandem contact --help`); g_m_s2, contact_gap_m "
+        "and smoothing left out of it are the scenario's [mechanics] values",
+    )
+    add_scenario_options(p, set_example="mechanics.g_m_s2=9.8")
     add_json_option(p)
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Solve and print; exit 0 (also when there is no solution: that is a result)."""
-    cfg = read_contact_input(Path(args.file))
+    cfg = read_contact_input(Path(args.file), scenario_from_args(args).mechanics)
     result = solve_input(cfg)
     if not args.json:
         print(f"{result['count']} solution(s)")

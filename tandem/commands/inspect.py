@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tandem.cli_common import UsageError, add_json_option, emit_json, require_file
+from tandem.cli_common import UsageError, add_json_option, emit_json, existing_file, require_file
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -13,7 +13,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p = sub.add_parser(
         "inspect", help="export a run log (whole or cut short) to a Rerun .rrd recording; --spawn opens it"
     )
-    p.add_argument("file", type=Path, metavar="FILE", help="MCAP run log")
+    p.add_argument("file", type=existing_file, metavar="FILE", help="MCAP run log")
     p.add_argument(
         "--rrd", type=Path, default=None, metavar="OUT", help="recording to write (default: FILE with suffix .rrd)"
     )

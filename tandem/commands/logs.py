@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from logs.reader import LogScan, recover, scan_log
-from tandem.cli_common import UsageError, add_json_option, emit_json, require_file
+from tandem.cli_common import UsageError, add_json_option, emit_json, existing_file, new_file, require_file
 from tandem.loop_stats import loop_line
 
 
@@ -15,12 +14,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p = sub.add_parser("logs", help="inspect or recover MCAP run logs")
     actions = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     info = actions.add_parser("info", help="channels, counts, duration and the manifest (reads truncated files)")
-    info.add_argument("file", type=Path, metavar="FILE")
+    info.add_argument("file", type=existing_file, metavar="FILE")
     add_json_option(info)
     info.set_defaults(run=run_info)
     rec = actions.add_parser("recover", help="write every complete chunk of a cut-short log into a valid MCAP")
-    rec.add_argument("src", type=Path, metavar="IN")
-    rec.add_argument("dst", type=Path, metavar="OUT")
+    rec.add_argument("src", type=existing_file, metavar="IN")
+    rec.add_argument("dst", type=new_file, metavar="OUT", help="the file to write (never overwritten)")
     add_json_option(rec)
     rec.set_defaults(run=run_recover)
 

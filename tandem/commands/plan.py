@@ -1,15 +1,21 @@
-"""`tandem plan SCENARIO`: the OMPL path of a task and its nominal primitive plan."""
+"""`tandem plan SCENARIO` (or `--scenario FILE`): the OMPL path of a task and its nominal primitive plan."""
 
 from __future__ import annotations
 
 import argparse
 import math
 import sys
-from pathlib import Path
 from typing import Any
 
 from planner.path_planning import rotation_cost
-from tandem.cli_common import add_json_option, add_scenario_argument, emit_json, scenario_from_args
+from tandem.cli_common import (
+    add_json_option,
+    add_scenario_options,
+    emit_json,
+    figure_file,
+    non_negative_int,
+    scenario_from_args,
+)
 from tandem.nominal_plan import nominal_plan
 from tandem.task import prepare_task
 from tandem.task_progress import envelope_progress
@@ -18,9 +24,11 @@ from tandem.task_progress import envelope_progress
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register `tandem plan`."""
     p = sub.add_parser("plan", help="plan a collision-free path for the part and the primitives that follow it")
-    add_scenario_argument(p)
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="planner and model seed (default: 0)")
-    p.add_argument("--png", type=Path, default=None, metavar="FILE", help="draw the plan (like the paper's Fig. 10)")
+    add_scenario_options(p, positional=True, default=None, set_example="task.E_p_m=0.2")
+    p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="planner and model seed (default: 0)")
+    p.add_argument(
+        "--png", type=figure_file, default=None, metavar="FILE", help="draw the plan (like the paper's Fig. 10)"
+    )
     add_json_option(p)
     p.set_defaults(run=run)
 

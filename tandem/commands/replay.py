@@ -3,21 +3,39 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from logs.replay import ReplayError, check, load_run, republish
+from messages.scenario import HardwareSpec, field_default
 from tandem.bus import Bus, BusConfig
-from tandem.cli_common import UsageError, add_json_option, emit_json, require_file
+from tandem.cli_common import (
+    UsageError,
+    add_json_option,
+    emit_json,
+    endpoint,
+    existing_file,
+    positive_number,
+    require_file,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register `tandem replay`."""
     p = sub.add_parser("replay", help="re-publish a recorded run on Zenoh, or re-execute and compare it (--check)")
-    p.add_argument("file", type=Path, metavar="FILE")
-    p.add_argument("--rate", type=float, default=1.0, help="replay R times faster than recorded (default: 1)")
+    p.add_argument("file", type=existing_file, metavar="FILE")
+    p.add_argument("--rate", type=positive_number, default=1.0, help="replay R times faster than recorded (default: 1)")
     p.add_argument("--check", action="store_true", help="re-execute estimator and executor; compare every command")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh router endpoint")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to join")
+    p.add_argument(
+        "--listen",
+        action="append",
+        type=endpoint,
+        default=[],
+        metavar="ENDPOINT",
+        help=f"Zenoh endpoint to listen on as the router (default: {', '.join(field_default(HardwareSpec, 'listen'))}"
+        " unless --connect is given)",
+    )
+    p.add_argument(
+        "--connect", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="Zenoh endpoint to join"
+    )
     add_json_option(p)
     p.set_defaults(run=run)
 
@@ -38,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
             if args.json:
                 emit_json(out)
             return 0 if result.diverged == 0 and result.ticks > 0 else 1
-        listen = tuple(args.listen) or (() if args.connect else ("tcp/127.0.0.1:7447",))
+        # Alone, the replay is the cell's router: it listens where a coordinator's router does by default.
+        listen = tuple(args.listen) or (() if args.connect else field_default(HardwareSpec, "listen"))
         mode = "client" if args.connect and not args.listen else "router"
         with Bus(BusConfig(mode=mode, listen=listen, connect=tuple(args.connect), block=True)) as bus:
             sent = republish(args.file, bus.publish_raw, args.rate)

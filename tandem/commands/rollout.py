@@ -23,11 +23,14 @@ from planner.bounds import BoundsError, Box, reachable_box
 from planner.primitives import scenario_primitive
 from planner.robustness import rollout_nominal
 from tandem.cli_common import (
-    UsageError,
+    add_jobs_option,
     add_json_option,
     add_primitive_arguments,
     add_scenario_options,
     emit_json,
+    figure_file,
+    non_negative_int,
+    positive_int,
     primitive_distance,
     progress_bar,
     scenario_from_args,
@@ -44,10 +47,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         action="store_true",
         help="mechanics alone: nominal supports and friction, no sensing or actuation error",
     )
-    p.add_argument("--trials", type=int, default=10, metavar="N", help="closed-loop trials (default: 10)")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
-    p.add_argument("--jobs", type=int, default=None, metavar="J", help="parallel processes (default: one per core)")
-    p.add_argument("--png", type=Path, default=None, metavar="FILE", help="plot the part trajectories over the bounds")
+    p.add_argument("--trials", type=positive_int, default=10, metavar="N", help="closed-loop trials (default: 10)")
+    p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="random seed (default: 0)")
+    add_jobs_option(p)
+    p.add_argument(
+        "--png", type=figure_file, default=None, metavar="FILE", help="plot the part trajectories over the bounds"
+    )
     add_scenario_options(p)
     add_json_option(p)
     p.set_defaults(run=run)
@@ -198,12 +203,6 @@ def run(args: argparse.Namespace) -> int:
         else:
             print(f"  Φ first fails at step {result.phi_failure_step}: {result.phi_failure}")
         return 0
-    if args.trials < 1:
-        msg = f"--trials must be at least 1, got {args.trials}"
-        raise UsageError(msg)
-    if args.jobs is not None and args.jobs < 1:
-        msg = f"--jobs must be at least 1, got {args.jobs}"
-        raise UsageError(msg)
     jobs = args.jobs or min(args.trials, os.cpu_count() or 1)
     started = time.perf_counter()
     results, box, bounds_error = run_trials(scenario, args.primitive, d, args.trials, args.seed, jobs, not args.json)

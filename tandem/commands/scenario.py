@@ -1,4 +1,4 @@
-"""`tandem scenario [FILE]`: validate a scenario file and show what it resolves to."""
+"""`tandem scenario [FILE]` (or `--scenario FILE`): validate a scenario file and show what it resolves to."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from tandem.cli_common import add_json_option, add_scenario_options, emit_json, 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register `tandem scenario`."""
     p = sub.add_parser("scenario", help="validate a scenario file and print the resolved values")
-    add_scenario_options(p)
+    add_scenario_options(p, positional=True)
     add_json_option(p)
     p.set_defaults(run=run)
 

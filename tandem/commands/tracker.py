@@ -10,48 +10,73 @@ from types import FrameType
 
 from drivers.mocap import MocapSource, parse_bodies
 from messages.keys import CellKeys
+from messages.scenario import HardwareTrackerSpec, field_default
 from tandem.bus import Bus, BusConfig
-from tandem.cli_common import UsageError, add_json_option, emit_json
+from tandem.cli_common import (
+    UsageError,
+    add_json_option,
+    cell_name,
+    emit_json,
+    endpoint,
+    key_value,
+    positive_int,
+)
+
+
+def bodies_map(text: str) -> dict[str, str]:
+    """An argparse type: `part=NAME,r1=NAME,r2=NAME` (`drivers.mocap.parse_bodies`).
+
+    Raises:
+        argparse.ArgumentTypeError: malformed text, naming the item that is wrong.
+    """
+    try:
+        return parse_bodies(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from err
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register `tandem tracker`."""
     p = sub.add_parser("tracker", help="publish a motion-capture system's rigid bodies as tracker frames")
+    host = field_default(HardwareTrackerSpec, "host")
     p.add_argument("--system", required=True, help="motioncapture type: vicon, optitrack, qualisys, vrpn, mock …")
-    p.add_argument("--host", default="localhost", help="tracker host name or address")
-    p.add_argument("--bodies", required=True, help="cell body = tracker body, e.g. part=lshape,r1=robot1,r2=robot2")
+    p.add_argument("--host", default=host, help=f"tracker host name or address (default: {host})")
+    p.add_argument(
+        "--bodies",
+        type=bodies_map,
+        required=True,
+        help="cell body = tracker body, e.g. part=lshape,r1=robot1,r2=robot2",
+    )
     p.add_argument(
         "--option",
         action="append",
+        type=key_value,
         default=[],
         metavar="KEY=VALUE",
         help="extra motioncapture setting, e.g. rigid_bodies='lshape(1,2,0,1,0,0,0)' for the mock (repeatable)",
     )
-    p.add_argument("--cell", default="sim", help="cell name: keys live under tandem/<cell>/")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="Zenoh router endpoint")
-    p.add_argument("--frames", type=int, default=None, help="stop after this many frames (default: run until stopped)")
+    p.add_argument("--cell", type=cell_name, default="sim", help="cell name: keys live under tandem/<cell>/")
+    p.add_argument(
+        "--connect", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="Zenoh router endpoint"
+    )
+    p.add_argument(
+        "--frames",
+        type=positive_int,
+        default=None,
+        help="stop after this many frames (default: run until stopped)",
+    )
     add_json_option(p)
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Publish frames until SIGTERM, Ctrl-C or `--frames`; print the counters."""
-    try:
-        bodies = parse_bodies(args.bodies)
-    except ValueError as err:
-        raise UsageError(str(err)) from err
     if not args.connect:
         msg = "give --connect ENDPOINT (the coordinator's router)"
         raise UsageError(msg)
-    config = {"hostname": args.host}
-    for option in args.option:
-        key, sep, value = option.partition("=")
-        if not sep or not key:
-            msg = f"--option {option!r} is not KEY=VALUE"
-            raise UsageError(msg)
-        config[key] = value
+    config = {"hostname": args.host, **dict(args.option)}
     try:
-        source = MocapSource(args.system, config, bodies)
+        source = MocapSource(args.system, config, args.bodies)
     except ConnectionError as err:
         raise UsageError(str(err)) from err
     keys = CellKeys(args.cell)

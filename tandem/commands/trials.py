@@ -1,4 +1,4 @@
-"""`tandem trials SCENARIO --n N`: N independent simulated runs of the whole task, and how they went."""
+"""`tandem trials SCENARIO --n N` (or `--scenario FILE`): N independent simulated runs of the whole task."""
 
 from __future__ import annotations
 
@@ -10,11 +10,19 @@ import sys
 import time
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 from typing import Any
 
 from messages.scenario import Scenario
-from tandem.cli_common import UsageError, add_json_option, add_scenario_argument, emit_json, scenario_from_args
+from tandem.cli_common import (
+    add_jobs_option,
+    add_json_option,
+    add_scenario_options,
+    emit_json,
+    figure_file,
+    non_negative_int,
+    positive_int,
+    scenario_from_args,
+)
 from tandem.task import RunResult, TaskModel, prepare_task, run_task
 from tandem.task_progress import envelope_progress
 
@@ -22,11 +30,13 @@ from tandem.task_progress import envelope_progress
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register `tandem trials`."""
     p = sub.add_parser("trials", help="run the whole task N times in the simulated world and report success")
-    add_scenario_argument(p)
-    p.add_argument("--n", type=int, default=10, metavar="N", help="runs (default: 10)")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the plan and of every run (default: 0)")
-    p.add_argument("--jobs", type=int, default=None, metavar="J", help="parallel processes (default: one per core)")
-    p.add_argument("--png", type=Path, default=None, metavar="FILE", help="draw every run's part trajectory")
+    add_scenario_options(p, positional=True, default=None, set_example="task.E_p_m=0.2")
+    p.add_argument("--n", type=positive_int, default=10, metavar="N", help="runs (default: 10)")
+    p.add_argument(
+        "--seed", type=non_negative_int, default=0, metavar="S", help="seed of the plan and of every run (default: 0)"
+    )
+    add_jobs_option(p)
+    p.add_argument("--png", type=figure_file, default=None, metavar="FILE", help="draw every run's part trajectory")
     add_json_option(p)
     p.set_defaults(run=run)
 
@@ -85,12 +95,6 @@ def summarize(results: list[RunResult], wall_s: float) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Plan once, run N times, summarise (or emit JSON)."""
-    if args.n < 1:
-        msg = f"--n must be at least 1, got {args.n}"
-        raise UsageError(msg)
-    if args.jobs is not None and args.jobs < 1:
-        msg = f"--jobs must be at least 1, got {args.jobs}"
-        raise UsageError(msg)
     scenario = scenario_from_args(args)
     started = time.perf_counter()
     with envelope_progress(enabled=not args.json) as progress:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import math
 import os
 import queue
 import time
@@ -21,9 +20,12 @@ from planner.robustness import Verification, verify_primitive
 from tandem.cli_common import (
     UsageError,
     add_distance_option,
+    add_jobs_option,
     add_json_option,
     add_scenario_options,
     emit_json,
+    non_negative_int,
+    positive_int,
     scenario_from_args,
 )
 
@@ -32,11 +34,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     """Register `tandem verify`."""
     p = sub.add_parser("verify", help="Monte Carlo robustness check (Φ) of primitives against their bounds")
     p.add_argument("primitives", nargs="*", metavar="PRIM", help="primitives to check (default: all)")
-    p.add_argument("--samples", type=int, default=300, metavar="N", help="samples per primitive (default: 300)")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
+    p.add_argument(
+        "--samples", type=positive_int, default=300, metavar="N", help="samples per primitive (default: 300)"
+    )
+    p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="random seed (default: 0)")
     add_distance_option(p)
     p.add_argument("--form", choices=("printed", "corrected"), default=None, help="bounds to compare against")
-    p.add_argument("--jobs", type=int, default=None, metavar="J", help="parallel processes (default: one per core)")
+    add_jobs_option(p)
     add_scenario_options(p)
     add_json_option(p)
     p.set_defaults(run=run)
@@ -154,15 +158,6 @@ def run(args: argparse.Namespace) -> int:
     unknown = [n for n in names if n not in valid]
     if unknown:
         msg = f"unknown primitive(s) {' '.join(unknown)}; valid: {' '.join(p.name for p in scenario.primitives)}"
-        raise UsageError(msg)
-    if args.samples < 1:
-        msg = f"--samples must be at least 1, got {args.samples}"
-        raise UsageError(msg)
-    if args.distance is not None and not (args.distance > 0.0 and math.isfinite(args.distance)):
-        msg = f"--distance must be > 0 m, got {args.distance}"
-        raise UsageError(msg)
-    if args.jobs is not None and args.jobs < 1:
-        msg = f"--jobs must be at least 1, got {args.jobs}"
         raise UsageError(msg)
     started = time.perf_counter()
     results = _run_all(scenario, names, args, show=not args.json)

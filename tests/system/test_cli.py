@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from tandem.commands.contact import build_contact_problem, read_contact_input, solve_input
-from tests.conftest import REPO
+from tandem.scenario_file import load_scenario
+from tests.conftest import REPO, SCENARIO
 from tests.oracle.fb_solver import OracleProblem
 from tests.oracle.fb_solver import solve as oracle_solve
 
@@ -122,3 +123,73 @@ def test_bad_input_exits_2_with_a_named_problem(tmp_path: Path) -> None:
     proc = tandem("scenario", "--scenario", str(tmp_path / "none.toml"), check=False)
     assert proc.returncode == 2
     assert "expected a readable TOML file" in proc.stderr
+
+
+def test_contact_takes_left_out_keys_from_the_scenarios_mechanics(tmp_path: Path) -> None:
+    """g, the contact gap and the smoothing a file leaves out are the scenario's `[mechanics]` values."""
+    cfg = json.loads((DATA / "theta_plus_three_solutions.json").read_text())
+    assert not {"g_m_s2", "contact_gap_m", "smoothing"} & set(cfg)
+    mechanics = load_scenario(SCENARIO).mechanics
+    explicit = tmp_path / "explicit.json"
+    explicit.write_text(
+        json.dumps(
+            {
+                **cfg,
+                "g_m_s2": mechanics.g_m_s2,
+                "contact_gap_m": mechanics.contact_gap_m,
+                "smoothing": mechanics.smoothing,
+            }
+        )
+    )
+    left_out = last_json(tandem("contact", str(DATA / "theta_plus_three_solutions.json"), "--json"))
+    assert last_json(tandem("contact", str(explicit), "--json")) == left_out
+    assert left_out["solutions"][0]["lambda_n"] == pytest.approx([1.325945, 1.305281], abs=1e-6)
+    # Half the gravity through the scenario: every support load, so every contact force, halves; the motion
+    # (velocity-driven robots, quasi-static part) stays.
+    half = last_json(
+        tandem(
+            "contact",
+            str(DATA / "theta_plus_three_solutions.json"),
+            "--scenario",
+            str(SCENARIO),
+            "--set",
+            f"mechanics.g_m_s2={mechanics.g_m_s2 / 2}",
+            "--json",
+        )
+    )
+    assert half["count"] == left_out["count"] == 3
+    for h, full in zip(half["solutions"], left_out["solutions"], strict=True):
+        assert h["modes"] == full["modes"]
+        assert h["twist"] == pytest.approx(full["twist"], abs=1e-12)
+        assert h["lambda_n"] == pytest.approx([0.5 * x for x in full["lambda_n"]], abs=1e-9)
+    # A value the file gives wins over the scenario's.
+    assert last_json(tandem("contact", str(explicit), "--set", "mechanics.g_m_s2=1.0", "--json")) == left_out
+
+
+def test_the_scenario_given_as_option_or_positional_gives_the_same_result() -> None:
+    tiny = str(DATA / "tiny_task.toml")
+    by_option = last_json(tandem("scenario", "--scenario", tiny, "--json"))
+    assert last_json(tandem("scenario", tiny, "--json")) == by_option
+    assert by_option["scenario"]["name"] == "assembly_tiny"
+    assert by_option["scenario"]["task"]["start"] == [9.3, 1.6, 0.0]
+    plans = [last_json(tandem("plan", *form, "--json")) for form in ((tiny,), ("--scenario", tiny))]
+    for p in plans:
+        p.pop("planning_time_s")
+    assert plans[0] == plans[1]
+    assert plans[0]["nominal_outcome"] == "goal"
+    assert plans[0]["path_length_m"] == pytest.approx(0.8)  # start 9.3 → staging 9.5 → goal 10.1, straight
+    reference = str(REPO / "scenarios" / "l_shape.toml")
+    box = last_json(tandem("bounds", "x+", "--distance", "1", "--form", "printed", "--scenario", reference, "--json"))
+    assert box == last_json(tandem("bounds", "x+", "--distance", "1", "--form", "printed", "--json"))
+    assert box["x"] == pytest.approx([0.96, 1.04])
+
+
+def test_two_different_scenarios_exit_2_before_anything_runs() -> None:
+    tiny, short = str(DATA / "tiny_task.toml"), str(DATA / "short_task.toml")
+    proc = tandem("plan", tiny, "--scenario", short, "--json", check=False)
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    assert f"tandem plan: error: two different scenarios: SCENARIO {tiny} and --scenario {short}" in proc.stderr
+    proc = tandem("trials", "--n", "0", tiny, check=False)
+    assert proc.returncode == 2
+    assert "tandem trials: error: argument --n: expected an integer ≥ 1, found '0'" in proc.stderr

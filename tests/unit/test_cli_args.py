@@ -1,0 +1,178 @@
+"""The command line as parsed: one `--scenario` everywhere, and bad values refused before any work starts."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from pathlib import Path
+
+import pytest
+
+from tandem.cli import build_parser
+from tandem.cli_common import DEFAULT_SCENARIO, TASK_SCENARIO
+from tests.conftest import REPO
+
+TINY = str(REPO / "tests" / "data" / "tiny_task.toml")
+SHORT = str(REPO / "tests" / "data" / "short_task.toml")
+CONTACT = str(REPO / "tests" / "data" / "theta_plus_three_solutions.json")
+
+# Every command that reads a scenario: the arguments it needs besides the scenario, whether it also takes the
+# file as a positional SCENARIO, and its default (None: it needs one).
+SCENARIO_COMMANDS: dict[str, tuple[tuple[str, ...], bool, str | None]] = {
+    "verify": ((), False, DEFAULT_SCENARIO),
+    "bounds": (("x+",), False, DEFAULT_SCENARIO),
+    "rollout": (("x+",), False, DEFAULT_SCENARIO),
+    "contact": ((CONTACT,), False, DEFAULT_SCENARIO),
+    "scenario": ((), True, DEFAULT_SCENARIO),
+    "plan": ((), True, None),
+    "trials": ((), True, None),
+    "run": ((), True, TASK_SCENARIO),
+    "daemon": (("--robot", "r1", "--port", "/dev/null", "--connect", "tcp/127.0.0.1:7447"), True, None),
+    "sim-cell": (("--connect", "tcp/127.0.0.1:7447"), True, None),
+}
+# `tandem run` still declares its own positional (tandem/commands/run.py); it joins once that file calls
+# add_scenario_options. Strict xfail: the day it passes, this mark has to go.
+PENDING = {"run": "tandem/commands/run.py does not call add_scenario_options yet"}
+
+
+def commands(positional_only: bool = False) -> list[object]:
+    out: list[object] = []
+    for name, (_, positional, _) in SCENARIO_COMMANDS.items():
+        if positional_only and not positional:
+            continue
+        marks = [pytest.mark.xfail(strict=True, reason=PENDING[name])] if name in PENDING else []
+        out.append(pytest.param(name, marks=marks, id=name))
+    return out
+
+
+def parse(argv: Sequence[str]) -> argparse.Namespace:
+    return build_parser().parse_args(list(argv))
+
+
+def refused(argv: Sequence[str], capsys: pytest.CaptureFixture[str]) -> str:
+    """The usage error `argv` ends with (exit status 2, at parse time)."""
+    with pytest.raises(SystemExit) as info:
+        parse(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "usage: tandem" in err
+    return err.strip().splitlines()[-1]
+
+
+def settings(args: argparse.Namespace) -> dict[str, object]:
+    """What a command sees: every parsed value but the bookkeeping of which form gave the scenario."""
+    return {k: v for k, v in vars(args).items() if not k.startswith("_") and k != "run"}
+
+
+@pytest.mark.parametrize("command", commands())
+def test_every_scenario_command_takes_the_scenario_option(command: str) -> None:
+    rest, _, default = SCENARIO_COMMANDS[command]
+    args = parse([command, *rest, "--scenario", TINY, "--set", "task.E_p_m=0.25"])
+    assert args.scenario == TINY
+    assert args.overrides == ["task.E_p_m=0.25"]
+    if default is not None:
+        assert parse([command, *rest]).scenario == default
+
+
+@pytest.mark.parametrize("command", commands(positional_only=True))
+def test_the_positional_form_is_the_same_as_the_option(command: str) -> None:
+    rest, _, _ = SCENARIO_COMMANDS[command]
+    by_option = settings(parse([command, *rest, "--scenario", TINY]))
+    assert settings(parse([command, TINY, *rest])) == by_option
+    assert settings(parse([command, *rest, TINY])) == by_option
+    # Both forms, naming the same file: allowed.
+    assert settings(parse([command, TINY, *rest, "--scenario", TINY])) == by_option
+
+
+@pytest.mark.parametrize("command", commands(positional_only=True))
+def test_two_different_scenarios_are_a_usage_error(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    rest, _, _ = SCENARIO_COMMANDS[command]
+    for argv in ([command, TINY, *rest, "--scenario", SHORT], [command, "--scenario", SHORT, *rest, TINY]):
+        line = refused(argv, capsys)
+        assert f"two different scenarios: SCENARIO {TINY} and --scenario {SHORT}; give one" in line
+
+
+@pytest.mark.parametrize("command", ["plan", "trials", "daemon", "sim-cell"])
+def test_a_command_without_a_default_needs_a_scenario(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    rest, _, _ = SCENARIO_COMMANDS[command]
+    line = refused([command, *rest], capsys)
+    assert line.endswith("error: a scenario is needed: give it as SCENARIO or as --scenario FILE")
+
+
+def test_a_scenario_that_does_not_exist_is_refused_at_parse_time(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    missing = tmp_path / "none.toml"
+    line = refused(["bounds", "x+", "--scenario", str(missing)], capsys)
+    assert f"argument --scenario: {missing}: expected a readable TOML file, found no such file" in line
+    line = refused(["plan", str(missing)], capsys)
+    assert f"argument SCENARIO: {missing}: expected a readable TOML file, found no such file" in line
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["verify", "--samples", "0"], "argument --samples: expected an integer ≥ 1, found '0'"),
+        (["verify", "--samples", "many"], "argument --samples: expected an integer ≥ 1, found 'many'"),
+        (["verify", "--seed", "-1"], "argument --seed: expected an integer ≥ 0, found '-1'"),
+        (["verify", "--jobs", "0"], "argument --jobs: expected an integer ≥ 1, found '0'"),
+        (["verify", "--distance", "0"], "argument --distance: expected a number > 0, found '0'"),
+        (["bounds", "x+", "--distance", "nan"], "argument --distance: expected a number > 0, found 'nan'"),
+        (["rollout", "x+", "--distance", "inf"], "argument --distance: expected a number > 0, found 'inf'"),
+        (["rollout", "x+", "--trials", "0"], "argument --trials: expected an integer ≥ 1, found '0'"),
+        (["rollout", "x+", "--seed", "1.5"], "argument --seed: expected an integer ≥ 0, found '1.5'"),
+        (["rollout", "x+", "--png", "out.txt"], "argument --png: expected an image file name ending in one of"),
+        (["scenario", "--set", "phi.t_max_N"], "argument --set: expected KEY.PATH=VALUE (e.g. phi.t_max_N=6)"),
+        (["plan", TINY, "--seed", "-3"], "argument --seed: expected an integer ≥ 0, found '-3'"),
+        (["plan", TINY, "--png", "plan.docx"], "argument --png: expected an image file name ending in one of"),
+        (["trials", TINY, "--n", "0"], "argument --n: expected an integer ≥ 1, found '0'"),
+        (["trials", TINY, "--jobs", "-2"], "argument --jobs: expected an integer ≥ 1, found '-2'"),
+        (["contact", "nope.json"], "argument FILE.json: nope.json: no such file"),
+        (["logs", "info", "nope.mcap"], "argument FILE: nope.mcap: no such file"),
+        (["inspect", "nope.mcap"], "argument FILE: nope.mcap: no such file"),
+        (["replay", "nope.mcap"], "argument FILE: nope.mcap: no such file"),
+        (["replay", CONTACT, "--rate", "0"], "argument --rate: expected a number > 0, found '0'"),
+        (["replay", CONTACT, "--listen", "7447"], "argument --listen: expected a Zenoh endpoint PROTOCOL/ADDRESS"),
+        (
+            ["tracker", "--system", "mock", "--bodies", "part"],
+            "argument --bodies: --bodies item 'part' is not CELL=NAME (e.g. part=lshape)",
+        ),
+        (
+            ["tracker", "--system", "mock", "--bodies", "part=a", "--option", "=x"],
+            "argument --option: expected KEY=VALUE, found '=x'",
+        ),
+        (
+            ["tracker", "--system", "mock", "--bodies", "part=a", "--cell", "lab/1"],
+            "argument --cell: cell name 'lab/1' must be one key chunk of letters, digits, '_' or '-'",
+        ),
+        (
+            ["tracker", "--system", "mock", "--bodies", "part=a", "--frames", "0"],
+            "argument --frames: expected an integer ≥ 1, found '0'",
+        ),
+        (
+            ["tracker", "--system", "mock", "--bodies", "part=a", "--connect", "localhost"],
+            "argument --connect: expected a Zenoh endpoint PROTOCOL/ADDRESS like tcp/127.0.0.1:7447, found",
+        ),
+    ],
+)
+def test_a_bad_value_is_refused_at_parse_time(
+    argv: list[str], expected: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert expected in refused(argv, capsys)
+
+
+def test_logs_recover_refuses_to_overwrite(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "fixed.mcap"
+    out.write_bytes(b"")
+    assert f"argument OUT: {out}: exists; not overwriting it" in refused(["logs", "recover", CONTACT, str(out)], capsys)
+
+
+def test_good_values_arrive_typed() -> None:
+    args = parse(["trials", TINY, "--n", "3", "--seed", "0", "--jobs", "2", "--png", "runs.png"])
+    assert (args.n, args.seed, args.jobs, args.png) == (3, 0, 2, Path("runs.png"))
+    args = parse(["bounds", "x+", "--distance", "0.25"])
+    assert args.distance == 0.25
+    args = parse(["tracker", "--system", "mock", "--bodies", "part=lshape,r1=c1", "--option", "a=b=c"])
+    assert args.bodies == {"part": "lshape", "r1": "c1"}
+    assert args.option == [("a", "b=c")]
+    assert args.host == "localhost"  # HardwareTrackerSpec's default
