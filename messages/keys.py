@@ -15,6 +15,7 @@
 | `tandem/<cell>/coordinator/alive` | liveliness token | coordinator |
 | `tandem/<cell>/tracker/alive` | liveliness token | tracker source |
 | `tandem/<cell>/sim/contacts` | `ContactForces` | sim cell (simulation only) |
+| `tandem/<cell>/scenario` | `ScenarioDigest` (published at 1 Hz, and answered on query) | coordinator |
 """
 
 from __future__ import annotations
@@ -84,6 +85,11 @@ class CellKeys:
     def sim_contacts(self) -> str:
         """The simulated contact forces."""
         return f"{self.root}/sim/contacts"
+
+    @property
+    def scenario(self) -> str:
+        """The digest of the cell's resolved scenario (every process checks its own against it)."""
+        return f"{self.root}/scenario"
 
     @property
     def coordinator_alive(self) -> str:

@@ -6,6 +6,7 @@ from typing import Any
 
 from messages.control import Event, Schedule, WheelCommand
 from messages.runtime import BaseStatus, ContactForces, Estimate, EStop, Liveliness, Plan, SerialTraffic
+from messages.scenario_digest import ScenarioDigest
 from messages.tracker import TrackerFrame
 
 _ALL = (
@@ -20,5 +21,6 @@ _ALL = (
     Liveliness,
     SerialTraffic,
     ContactForces,
+    ScenarioDigest,
 )
 MESSAGE_TYPES: dict[str, type[Any]] = {cls.__name__: cls for cls in _ALL}

@@ -142,6 +142,54 @@ class Bus:
         """Call `callback(sample)` for every sample on `key` (the recorder's view)."""
         self._declared.append(self.session.declare_subscriber(key, callback))
 
+    def serve(self, key: str, answer: Callable[[], Versioned]) -> None:
+        """Answer every query on `key` with `answer()` (a queryable, for the life of the session).
+
+        What a process that starts later needs at once (the scenario digest) is then one `query` away, instead
+        of waiting for the next periodic publication.
+        """
+
+        def on_query(query: zenoh.Query) -> None:
+            if self.closed:
+                return
+            try:
+                query.reply(key, encode(answer()))
+            except zenoh.ZError:
+                # The querier or this session went away meanwhile: nobody is left to answer.
+                _log.debug("reply on %s failed", key, exc_info=True)
+
+        self._declared.append(self.session.declare_queryable(key, on_query))
+
+    def query(self, key: str, cls: type[M], callback: Callable[[str, M], None], timeout_s: float = 2.0) -> Decoder:
+        """Ask the queryables on `key` once, without blocking; `callback(key, message)` gets every valid reply.
+
+        Args:
+            key: the key (expression) to query.
+            cls: the message type of the replies; malformed replies are counted by the returned decoder.
+            callback: called from a Zenoh thread for each valid reply (none when nobody serves `key` yet).
+            timeout_s: replies later than this are dropped [s].
+
+        Returns:
+            The decoder of the replies.
+        """
+        decoder = Decoder(cls)
+        self.decoders.append(decoder)
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            sample = reply.ok
+            if sample is None or self.closed:
+                return
+            message = decoder(sample.payload.to_bytes())
+            if message is None:
+                return
+            try:
+                callback(str(sample.key_expr), message)
+            except Exception:  # as in `subscribe`: a handler's bug must not die silently in Zenoh's thread
+                _log.exception("reply handler for %s failed", key)
+
+        self.session.get(key, on_reply, timeout=timeout_s)
+        return decoder
+
     def declare_token(self, key: str) -> None:
         """Declare a liveliness token on `key` for the life of the session."""
         self._declared.append(self.session.liveliness().declare_token(key))

@@ -6,6 +6,11 @@ in replay, and a command leaves a few hundred microseconds after the frame that 
 the monotonic clock covers what frames cannot: when frames stop (stale tracking) the base is stopped; the
 driver's dead-man sends zero when no command came in time; a lost serial port is reopened with back-off.
 
+One configuration everywhere: the daemon accepts no schedule (its base stays at zero) until the coordinator's
+scenario digest matches its own, and declares its liveliness token only then, so the coordinator, which waits
+for both robots' tokens, never starts a task with a daemon that runs another scenario. A mismatch latches a
+stop, is an event, and ends the daemon through `on_fatal`.
+
 Every state change is an `Event` on `tandem/<cell>/events`; the status goes out on every change and at 2 Hz.
 """
 
@@ -27,8 +32,11 @@ from messages.control import Event, Schedule, WheelCommand
 from messages.keys import CellKeys
 from messages.runtime import BaseState, BaseStatus, EStop, SerialTraffic
 from messages.scenario import Scenario
+from messages.scenario_digest import SHORT, ScenarioDigest
+from messages.stop_reason import StopReason, estop_reason
 from messages.tracker import TrackerFrame
 from tandem.bus import Bus
+from tandem.config_digest import DigestCheck, DigestState, watch_scenario_digest
 from tandem.loop_stats import LoopStats
 
 _log = logging.getLogger(__name__)
@@ -62,7 +70,21 @@ class RobotDaemon:
         keys: CellKeys,
         settings: DaemonSettings | None = None,
         clock: Callable[[], int] = time.monotonic_ns,
+        on_fatal: Callable[[str], None] | None = None,
     ) -> None:
+        """A daemon for `robot` driving `driver`; nothing happens before `start()`.
+
+        Args:
+            scenario: this daemon's resolved scenario (checked against the coordinator's digest).
+            robot: this robot's id.
+            partner: the other robot's id (its loss during a primitive is a team stop).
+            driver: the base, not woken yet.
+            bus: the session.
+            keys: the cell's keys.
+            settings: watchdog limits.
+            clock: the monotonic clock [ns].
+            on_fatal: called (from a Zenoh thread) with the error when the daemon must end: a scenario mismatch.
+        """
         self.robot = robot
         self.partner = partner
         self.driver = driver
@@ -70,6 +92,11 @@ class RobotDaemon:
         self.keys = keys
         self.settings = settings or DaemonSettings()
         self.clock = clock
+        self.scenario = scenario
+        self.on_fatal = on_fatal
+        self.digest = DigestCheck(scenario, f"daemon {robot}")
+        self._token_due = False  # the digest matched: the watchdog declares the liveliness token
+        self._token_declared = False
         self.controller = RobotController(robot, follower_gains(scenario))
         self.estimator = CellEstimator((robot,), filter_limits(scenario))
         # Control ticks on every `decimation`-th frame, counted by the source's sequence number: frame stamps
@@ -112,21 +139,42 @@ class RobotDaemon:
 
     # -- wiring ------------------------------------------------------------------------------------------
 
+    @property
+    def waiting_reason(self) -> str:
+        """The status reason while no matching scenario digest has come."""
+        return f"waiting for the coordinator's scenario digest on {self.keys.scenario}"
+
     def start(self) -> None:
-        """Wake the base, subscribe, declare the liveliness token, start the watchdog."""
+        """Wake the base, subscribe, ask for the scenario digest, start the watchdog.
+
+        The liveliness token is declared once the digest matches (`on_scenario_digest`).
+        """
         with self._locked():
             self.driver.wake()
+            self._check_wheel_limit()
         k = self.keys
         self.bus.subscribe(k.tracker_frame, TrackerFrame, lambda _k, f: self.on_frame(f))
         self.bus.subscribe(k.robot(self.robot, "schedule"), Schedule, lambda _k, s: self.on_schedule(s))
         self.bus.subscribe(k.estop, EStop, lambda _k, e: self.on_estop(e))
         self.bus.watch_liveliness(k.coordinator_alive, lambda _k, alive: self.on_coordinator(alive))
         self.bus.watch_liveliness(k.robot(self.partner, "alive"), lambda _k, alive: self.on_partner(alive))
-        self.bus.declare_token(k.robot(self.robot, "alive"))
         with self._locked():
-            self._set_state(BaseState.IDLE, "")
+            if self.digest.state is DigestState.PENDING:
+                self._set_state(BaseState.STARTING, self.waiting_reason)
         self._watchdog = threading.Thread(target=self._watch, name=f"watchdog-{self.robot}", daemon=True)
         self._watchdog.start()
+        watch_scenario_digest(self.bus, k, self.on_scenario_digest)
+
+    def _check_wheel_limit(self) -> None:
+        # The follower saturates at the scenario's limit; a base that clamps lower bends every curve it drives.
+        base_max = self.driver.wheel_limits().max_speed_m_s
+        wanted = self.scenario.base.wheel_speed_max_m_s
+        if wanted > base_max:
+            self._event(
+                "wheel_limit",
+                f"the scenario's wheel speed limit {wanted:.3f} m/s exceeds the {self.driver.PROTOCOL} base's"
+                f" {base_max:.3f} m/s: faster commands are clamped",
+            )
 
     def close(self) -> None:
         """Stop the base and the watchdog (the driver is closed by its owner)."""
@@ -165,11 +213,40 @@ class RobotDaemon:
             (self.keys.robot(self.robot, "serial"), SerialTraffic(self.robot, self.clock(), direction, data.hex()))
         )
 
+    def on_scenario_digest(self, received: ScenarioDigest) -> None:
+        """The coordinator's scenario digest (published or answered): a match confirms, a mismatch is final."""
+        verdict = self.digest.offer(received)
+        if verdict is DigestState.CONFIRMED:
+            with self._locked():
+                self._token_due = True
+                self._event(
+                    "scenario",
+                    f"scenario {self.digest.scenario_name!r} ({self.digest.digest[:SHORT]}) matches the"
+                    f" {received.source}'s: schedules accepted",
+                )
+                if self.state is BaseState.STARTING:
+                    self._set_state(BaseState.IDLE, "")
+        elif verdict is DigestState.MISMATCH:
+            reason = self.digest.mismatch
+            _log.error("%s", reason)
+            with self._locked():
+                self.controller.latch_stop(reason)
+                self._send(0.0, 0.0)
+                self._event("scenario_mismatch", reason)
+                self._set_state(BaseState.STOPPED, reason)
+            if self.on_fatal is not None:
+                self.on_fatal(reason)
+
     def on_schedule(self, schedule: Schedule) -> None:
-        """A new schedule for this robot."""
+        """A new schedule for this robot (refused until the scenario digest matched)."""
         with self._locked():
             if schedule.robot != self.robot:
                 self._event("schedule_rejected", f"schedule for {schedule.robot!r} on {self.robot!r}'s key")
+                return
+            verdict = self.digest.state
+            if verdict is not DigestState.CONFIRMED:
+                why = self.digest.mismatch if verdict is DigestState.MISMATCH else self.waiting_reason
+                self._event("schedule_rejected", f"{schedule.primitive} at t0={schedule.t0_ns} ignored: {why}")
                 return
             self.controller.set_schedule(schedule)
             self._event("schedule", f"{schedule.primitive} d={schedule.distance_m:.3f} m at t0={schedule.t0_ns}")
@@ -177,7 +254,7 @@ class RobotDaemon:
     def on_estop(self, estop: EStop) -> None:
         """Emergency stop: zero speed now, latched."""
         with self._locked():
-            self.controller.latch_stop(f"e-stop from {estop.source}: {estop.reason}")
+            self.controller.latch_stop(estop_reason(estop.source, estop.reason))
             self._send(0.0, 0.0)
             self._set_state(BaseState.STOPPED, self.controller.latched_reason)
 
@@ -188,9 +265,9 @@ class RobotDaemon:
                 self._coordinator_seen = True
                 return
             if self._coordinator_seen:
-                self.controller.latch_stop("coordinator lost")
+                self.controller.latch_stop(StopReason.COORDINATOR_LOST)
                 self._send(0.0, 0.0)
-                self._set_state(BaseState.STOPPED, "coordinator lost")
+                self._set_state(BaseState.STOPPED, StopReason.COORDINATOR_LOST)
 
     def on_partner(self, alive: bool) -> None:
         """The partner robot's liveliness token appeared or vanished."""
@@ -218,7 +295,10 @@ class RobotDaemon:
             schedule_t0_ns=sched.t0_ns if sched is not None else -1,
             reason=out.reason,
         )
-        self._set_state(out.state, out.reason)
+        if out.state is BaseState.IDLE and self.digest.state is DigestState.PENDING:
+            self._set_state(BaseState.STARTING, self.waiting_reason)
+        else:
+            self._set_state(out.state, out.reason)
 
     def _send(
         self,
@@ -247,9 +327,16 @@ class RobotDaemon:
         period = self.settings.watchdog_period_s
         while not self._stop.wait(period):
             try:
+                self._declare_token()
                 self._watch_once()
             except Exception:  # the watchdog must outlive any single failure
                 _log.exception("watchdog of %s failed", self.robot)
+
+    def _declare_token(self) -> None:
+        # Here, not in the digest's callback: a declaration from inside a Zenoh callback risks its runtime's locks.
+        if self._token_due and not self._token_declared and self.digest.state is DigestState.CONFIRMED:
+            self._token_declared = True
+            self.bus.declare_token(self.keys.robot(self.robot, "alive"))
 
     def _watch_once(self) -> None:
         now = self.clock()
@@ -260,17 +347,19 @@ class RobotDaemon:
                 self._tracking_lost = True
                 self._send(0.0, 0.0)
                 self._event("stale", f"no tracker frame for {(now - last) / NS:.2f} s: base stopped")
-                self._set_state(BaseState.STOPPED, "stale tracking")
+                self._set_state(BaseState.STOPPED, StopReason.STALE_TRACKING)
             self.driver.service(now)
             for sample in self.driver.poll():
                 self.odometry_mm = (sample.left_mm, sample.right_mm)
             if self.driver.state is LinkState.DISCONNECTED:
-                self._set_state(BaseState.DISCONNECTED, "serial port lost")
-                reconnect = getattr(self.driver, "reconnect", None)
-                if reconnect is not None and reconnect(now):
+                self._set_state(BaseState.DISCONNECTED, StopReason.SERIAL_PORT_LOST)
+                if self.driver.reconnect(now):
                     self._event("reconnected", "serial port reopened; base stays stopped until the next schedule")
                     self.controller.set_schedule(None)
-                    self._set_state(BaseState.IDLE, "")
+                    if self.digest.state is DigestState.PENDING:
+                        self._set_state(BaseState.STARTING, self.waiting_reason)
+                    else:
+                        self._set_state(BaseState.IDLE, "")
             if now - self._last_status_wall > round(self.settings.status_period_s * NS):
                 self._publish_status()
 
@@ -286,7 +375,7 @@ class RobotDaemon:
     def _publish_status(self) -> None:
         self._last_status_wall = self.clock()
         sched = self.controller.schedule
-        d = self.driver
+        counters = self.driver.counters
         left_mm, right_mm = self.odometry_mm
         self._outbox.append(
             (
@@ -299,15 +388,16 @@ class RobotDaemon:
                     primitive=sched.primitive if sched is not None else "",
                     left_mm=left_mm,
                     right_mm=right_mm,
-                    frames=d.frames,
-                    checksum_errors=d.checksum_errors,
-                    deadman_stops=int(getattr(d, "deadman_stops", 0)),
-                    reconnects=int(getattr(d, "reconnects", 0)),
+                    frames=counters.frames,
+                    checksum_errors=counters.checksum_errors,
+                    deadman_stops=counters.deadman_stops,
+                    reconnects=counters.reconnects,
                     loop_ticks=self.loop.ticks,
                     loop_p50_ms=self.loop.percentile_ms(50.0),
                     loop_p99_ms=self.loop.percentile_ms(99.0),
                     loop_max_ms=self.loop.max_ns / 1e6,
                     loop_late=self.loop.late,
+                    protocol=self.driver.PROTOCOL,
                 ),
             )
         )

@@ -8,11 +8,12 @@ import logging
 import signal
 import sys
 import threading
-from collections.abc import Callable
 from types import FrameType
 
-from drivers.base import DifferentialBase
+from drivers.base import DifferentialBase, SerialTap
 from drivers.errors import DriverError
+from drivers.registry import DEFAULT_PROTOCOL, UnknownProtocolError, protocol_names
+from drivers.registry import open_base as open_registered_base
 from messages.keys import CellKeys
 from tandem.bus import Bus, BusConfig
 from tandem.cli_common import UsageError, add_scenario_argument, scenario_from_args
@@ -20,7 +21,6 @@ from tandem.daemon import DaemonSettings, RobotDaemon
 from tandem.realtime import RealtimeError, make_realtime
 
 _log = logging.getLogger(__name__)
-PROTOCOLS = ("create2",)
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -30,7 +30,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--robot", required=True, metavar="ID", help="this robot's id (r1 or r2)")
     p.add_argument("--partner", default=None, metavar="ID", help="the other robot's id (default: the other of r1/r2)")
     p.add_argument("--port", required=True, metavar="DEV", help="serial device of the base")
-    p.add_argument("--protocol", choices=PROTOCOLS, default="create2", help="base protocol (default: create2)")
+    p.add_argument(
+        "--protocol",
+        choices=protocol_names(),
+        default=DEFAULT_PROTOCOL,
+        help=f"base protocol (default: {DEFAULT_PROTOCOL})",
+    )
     p.add_argument("--cell", default="sim", help="cell name: keys live under tandem/<cell>/ (default: sim)")
     p.add_argument(
         "--connect", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint, e.g. tcp/10.0.0.2:7447"
@@ -53,18 +58,24 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.set_defaults(run=run)
 
 
-def open_base(protocol: str, port: str, tap: Callable[[str, bytes], None] | None = None) -> DifferentialBase:
-    """The driver of a base type; `tap` sees the raw serial traffic."""
-    if protocol == "create2":
-        from drivers.create2.driver import Create2Driver
+def open_base(protocol: str, port: str, tap: SerialTap | None = None) -> DifferentialBase:
+    """The driver of a registered base protocol (`drivers.registry`); `tap` sees the raw serial traffic.
 
-        return Create2Driver(port, tap=tap)
-    msg = f"unknown base protocol {protocol!r} (known: {', '.join(PROTOCOLS)})"
-    raise UsageError(msg)
+    Raises:
+        UsageError: `protocol` is not registered.
+    """
+    try:
+        return open_registered_base(protocol, port, tap=tap)
+    except UnknownProtocolError as err:
+        raise UsageError(str(err)) from err
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run until SIGTERM or Ctrl-C; the base is stopped on every exit path."""
+    """Run until SIGTERM or Ctrl-C; the base is stopped on every exit path.
+
+    Raises:
+        UsageError: bad arguments, a base that cannot be woken, or a scenario that is not the coordinator's.
+    """
     scenario = scenario_from_args(args)
     partner = args.partner or {"r1": "r2", "r2": "r1"}.get(args.robot)
     if partner is None:
@@ -78,6 +89,11 @@ def run(args: argparse.Namespace) -> int:
     # callback waited behind the watchdog often enough to make the 99th percentile latency 6 ms.
     sys.setswitchinterval(0.0005)
     done = threading.Event()
+    fatal: list[str] = []
+
+    def on_fatal(reason: str) -> None:
+        fatal.append(reason)
+        done.set()
 
     def on_signal(_sig: int, _frame: FrameType | None) -> None:
         done.set()
@@ -98,7 +114,9 @@ def run(args: argparse.Namespace) -> int:
             msg = f"--tracking-timeout must be > 0 s, got {args.tracking_timeout}"
             raise UsageError(msg)
         settings = DaemonSettings(tracking_timeout_s=args.tracking_timeout)
-        daemon = RobotDaemon(scenario, args.robot, partner, driver, bus, CellKeys(args.cell), settings)
+        daemon = RobotDaemon(
+            scenario, args.robot, partner, driver, bus, CellKeys(args.cell), settings, on_fatal=on_fatal
+        )
         holder.append(daemon)
         try:
             daemon.start()
@@ -113,4 +131,7 @@ def run(args: argparse.Namespace) -> int:
         finally:
             daemon.close()
             _log.info("daemon %s: %d ticks, %d missed", args.robot, daemon.ticks, daemon.missed_ticks)
+    if fatal:
+        msg = f"robot {args.robot}: {fatal[0]}"
+        raise UsageError(msg)
     return 0

@@ -5,19 +5,33 @@ or Ctrl-C, then prints one JSON line with what only the simulation knows (the tr
 SIGUSR1 silences the tracker (the world goes on), SIGUSR2 brings it back: how tests make the tracker fail;
 SIGHUP unplugs r1's serial cable (its emulator closes; the simulated base keeps its last command, as a real
 Create 2 does).
+
+The world runs only on the cell's scenario: before printing the ports the cell waits for the coordinator's
+scenario digest (`tandem.config_digest`) and compares it with its own; on a mismatch it publishes an event
+and exits with an error naming both digests, so `tandem run` fails at once instead of simulating another cell.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import signal
 import threading
+import time
 from types import FrameType
 
+from messages.control import Event
 from messages.keys import CellKeys
+from messages.scenario_digest import ScenarioDigest
 from tandem.bus import Bus, BusConfig
 from tandem.cli_common import UsageError, add_scenario_argument, emit_json, scenario_from_args
+from tandem.config_digest import DigestCheck, DigestState, watch_scenario_digest
 from tandem.sim_host import SimHost
+
+_log = logging.getLogger(__name__)
+
+WAIT_NOTICE_S = 5.0
+"""After waiting this long for the coordinator's scenario digest, say so on stderr [s]."""
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -31,18 +45,41 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.set_defaults(run=run)
 
 
+def _wait_for_digest(check: DigestCheck, done: threading.Event, key: str) -> DigestState:
+    """The digest verdict, or PENDING when told to stop before one came."""
+    started = time.monotonic()
+    noticed = False
+    while not done.is_set():
+        state = check.wait(0.1)
+        if state is not DigestState.PENDING:
+            return state
+        if not noticed and time.monotonic() - started > WAIT_NOTICE_S:
+            noticed = True
+            _log.warning("sim cell: still waiting for the coordinator's scenario digest on %s", key)
+    return DigestState.PENDING
+
+
 def run(args: argparse.Namespace) -> int:
-    """Serve the cell until told to stop."""
+    """Serve the cell until told to stop.
+
+    Raises:
+        UsageError: bad arguments, or a scenario that is not the coordinator's.
+    """
     scenario = scenario_from_args(args)
     if not args.connect:
         msg = "give --connect ENDPOINT (the coordinator's router)"
         raise UsageError(msg)
     done = threading.Event()
+    keys = CellKeys(args.cell)
     with Bus(BusConfig(mode="client", connect=tuple(args.connect))) as bus:
         try:
-            host = SimHost(scenario, args.seed, bus, CellKeys(args.cell), args.speed)
+            host = SimHost(scenario, args.seed, bus, keys, args.speed)
         except ValueError as err:
             raise UsageError(str(err)) from err
+        check = DigestCheck(scenario, "sim cell")
+
+        def on_digest(received: ScenarioDigest) -> None:
+            check.offer(received)
 
         def on_stop(_sig: int, _frame: FrameType | None) -> None:
             done.set()
@@ -55,6 +92,15 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGUSR1, on_tracker)
         signal.signal(signal.SIGUSR2, on_tracker)
         signal.signal(signal.SIGHUP, lambda _sig, _frame: host.emulators[0].close())
+        watch_scenario_digest(bus, keys, on_digest)
+        verdict = _wait_for_digest(check, done, keys.scenario)
+        if verdict is not DigestState.CONFIRMED:
+            host.close()
+            if verdict is DigestState.PENDING:
+                return 0  # stopped before the coordinator answered: nothing ran
+            bus.publish(keys.events, Event(0, "sim_cell", "scenario_mismatch", check.mismatch))
+            time.sleep(0.1)  # the event leaves before the session closes
+            raise UsageError(check.mismatch)
         emit_json({"ports": host.ports})
         bus.declare_token(CellKeys(args.cell).tracker_alive)
         host.start()

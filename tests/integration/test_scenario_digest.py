@@ -1,0 +1,276 @@
+"""One configuration everywhere, on real Zenoh sessions (loopback, scouting off): the coordinator serves its
+scenario digest; a robot daemon on the same scenario accepts schedules, one on another scenario refuses them,
+reports why and ends; a daemon or sim cell process on another scenario exits with an error naming both digests.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from drivers.create2.driver import Create2Driver
+from messages.control import Event, Schedule, Segment, SegmentKind, WheelCommand
+from messages.keys import CellKeys
+from messages.runtime import BaseState
+from messages.scenario import Scenario
+from messages.scenario_digest import SHORT, ScenarioDigest, scenario_digest
+from messages.tracker import BodyPose, TrackerFrame
+from sim_backend.create2_emulator import Create2Emulator
+from tandem.bus import Bus, client, router
+from tandem.config_digest import DigestCheck, DigestState, serve_scenario_digest
+from tandem.daemon import DaemonSettings, RobotDaemon
+from tandem.scenario_file import load_scenario
+from tandem.sim_run import daemon_command, sim_cell_command
+from tests.integration.waiting import wait_for
+
+pytestmark = pytest.mark.timeout(60)
+
+REPO = Path(__file__).resolve().parents[2]
+TINY = REPO / "tests" / "data" / "tiny_task.toml"
+OTHER = ("control.gain_per_s=3.0",)  # same file and name, one override apart: another cell
+KEYS = CellKeys("digest")
+DRIVE_DIRECT = 145
+LONG_S = 30.0  # a re-publication period longer than any test: only the first publication and queries count
+# 0.3 m along +x at 0.1 m/s from (1, 1), starting 0.2 s into the cell clock.
+LINE = Schedule(
+    "r1",
+    "x+",
+    0.3,
+    200_000_000,
+    (Segment(SegmentKind.LINE, 0.0, 3.5, 1.0, 1.0, length_m=0.3, speed_m_s=0.1, accel_m_s2=0.2),),
+)
+
+
+@pytest.fixture(scope="module")
+def scenario() -> Scenario:
+    return load_scenario(TINY)
+
+
+@pytest.fixture(scope="module")
+def other() -> Scenario:
+    return load_scenario(TINY, OTHER)
+
+
+class Coordinator:
+    """The coordinator's side of the cell, as far as these tests need it: what it sees on the bus."""
+
+    def __init__(self, hub: Bus) -> None:
+        self.hub = hub
+        self.lock = threading.Lock()
+        self.events: list[Event] = []
+        self.commands: list[WheelCommand] = []
+        self.alive: set[str] = set()
+        hub.subscribe(KEYS.events, Event, lambda _k, e: self._on_event(e))
+        hub.subscribe(KEYS.robot("r1", "cmd"), WheelCommand, lambda _k, c: self._on_command(c))
+        hub.watch_liveliness(f"{KEYS.root}/robot/*/alive", self._on_token)
+
+    def _on_event(self, event: Event) -> None:
+        with self.lock:
+            self.events.append(event)
+
+    def _on_command(self, command: WheelCommand) -> None:
+        with self.lock:
+            self.commands.append(command)
+
+    def _on_token(self, key: str, alive: bool) -> None:
+        with self.lock:
+            (self.alive.add if alive else self.alive.discard)(key.split("/")[-2])
+
+    def kinds(self) -> list[str]:
+        with self.lock:
+            return [e.kind for e in self.events]
+
+
+@pytest.fixture
+def hub() -> Iterator[Bus]:
+    bus = router()
+    try:
+        yield bus
+    finally:
+        bus.close()
+
+
+@pytest.fixture
+def cell(hub: Bus) -> Coordinator:
+    return Coordinator(hub)
+
+
+@pytest.fixture
+def base() -> Iterator[tuple[Create2Emulator, Create2Driver]]:
+    with Create2Emulator() as emu, Create2Driver(emu.port) as drv:
+        yield emu, drv
+
+
+def start_daemon(hub: Bus, scenario: Scenario, driver: Create2Driver, fatal: list[str]) -> tuple[RobotDaemon, Bus]:
+    bus = client(hub.locators())
+    daemon = RobotDaemon(
+        scenario, "r1", "r2", driver, bus, KEYS, DaemonSettings(tracking_timeout_s=10.0), on_fatal=fatal.append
+    )
+    daemon.start()
+    return daemon, bus
+
+
+def offer_schedule(hub: Bus, daemon: RobotDaemon, cell: Coordinator) -> None:
+    """Publish the schedule until the daemon decided on it (subscriptions reach the router asynchronously)."""
+
+    def decided() -> bool:
+        hub.publish(KEYS.robot("r1", "schedule"), LINE)
+        return daemon.controller.schedule is not None or "schedule_rejected" in cell.kinds()
+
+    assert wait_for(decided, timeout=5.0, step=0.05)
+
+
+def stream_frames(hub: Bus, until: object, n: int = 400) -> None:
+    """Frames of r1 resting at the schedule's start, 10 ms apart on the cell clock, until `until()` holds."""
+    for seq in range(n):
+        hub.publish(KEYS.tracker_frame, TrackerFrame(seq * 10_000_000, seq, (BodyPose("r1", 1.0, 1.0, 0.0),)))
+        if callable(until) and until():
+            return
+        threading.Event().wait(0.003)
+
+
+def test_a_daemon_started_after_the_coordinator_gets_the_digest_by_query_and_accepts_schedules(
+    hub: Bus, cell: Coordinator, scenario: Scenario, base: tuple[Create2Emulator, Create2Driver]
+) -> None:
+    server = serve_scenario_digest(hub, KEYS, scenario, period_s=LONG_S)
+    emu, driver = base
+    fatal: list[str] = []
+    daemon, bus = start_daemon(hub, scenario, driver, fatal)
+    try:
+        # The token goes up only once the digest matched: the coordinator starts nothing before that.
+        assert wait_for(lambda: "r1" in cell.alive, timeout=5.0)
+        assert daemon.digest.state is DigestState.CONFIRMED
+        assert daemon.state is BaseState.IDLE
+        offer_schedule(hub, daemon, cell)
+        assert daemon.controller.schedule == LINE
+        assert "schedule_rejected" not in cell.kinds()
+
+        def moving() -> bool:
+            with cell.lock:
+                return any(c.tick and c.left_m_s > 0.05 for c in cell.commands)
+
+        stream_frames(hub, moving)
+        assert moving(), "the accepted schedule drives the base"
+        assert wait_for(lambda: emu.wheel_speeds_mm_s[0] > 50)
+        assert fatal == []
+    finally:
+        daemon.close()
+        bus.close()
+        server.stop()
+
+
+def test_a_daemon_on_another_scenario_refuses_schedules_reports_both_digests_and_ends(
+    hub: Bus,
+    cell: Coordinator,
+    scenario: Scenario,
+    other: Scenario,
+    base: tuple[Create2Emulator, Create2Driver],
+) -> None:
+    server = serve_scenario_digest(hub, KEYS, scenario, period_s=LONG_S)
+    emu, driver = base
+    fatal: list[str] = []
+    daemon, bus = start_daemon(hub, other, driver, fatal)
+    try:
+        assert wait_for(lambda: bool(fatal), timeout=5.0)
+        ours, theirs = scenario_digest(scenario), scenario_digest(other)
+        assert ours != theirs
+        assert fatal == [
+            f"scenario digest mismatch: coordinator has {ours[:SHORT]} (assembly_tiny), this daemon r1 has"
+            f" {theirs[:SHORT]} (assembly_tiny): run every process of a cell with the same scenario file and --set"
+            " overrides"
+        ]
+        assert wait_for(lambda: "scenario_mismatch" in cell.kinds())
+        with cell.lock:
+            reported = next(e for e in cell.events if e.kind == "scenario_mismatch")
+        assert (reported.source, reported.detail) == ("daemon.r1", fatal[0])
+        assert (daemon.state, daemon.reason) == (BaseState.STOPPED, fatal[0])
+        offer_schedule(hub, daemon, cell)
+        assert daemon.controller.schedule is None
+        stream_frames(hub, None, n=60)
+        assert wait_for(lambda: len(cell.commands) >= 10)
+        with cell.lock:
+            assert all((c.left_m_s, c.right_m_s) == (0.0, 0.0) for c in cell.commands)
+            assert {c.reason for c in cell.commands if c.tick} == {fatal[0]}
+        assert emu.wheel_speeds_mm_s == (0, 0)
+        assert "r1" not in cell.alive, "a daemon on another scenario never joins the cell"
+    finally:
+        daemon.close()
+        bus.close()
+        server.stop()
+
+
+def test_a_daemon_started_before_the_coordinator_waits_stopped_then_joins_on_the_periodic_digest(
+    hub: Bus, cell: Coordinator, scenario: Scenario, base: tuple[Create2Emulator, Create2Driver]
+) -> None:
+    _emu, driver = base
+    fatal: list[str] = []
+    daemon, bus = start_daemon(hub, scenario, driver, fatal)
+    server = None
+    try:
+        assert wait_for(lambda: daemon.state is BaseState.STARTING)
+        assert daemon.reason == "waiting for the coordinator's scenario digest on tandem/digest/scenario"
+        offer_schedule(hub, daemon, cell)
+        assert daemon.controller.schedule is None, "no schedule before the digest"
+        assert "r1" not in cell.alive
+        server = serve_scenario_digest(hub, KEYS, scenario, period_s=0.2)
+        assert wait_for(lambda: "r1" in cell.alive, timeout=5.0)
+        assert daemon.state is BaseState.IDLE
+        assert fatal == []
+    finally:
+        daemon.close()
+        bus.close()
+        if server is not None:
+            server.stop()
+
+
+def test_a_digest_check_confirms_once_and_a_mismatch_is_final(scenario: Scenario, other: Scenario) -> None:
+    check = DigestCheck(scenario, "sim cell")
+    same = ScenarioDigest(1, "coordinator", scenario.name, scenario_digest(scenario))
+    different = ScenarioDigest(2, "coordinator", other.name, scenario_digest(other))
+    assert check.wait(0.0) is DigestState.PENDING
+    assert check.offer(same) is DigestState.CONFIRMED
+    assert check.offer(same) is None
+    assert check.offer(different) is DigestState.MISMATCH
+    assert check.offer(same) is None
+    assert check.state is DigestState.MISMATCH
+    assert "this sim cell has" in check.mismatch
+
+
+def test_the_digest_ignores_where_the_scenario_was_loaded_from(scenario: Scenario, tmp_path: Path) -> None:
+    copy = tmp_path / "copy.toml"
+    copy.write_text(f'extends = "{TINY}"\n')
+    again = load_scenario(copy)
+    assert again.source != scenario.source
+    assert scenario_digest(again) == scenario_digest(scenario)
+
+
+@pytest.mark.parametrize("process", ["daemon", "sim-cell"])
+def test_a_process_on_another_scenario_exits_with_both_digests(
+    process: str, hub: Bus, cell: Coordinator, scenario: Scenario, other: Scenario
+) -> None:
+    server = serve_scenario_digest(hub, KEYS, scenario, period_s=LONG_S)
+    with Create2Emulator() as emu:
+        if process == "daemon":
+            cmd = daemon_command(TINY, OTHER, "r1", "r2", emu.port, hub.locators(), KEYS.cell)
+        else:
+            cmd = sim_cell_command(TINY, OTHER, 0, 1.0, hub.locators(), KEYS.cell)
+        try:
+            done = subprocess.run(cmd, capture_output=True, text=True, timeout=45, check=False, cwd=REPO)
+        finally:
+            server.stop()
+        drives = [bytes(data) for op, data in emu.received if op == DRIVE_DIRECT]
+        assert all(d == bytes(4) for d in drives), "the base was only ever told zero"
+        assert emu.wheel_speeds_mm_s == (0, 0)
+    assert done.returncode == 2, done.stderr
+    who = "daemon r1" if process == "daemon" else "sim cell"
+    assert (
+        f"scenario digest mismatch: coordinator has {scenario_digest(scenario)[:SHORT]} (assembly_tiny), this {who}"
+        f" has {scenario_digest(other)[:SHORT]} (assembly_tiny)"
+    ) in done.stderr
+    assert done.stdout == "", "a sim cell on another scenario never offers its ports"
+    assert wait_for(lambda: "scenario_mismatch" in cell.kinds())
+    assert "r1" not in cell.alive
