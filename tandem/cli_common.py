@@ -25,6 +25,8 @@ DEFAULT_SCENARIO = "scenarios/l_shape.toml"
 """The reference scenario: the default of every command that does not need a task."""
 TASK_SCENARIO = "scenarios/assembly.toml"
 """The reference task (`tandem run`'s default; `plan` and `trials` ask for theirs)."""
+SIM_CELL = "sim"
+"""The cell name (key prefix `tandem/<cell>/`) of the runtime's processes when none is given."""
 
 _POSITIONAL = "SCENARIO"
 _OPTION = "--scenario"
