@@ -68,7 +68,7 @@ def recorded_run(path: Path) -> None:
     from tandem.run_log import open_recorder
     from tandem.scenario_file import load_scenario
     from tandem.sim_run import run_sim
-    from tandem.task import prepare_task
+    from tandem.task_model import prepare_task
 
     scenario = load_scenario(TINY)
     model = prepare_task(scenario, 0)

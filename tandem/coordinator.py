@@ -1,59 +1,37 @@
-"""The coordinator: senses the part, decides the next primitive, sends both schedules, waits, senses again.
+"""The coordinator: the bus as a `Cell` of the task loop, what `tandem run` runs (sim backend or hardware).
 
-It follows the same loop as the lockstep task (`tandem.task.run_task`) with the same planner, tracker and
-sequencer; what differs is that time is the cell clock carried by the tracker frames, and that anything
-going wrong (a robot's liveliness token gone, the tracker silent, an e-stop, a robot reporting a stop during a
-primitive) aborts the task: an e-stop goes out so both robots stop, and the reason is an event.
+It senses through the tracker frames on the bus (time is the cell clock they carry), hands each robot daemon
+its schedule, and waits on the cell clock. Every decision is the `TaskLoop`'s (`tandem.task_loop`), the same
+loop `tandem trials` runs in the lockstep world. What only the bus adds is the faults: a robot's liveliness
+token gone, the tracker silent, an e-stop, a robot reporting a stop during a primitive. Any of them sends an
+e-stop at once, so both robots stop, and ends the task `aborted: …`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import logging
-import math
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 from estimator.cell_estimator import CellEstimator, filter_limits
-from executor.sequencer import PrimitivePlan
-from geometry.part import PartGeometry
+from geometry.se2 import Pose
 from geometry.units import NS
-from messages.control import Event
+from messages.control import Event, Schedule
 from messages.keys import CellKeys
 from messages.runtime import BaseState, BaseStatus, BodyState, Estimate, EStop, Plan, PlannedPush
 from messages.scenario import Scenario
+from messages.stop_reason import StopReason, estop_reason
 from messages.tracker import TrackerFrame
-from planner.tracking import Done, PathTracker, Stuck, violates
-from planner.workspace import WorkspaceChecker
 from tandem.bus import Bus
+from tandem.config_digest import DigestServer, serve_scenario_digest
 from tandem.lockstep import BODIES, ROBOTS
-from tandem.task import PrimitiveRecord, TaskModel, primitive_feasibility
+from tandem.task_loop import SENSE_MARGIN_S, LoopResult, Progress, TaskAbortedError, TaskLoop
+from tandem.task_model import TaskModel
 
 _log = logging.getLogger(__name__)
-
-
-class TaskAbortedError(RuntimeError):
-    """The task stopped on a fault; both robots were told to stop."""
-
-
-@dataclass
-class CoordinatorResult:
-    """How the task ended, as the coordinator saw it.
-
-    Attributes:
-        outcome: `goal`, `stuck: …`, `aborted: …` or `primitive_limit`.
-        primitives: the executed primitives.
-        sensed_final: last sensed part pose, or None.
-        cell_time_s: cell-clock time from the first to the last frame used [s].
-    """
-
-    outcome: str
-    primitives: list[PrimitiveRecord] = field(default_factory=list)
-    sensed_final: tuple[float, float, float] | None = None
-    cell_time_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -83,8 +61,20 @@ class Coordinator:
         settings: CoordinatorSettings | None = None,
         wall: Callable[[], float] = time.monotonic,
         pushes: tuple[PlannedPush, ...] = (),
+        progress: Callable[[Progress], None] | None = None,
     ) -> None:
-        """A coordinator for `scenario` along `model`'s path; `pushes` is the nominal plan it publishes."""
+        """A coordinator for `scenario` along `model`'s path.
+
+        Args:
+            scenario: the resolved scenario.
+            model: the planned path and rotation envelopes.
+            bus: this process's session.
+            keys: the cell's keys.
+            settings: fault limits.
+            wall: the wall clock, for the tracker timeout [s].
+            pushes: the nominal plan it publishes.
+            progress: the task loop's progress reports (for a status line).
+        """
         self.pushes = pushes
         self.scenario = scenario
         self.model = model
@@ -100,10 +90,13 @@ class Coordinator:
         self._fault = ""
         self.last_status: dict[str, BaseStatus] = {}  # each robot's newest, for the run's summary
         self._active = False
+        self._stopped_for = ""
+        self._digest: DigestServer | None = None
         self.events: list[Event] = []
+        self.progress = progress
 
     def start(self) -> None:
-        """Subscribe and declare the coordinator's liveliness token."""
+        """Subscribe, declare the coordinator's liveliness token and serve the scenario digest."""
         k = self.keys
         self.bus.subscribe(k.tracker_frame, TrackerFrame, lambda _k, f: self._on_frame(f))
         self.bus.subscribe(k.estop, EStop, lambda _k, e: self._on_estop(e))
@@ -111,6 +104,13 @@ class Coordinator:
             self.bus.watch_liveliness(k.robot(rid, "alive"), functools.partial(self._on_alive_key, rid))
             self.bus.subscribe(k.robot(rid, "status"), BaseStatus, lambda _k, s: self._on_status(s))
         self.bus.declare_token(k.coordinator_alive)
+        # Daemons and the sim cell move only once their own resolved scenario matches this one.
+        self._digest = serve_scenario_digest(self.bus, k, self.scenario)
+
+    def stop(self) -> None:
+        """Stop serving the scenario digest (closing the bus does too)."""
+        if self._digest is not None:
+            self._digest.stop()
 
     # -- inputs ------------------------------------------------------------------------------------------
 
@@ -123,7 +123,7 @@ class Coordinator:
 
     def _on_estop(self, estop: EStop) -> None:
         if estop.source != "coordinator":
-            self._set_fault(f"e-stop from {estop.source}: {estop.reason}")
+            self._set_fault(estop_reason(estop.source, estop.reason))
 
     def _on_alive_key(self, robot: str, _key: str, alive: bool) -> None:
         self._on_alive(robot, alive)
@@ -139,7 +139,12 @@ class Coordinator:
     def _on_status(self, status: BaseStatus) -> None:
         self.last_status[status.robot] = status
         if status.state in (BaseState.STOPPED, BaseState.DISCONNECTED) and self._active:
-            self._set_fault(f"robot {status.robot} stopped: {status.reason}")
+            if StopReason.of(status.reason) is StopReason.ESTOP:
+                # The robot obeyed someone's e-stop, whose own message may reach us after this status: the e-stop
+                # ("e-stop from <source>: <reason>") is the cause, whichever path brought it first.
+                self._set_fault(status.reason)
+            else:
+                self._set_fault(f"robot {status.robot} stopped: {status.reason}")
 
     def _set_fault(self, reason: str) -> None:
         with self._cond:
@@ -150,12 +155,18 @@ class Coordinator:
     # -- waiting -----------------------------------------------------------------------------------------
 
     def _check(self) -> None:
-        if self._fault:
-            raise TaskAbortedError(self._fault)
         silent = self.wall() - self._last_frame_wall
-        if silent > self.settings.tracker_timeout_s:
+        if not self._fault and silent > self.settings.tracker_timeout_s:
             self._fault = f"no tracker frame for {silent:.1f} s"
+        if self._fault:
+            self._stop_robots(self._fault)
             raise TaskAbortedError(self._fault)
+
+    def _stop_robots(self, reason: str) -> None:
+        """E-stop both robots, once per fault, before anything else happens."""
+        if self._stopped_for != reason:
+            self._stopped_for = reason
+            self.bus.publish(self.keys.estop, EStop(max(self._t_ns, 0), "coordinator", reason))
 
     def wait_for_cell(self) -> None:
         """Wait until both robots are alive and every body has been seen."""
@@ -163,6 +174,7 @@ class Coordinator:
         with self._cond:
             while True:
                 if self._fault:
+                    self._stop_robots(self._fault)
                     raise TaskAbortedError(self._fault)
                 ready = all(self._alive.values()) and self._t_ns >= 0
                 if ready and all(self.estimator.estimate(b, self._t_ns) is not None for b in BODIES):
@@ -170,6 +182,7 @@ class Coordinator:
                 if self.wall() > deadline:
                     missing = [r for r, a in self._alive.items() if not a]
                     msg = f"cell not ready after {self.settings.start_timeout_s:g} s (robots missing: {missing})"
+                    self._stop_robots(msg)
                     raise TaskAbortedError(msg)
                 self._cond.wait(0.05)
 
@@ -187,13 +200,22 @@ class Coordinator:
         with self._cond:
             return self._t_ns
 
-    # -- the task ----------------------------------------------------------------------------------------
+    # -- the Cell of the task loop ------------------------------------------------------------------------
 
-    def _sense(self) -> tuple[float, float, float] | None:
-        window = self.scenario.control.sense_window_s
-        t = self.wait_until(self.now() + round((window + 0.1) * NS))
+    @property
+    def start_delay_ns(self) -> int:
+        """Schedules start this long after they are sent, so both daemons have them [ns]."""
+        return round(self.settings.start_delay_s * NS)
+
+    def now_ns(self) -> int:
+        """Cell time of the newest frame [ns]."""
+        return max(self.now(), 0)
+
+    def sense_part(self, window_s: float) -> Pose | None:
+        """Wait the window (and a margin) of cell time, publish the estimate, return the part's averaged pose."""
+        t = self.wait_until(self.now() + round((window_s + SENSE_MARGIN_S) * NS))
         with self._cond:
-            est = self.estimator.sense("part", t, window)
+            est = self.estimator.sense("part", t, window_s)
             bodies = [(b, self.estimator.estimate(b, t)) for b in BODIES]
         states = tuple(
             BodyState(name, e.x_m, e.y_m, e.theta_rad, e.vx_m_s, e.vy_m_s, e.omega_rad_s, e.age_s, e.stale)
@@ -203,12 +225,30 @@ class Coordinator:
         self.bus.publish(self.keys.estimate, Estimate(t, states))
         return None if est is None else (est.x_m, est.y_m, est.theta_rad)
 
-    def _robot_poses(self, t: int) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
+    def robot_poses(self) -> tuple[Pose, Pose] | None:
+        """The newest robot estimates."""
+        t = self.now()
         with self._cond:
             ests = [self.estimator.estimate(r, t) for r in ROBOTS]
         if ests[0] is None or ests[1] is None:
             return None
         return (ests[0].x_m, ests[0].y_m, ests[0].theta_rad), (ests[1].x_m, ests[1].y_m, ests[1].theta_rad)
+
+    def execute(self, schedules: Sequence[Schedule], until_ns: int) -> None:
+        """Publish each robot's schedule; wait for the cell clock, a robot's stop meanwhile is a fault."""
+        self._active = True
+        try:
+            for sch in schedules:
+                self.bus.publish(self.keys.robot(sch.robot, "schedule"), sch)
+            self.wait_until(until_ns)
+        finally:
+            self._active = False
+
+    def publish(self, kind: str, detail: str) -> None:
+        """An event of the task, on the bus and in `events`."""
+        self._event(kind, detail)
+
+    # -- the task ----------------------------------------------------------------------------------------
 
     def publish_plan(self) -> None:
         """Publish the part's path and the nominal pushes."""
@@ -218,76 +258,16 @@ class Coordinator:
             Plan(max(self.now(), 0), self.scenario.name, path.states, self.pushes, path.planning_time_s),
         )
 
-    def run(self) -> CoordinatorResult:
-        """The whole task; never raises for a fault (the outcome says `aborted: …`)."""
-        result = CoordinatorResult(outcome="primitive_limit")
-        t_first = max(self.now(), 0)
+    def run(self) -> LoopResult:
+        """Wait for the cell, publish the plan, run the task loop; never raises for a fault (`aborted: …`)."""
+        loop = TaskLoop(self.scenario, self.model, self, planned=len(self.pushes), progress=self.progress)
         try:
             self.wait_for_cell()
-            t_first = self.now()
-            self.publish_plan()
-            self._loop(result)
         except TaskAbortedError as err:
-            result.outcome = f"aborted: {err}"
-            self.bus.publish(self.keys.estop, EStop(max(self.now(), 0), "coordinator", str(err)))
             self._event("abort", str(err))
-        result.cell_time_s = max(0, self.now() - t_first) / NS
-        return result
-
-    def _loop(self, result: CoordinatorResult) -> None:
-        sc = self.scenario
-        part = PartGeometry.from_spec(sc.part)
-        assert sc.workspace is not None
-        checker = WorkspaceChecker(sc.workspace)
-        tracker = PathTracker(sc, part, self.model.path, checker, self.model.envelopes)
-        sensed = self._sense()
-        result.sensed_final = sensed
-        for _ in range(sc.tracking.max_primitives):
-            if sensed is None:
-                result.outcome = "stuck: the tracker lost the part"
-                return
-            t = self.now()
-            robots = self._robot_poses(t)
-            if robots is None:
-                result.outcome = "stuck: a robot is not tracked"
-                return
-            plans: dict[int, PrimitivePlan] = {}
-            decision = tracker.decide(sensed, primitive_feasibility(sc, part, checker, robots, t, plans))
-            if isinstance(decision, Done):
-                result.outcome = "goal"
-                return
-            if isinstance(decision, Stuck):
-                result.outcome = f"stuck: {decision.reason}"
-                return
-            plan = plans[id(decision)]
-            # Planning took wall time; the robots rest meanwhile, so the schedules are re-anchored to start now.
-            t0 = self.now() + round(self.settings.start_delay_s * NS)
-            schedules = [dataclasses.replace(s, t0_ns=t0) for s in plan.schedules]
-            for e in plan.events:
-                self._event(e.kind, e.detail)
-            self._active = True
-            for s in schedules:
-                self.bus.publish(self.keys.robot(s.robot, "schedule"), s)
-            end = t0 + round(max(s.duration_s for s in schedules) * NS)
-            self.wait_until(end + round(0.3 * NS))
-            self._active = False
-            after = self._sense()
-            violation = after is not None and violates(decision, after, sc)
-            if violation:
-                self._event("model_violation", f"{decision.primitive} d={decision.distance_m:.3f} m")
-            nan = (math.nan, math.nan, math.nan)
-            result.primitives.append(
-                PrimitiveRecord(
-                    decision.primitive,
-                    decision.distance_m,
-                    decision.mode,
-                    decision.start,
-                    after if after is not None else nan,
-                    violation,
-                )
-            )
-            result.sensed_final = after
-            sensed = after
+            return LoopResult(outcome=f"aborted: {err}")
+        self.publish_plan()
+        return loop.run()
 
     def _event(self, kind: str, detail: str) -> None:
         e = Event(max(self.now(), 0), "coordinator", kind, detail)

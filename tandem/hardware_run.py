@@ -30,7 +30,7 @@ from tandem.sim_run import (
     stop_processes,
     summarize,
 )
-from tandem.task import TaskModel
+from tandem.task_model import TaskModel
 
 HARDWARE_TRACKING_TIMEOUT_S = 0.25
 

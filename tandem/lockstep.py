@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter, deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -17,13 +18,13 @@ import numpy as np
 
 from estimator.cell_estimator import CellEstimator, filter_limits
 from executor.robot_controller import RobotController, follower_gains
-from executor.sequencer import PrimitivePlan, plan_primitive
+from executor.sequencer import plan_primitive
 from executor.trajectory import reference
 from geometry.linalg import F64
 from geometry.part import PartGeometry
 from geometry.se2 import relative
 from geometry.units import NS
-from messages.control import Event
+from messages.control import Event, Schedule
 from messages.scenario import Scenario
 from messages.tracker import TrackerFrame
 from planner.bounds import Box
@@ -103,17 +104,22 @@ class Lockstep:
         self.controllers = [RobotController(rid, self.gains) for rid in ROBOTS]
         self.events: list[Event] = []
         self._pending: deque[tuple[int, TrackerFrame]] = deque()
-        self._plan: PrimitivePlan | None = None
+        self._schedules: Sequence[Schedule] | None = None
         self.ticks: list[tuple[float, float, float]] = []
 
-    def tick(self, plan: PrimitivePlan | None) -> None:
-        """One control period: commands from the estimates, one solve, the world and tracker sub-stepped."""
+    def tick(self, schedules: Sequence[Schedule] | None) -> None:
+        """One control period: commands from the estimates, one solve, the world and tracker sub-stepped.
+
+        Args:
+            schedules: one per robot (r1, r2), or None to let the robots rest; a new sequence object hands the
+                controllers new schedules.
+        """
         w = self.world
         t = w.t_ns
-        if plan is not self._plan:
+        if schedules is not self._schedules:
             for j, ctl in enumerate(self.controllers):
-                ctl.set_schedule(None if plan is None else plan.schedules[j])
-            self._plan = plan
+                ctl.set_schedule(None if schedules is None else schedules[j])
+            self._schedules = schedules
         for j, (rid, ctl) in enumerate(zip(ROBOTS, self.controllers, strict=True)):
             out = ctl.tick(self.estimator.estimate(rid, t), t)
             self.events.extend(out.events)
@@ -127,11 +133,11 @@ class Lockstep:
                 self.events.extend(self.estimator.update(self._pending.popleft()[1]))
         self.ticks.append(w.part_pose)
 
-    def run_for(self, seconds: float, plan: PrimitivePlan | None = None) -> None:
+    def run_for(self, seconds: float, schedules: Sequence[Schedule] | None = None) -> None:
         """Tick for `seconds` of world time."""
         end = self.world.t_ns + round(seconds * NS)
         while self.world.t_ns < end:
-            self.tick(plan)
+            self.tick(schedules)
 
 
 def parking_poses(
@@ -198,7 +204,7 @@ def run_trial(
     min_normal = math.inf
     cruise = float(np.min(prim.speeds))
     while world.t_ns < end + round(0.3 * NS):
-        loop.tick(plan)
+        loop.tick(plan.schedules)
         if world.t_ns < push_from:
             continue
         refs = [reference(plan.schedules[j], world.t_ns) for j in range(2)]

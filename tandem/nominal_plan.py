@@ -22,7 +22,8 @@ from geometry.se2 import Pose, compose
 from messages.scenario import Scenario
 from planner.tracking import Action, Done, PathTracker, Stuck
 from planner.workspace import WorkspaceChecker
-from tandem.task import TaskModel, park_robots, primitive_feasibility
+from tandem.task_loop import primitive_feasibility
+from tandem.task_model import TaskModel, park_robots
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
 from tandem.bus import Bus
 from tandem.lockstep import BODIES, ROBOTS
-from tandem.task import park_robots
+from tandem.task_model import park_robots
 
 _log = logging.getLogger(__name__)
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import signal
 import subprocess
 import sys
@@ -21,17 +20,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from geometry.se2 import wrap_angle
 from logs.recorder import Recorder
 from messages.keys import CellKeys
 from messages.runtime import BaseStatus, EStop, PlannedPush
 from messages.scenario import Scenario
 from tandem.bus import Bus, router
-from tandem.coordinator import Coordinator, CoordinatorResult
+from tandem.coordinator import Coordinator
 from tandem.lockstep import ROBOTS
 from tandem.loop_stats import loop_report
 from tandem.nominal_plan import nominal_plan
-from tandem.task import TaskModel
+from tandem.task_loop import LoopResult, Progress, judge
+from tandem.task_model import TaskModel
 
 _log = logging.getLogger(__name__)
 
@@ -112,7 +111,7 @@ def daemon_command(
     connect: Sequence[str],
     cell: str,
     tracking_timeout_s: float = SIM_TRACKING_TIMEOUT_S,
-    protocol: str = "create2",
+    protocol: str = DEFAULT_PROTOCOL,
     realtime: int = 0,
 ) -> list[str]:
     """The command line of one robot daemon (`realtime`: its SCHED_FIFO priority, 0 for none)."""
@@ -171,7 +170,7 @@ def nominal_pushes(scenario: Scenario, model: TaskModel, seed: int) -> tuple[Pla
     return tuple(PlannedPush(st.action.primitive, st.action.distance_m, st.action.start) for st in steps)
 
 
-def run_coordinator(coordinator: Coordinator, bus: Bus, keys: CellKeys) -> CoordinatorResult:
+def run_coordinator(coordinator: Coordinator, bus: Bus, keys: CellKeys) -> LoopResult:
     """Run the task; on every way out (done, fault, Ctrl-C) an e-stop goes out so both bases rest at zero."""
     try:
         result = coordinator.run()
@@ -185,8 +184,8 @@ def run_coordinator(coordinator: Coordinator, bus: Bus, keys: CellKeys) -> Coord
 
 
 @dataclass
-class Cell:
-    """Handles on the running cell (tests inject faults through them).
+class RunningCell:
+    """Handles on the running cell's processes (tests inject faults through them).
 
     Attributes:
         bus: the router session of this process.
@@ -211,7 +210,8 @@ def run_sim(
     seed: int,
     speed: float,
     cell: str = "sim",
-    on_ready: Callable[[Cell], None] | None = None,
+    on_ready: Callable[[RunningCell], None] | None = None,
+    progress: Callable[[Progress], None] | None = None,
     recorder: Recorder | None = None,
     taps: Sequence[Any] = (),
 ) -> RunSummary:
@@ -226,6 +226,7 @@ def run_sim(
         cell: cell name (key prefix `tandem/<cell>/`).
         on_ready: called with the cell's handles once every process runs.
         recorder: records everything on the cell's keys (closed by the caller).
+        progress: the task loop's progress reports (a status line).
     """
     assert scenario.task is not None
     keys = CellKeys(cell)
@@ -236,7 +237,9 @@ def run_sim(
         for tap in (recorder, *taps):
             if tap is not None:
                 tap.attach(bus, keys)
-        coordinator = Coordinator(scenario, model, bus, keys, pushes=nominal_pushes(scenario, model, seed))
+        coordinator = Coordinator(
+            scenario, model, bus, keys, pushes=nominal_pushes(scenario, model, seed), progress=progress
+        )
         coordinator.start()
         try:
             # Own sessions (process groups): a Ctrl-C on the terminal reaches only us; we stop the rest in order.
@@ -264,7 +267,7 @@ def run_sim(
             }
             procs.extend(daemons.values())
             if on_ready is not None:
-                on_ready(Cell(bus, keys, coordinator, sim, daemons))
+                on_ready(RunningCell(bus, keys, coordinator, sim, daemons))
             result = run_coordinator(coordinator, bus, keys)
         finally:
             stop_processes(procs[1:])
@@ -288,32 +291,26 @@ def run_sim(
 
 def summarize(
     scenario: Scenario,
-    result: CoordinatorResult,
+    result: LoopResult,
     part: tuple[float, float, float],
     touched: bool,
     wall_s: float,
     codes: dict[str, int | None],
     statuses: Mapping[str, BaseStatus],
 ) -> RunSummary:
-    task = scenario.task
-    assert task is not None
-    goal = task.goal
-    err_m = math.hypot(part[0] - goal[0], part[1] - goal[1])
-    err_deg = math.degrees(abs(wrap_angle(part[2] - goal[2]))) if math.isfinite(part[2]) else math.nan
-    within = err_m <= task.goal_tolerance_m and math.radians(err_deg) <= task.goal_tolerance_rad
-    outcome = result.outcome
-    if outcome == "goal" and not within:
-        outcome = "missed_goal"
+    """The run's summary: the loop's outcome judged by the final pose (`part`, true or sensed)."""
+    assert scenario.task is not None
+    verdict = judge(scenario.task, result.outcome, part, touched)
     return RunSummary(
-        success=outcome == "goal" and not touched,
-        outcome=outcome,
-        final_error_m=err_m,
-        final_error_deg=err_deg,
+        success=verdict.success,
+        outcome=verdict.outcome,
+        final_error_m=verdict.final_error_m,
+        final_error_deg=verdict.final_error_deg,
         primitives=len(result.primitives),
         duration_s=wall_s,
         sim_time_s=result.cell_time_s,
         obstacle_contact=touched,
-        model_violations=sum(p.violation for p in result.primitives),
+        model_violations=result.model_violations,
         daemons=codes,
         control_loop=loop_report(statuses, 1e3 / scenario.control.rate_hz),
     )

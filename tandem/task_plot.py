@@ -14,7 +14,8 @@ from geometry.part import PartGeometry
 from geometry.se2 import compose
 from messages.scenario import Scenario
 from tandem.nominal_plan import NominalPlan
-from tandem.task import RunResult, TaskModel
+from tandem.task import RunResult
+from tandem.task_model import TaskModel
 
 
 def _axes(scenario: Scenario, model: TaskModel, title: str) -> tuple[Any, Any]:

@@ -17,7 +17,7 @@ from tandem.cli_common import (
     scenario_from_args,
 )
 from tandem.nominal_plan import nominal_plan
-from tandem.task import prepare_task
+from tandem.task_model import prepare_task
 from tandem.task_progress import envelope_progress
 
 

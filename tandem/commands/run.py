@@ -11,7 +11,7 @@ from tandem.loop_stats import loop_line
 from tandem.rerun_live import RerunTap
 from tandem.run_log import default_log_path, open_recorder
 from tandem.scenario_file import load_scenario
-from tandem.task import prepare_task
+from tandem.task_model import prepare_task
 from tandem.task_progress import envelope_progress
 
 DEFAULT_SCENARIO = "scenarios/assembly.toml"

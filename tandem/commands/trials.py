@@ -23,7 +23,8 @@ from tandem.cli_common import (
     positive_int,
     scenario_from_args,
 )
-from tandem.task import RunResult, TaskModel, prepare_task, run_task
+from tandem.task import RunResult, run_task
+from tandem.task_model import TaskModel, prepare_task
 from tandem.task_progress import envelope_progress
 
 

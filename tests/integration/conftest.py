@@ -9,7 +9,7 @@ import pytest
 from tandem.run_log import open_recorder
 from tandem.scenario_file import load_scenario
 from tandem.sim_run import RunSummary, run_sim
-from tandem.task import prepare_task
+from tandem.task_model import prepare_task
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = REPO / "tests" / "data" / "tiny_task.toml"

@@ -15,7 +15,7 @@ from messages.runtime import EStop
 from sim_backend.create2_emulator import Create2Emulator, OIMode
 from tandem.hardware_run import run_hardware
 from tandem.scenario_file import load_scenario
-from tandem.task import prepare_task
+from tandem.task_model import prepare_task
 from tests.integration.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[2]

@@ -23,8 +23,8 @@ from messages.control import WheelCommand
 from messages.runtime import EStop
 from messages.scenario import Scenario
 from tandem.scenario_file import load_scenario
-from tandem.sim_run import SIM_TRACKING_TIMEOUT_S, Cell, RunSummary, run_sim
-from tandem.task import TaskModel, prepare_task
+from tandem.sim_run import SIM_TRACKING_TIMEOUT_S, RunningCell, RunSummary, run_sim
+from tandem.task_model import TaskModel, prepare_task
 from tests.integration.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[2]
@@ -41,7 +41,7 @@ def tiny() -> tuple[Scenario, TaskModel]:
 class Commands:
     """Every wheel command the daemons published, with the wall time it arrived here."""
 
-    def __init__(self, cell: Cell) -> None:
+    def __init__(self, cell: RunningCell) -> None:
         self.lock = threading.Lock()
         self.seen: dict[str, list[tuple[float, WheelCommand]]] = {"r1": [], "r2": []}
         for rid in self.seen:
@@ -69,14 +69,14 @@ class Commands:
 
 
 def run_with_fault(
-    tiny: tuple[Scenario, TaskModel], cell_name: str, fault: Callable[[Cell], None]
+    tiny: tuple[Scenario, TaskModel], cell_name: str, fault: Callable[[RunningCell], None]
 ) -> tuple[RunSummary, Commands, dict[str, float]]:
     """Run the tiny task; once both robots move, inject `fault` and note when."""
     scenario, model = tiny
     box: dict[str, object] = {}
     times: dict[str, float] = {}
 
-    def on_ready(cell: Cell) -> None:
+    def on_ready(cell: RunningCell) -> None:
         cmds = Commands(cell)
         box["cmds"] = cmds
 
@@ -139,7 +139,7 @@ def test_a_silent_tracker_stops_both_robots(tiny: tuple[Scenario, TaskModel]) ->
 
 
 def test_an_estop_stops_both_robots_within_300_ms(tiny: tuple[Scenario, TaskModel]) -> None:
-    def press(cell: Cell) -> None:
+    def press(cell: RunningCell) -> None:
         cell.bus.publish(cell.keys.estop, EStop(0, "test", "button"))
 
     summary, cmds, times = run_with_fault(tiny, "estop", press)

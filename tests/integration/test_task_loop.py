@@ -1,0 +1,149 @@
+"""One task loop, two cells: the lockstep world and the coordinator on a real Zenoh bus decide alike.
+
+The tiny task runs in the lockstep world first; every decision it made is recorded with the sensed part pose
+and the robots' poses it was made from. Then the coordinator runs the same task on a real router on loopback,
+where a scripted tracker feeds it exactly those poses, step by step (moving the bodies smoothly from one
+step's poses to the next while the schedules it receives run). The two decision sequences must agree. A cell
+that decided on its own, or a loop that differed between the cells, would make them part ways.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Sequence
+
+import pytest
+
+from geometry.se2 import Pose, wrap_angle
+from geometry.units import NS
+from messages.control import Schedule
+from messages.keys import CellKeys
+from messages.scenario import Scenario
+from messages.tracker import BodyPose, TrackerFrame
+from tandem.bus import client, router
+from tandem.coordinator import Coordinator
+from tandem.scenario_file import load_scenario
+from tandem.task import run_task
+from tandem.task_loop import Decision
+from tandem.task_model import TaskModel, prepare_task
+from tests.integration.conftest import TINY
+
+FRAME_DT_NS = 20_000_000  # the scripted tracker's frame period on the cell clock (50 Hz)
+
+
+@pytest.fixture(scope="module")
+def tiny() -> tuple[Scenario, TaskModel]:
+    scenario = load_scenario(TINY)
+    return scenario, prepare_task(scenario, 0)
+
+
+def _lerp(a: Pose, b: Pose, u: float) -> Pose:
+    return (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]), a[2] + u * wrap_angle(b[2] - a[2]))
+
+
+class ScriptedTracker:
+    """Publishes the poses behind decision k until the coordinator hands out schedules, then glides to k + 1."""
+
+    def __init__(self, decisions: Sequence[Decision]) -> None:
+        self.steps = [(d.sensed, d.robots[0], d.robots[1]) for d in decisions]
+        self.k = 0
+        self.glide: tuple[int, int] | None = None  # cell-time span of the move from step k-1 to step k
+        self.t_ns = 0
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self._seen: dict[str, int] = {}
+
+    def on_schedule(self, _key: str, sch: Schedule) -> None:
+        with self.lock:
+            self._seen[sch.robot] = sch.t0_ns
+            if len(self._seen) == 2 and self.k + 1 >= len(self.steps):
+                # The coordinator pushes where the lockstep stopped: go silent, so it aborts within a second.
+                self.stop.set()
+            elif len(self._seen) == 2:
+                end = sch.t0_ns + round(sch.duration_s * NS)
+                self.k += 1
+                self.glide = (self.t_ns, max(end, self.t_ns + 1))
+                self._seen.clear()
+
+    def poses(self) -> tuple[Pose, Pose, Pose]:
+        with self.lock:
+            now = self.steps[self.k]
+            if self.glide is None or self.t_ns >= self.glide[1]:
+                return now
+            u = (self.t_ns - self.glide[0]) / (self.glide[1] - self.glide[0])
+            before = self.steps[self.k - 1]
+            return (_lerp(before[0], now[0], u), _lerp(before[1], now[1], u), _lerp(before[2], now[2], u))
+
+    def run(self, publish: object) -> None:
+        seq = 0
+        while not self.stop.is_set():
+            with self.lock:
+                self.t_ns += FRAME_DT_NS
+                t = self.t_ns
+            part, r1, r2 = self.poses()
+            bodies = tuple(BodyPose(name, *pose) for name, pose in (("part", part), ("r1", r1), ("r2", r2)))
+            publish(TrackerFrame(t, seq, bodies))  # type: ignore[operator]
+            seq += 1
+            time.sleep(0.001)
+
+
+def _close(a: Pose, b: Pose) -> bool:
+    # Poses reach the bus estimator through JSON and its own averaging and unwrapping: equal to a few ulps, and
+    # headings equal modulo 2π (the lockstep estimator unwrapped through turns the scripted tracker never made).
+    return (
+        math.isclose(a[0], b[0], abs_tol=1e-9)
+        and math.isclose(a[1], b[1], abs_tol=1e-9)
+        and abs(wrap_angle(a[2] - b[2])) <= 1e-9
+    )
+
+
+def _same(a: Decision, b: Decision) -> bool:
+    poses = _close(a.sensed, b.sensed) and all(_close(p, q) for p, q in zip(a.robots, b.robots, strict=True))
+    return poses and _kind(a) == _kind(b) and math.isclose(_distance(a), _distance(b), rel_tol=1e-9, abs_tol=1e-12)
+
+
+def _kind(d: Decision) -> str:
+    return d.choice.split(" d=")[0] + " " + d.choice.split()[-1]
+
+
+def _distance(d: Decision) -> float:
+    return float(d.choice.split(" d=")[1].split()[0]) if " d=" in d.choice else 0.0
+
+
+@pytest.mark.timeout(240)
+def test_the_coordinator_on_the_bus_makes_the_lockstep_decisions_from_the_same_poses(
+    tiny: tuple[Scenario, TaskModel],
+) -> None:
+    scenario, model = tiny
+    lockstep = run_task(scenario, model, seed=0, run=0)
+    assert lockstep.outcome == "goal", lockstep.outcome
+    assert len(lockstep.decisions) >= 2, "a task of one decision would not test the loop"
+    assert lockstep.decisions[-1].choice == "done"
+
+    keys = CellKeys("loop")
+    script = ScriptedTracker(lockstep.decisions)
+    with router() as hub:
+        robots = client(hub.locators())
+        feeder = threading.Thread(target=script.run, args=(lambda f: robots.publish(keys.tracker_frame, f),))
+        try:
+            coordinator = Coordinator(scenario, model, hub, keys)
+            coordinator.start()
+            for rid in ("r1", "r2"):
+                robots.declare_token(keys.robot(rid, "alive"))
+                robots.subscribe(keys.robot(rid, "schedule"), Schedule, script.on_schedule)
+            feeder.start()
+            result = coordinator.run()
+        finally:
+            script.stop.set()
+            if feeder.is_alive():
+                feeder.join(timeout=5.0)
+            robots.close()
+
+    bus = result.decisions
+    assert [d.choice.split(" d=")[0] for d in bus] == [d.choice.split(" d=")[0] for d in lockstep.decisions]
+    diverged = [k for k, (a, b) in enumerate(zip(bus, lockstep.decisions, strict=True)) if not _same(a, b)]
+    assert not diverged, f"decisions {diverged} differ: {bus[diverged[0]]} vs {lockstep.decisions[diverged[0]]}"
+    assert result.outcome == "goal"
+    assert len(result.primitives) == len(lockstep.primitives)
