@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from drivers.registry import DEFAULT_PROTOCOL
 from logs.recorder import Recorder
 from messages.keys import CellKeys
 from messages.runtime import BaseStatus, EStop, PlannedPush
