@@ -134,14 +134,6 @@ def add_scenario_options(
     )
 
 
-def add_scenario_argument(parser: argparse.ArgumentParser) -> None:
-    """A scenario that is needed, as SCENARIO or `--scenario FILE`, and `--set` (kept for older callers).
-
-    Same as `add_scenario_options(parser, positional=True, default=None, set_example="task.E_p_m=0.2")`.
-    """
-    add_scenario_options(parser, positional=True, default=None, set_example="task.E_p_m=0.2")
-
-
 def override(text: str) -> str:
     """An argparse type: a `--set` text of the form KEY.PATH=VALUE (returned as given).
 

@@ -19,6 +19,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from drivers.registry import protocol_names
 from geometry.polygon import centroid, contains_point, self_intersection, signed_area
 from messages.scenario import (
     BaseSpec,
@@ -676,7 +677,7 @@ def _read_hardware(chk: _Checker, raw: Mapping[str, object]) -> HardwareSpec | N
         tt.close()
     spec = HardwareSpec(
         cell=cell,
-        protocol=t.string("protocol", default=d.protocol, choices=("create2",)),
+        protocol=t.string("protocol", default=d.protocol, choices=protocol_names()),
         ports=_string_map(t, "ports", ("r1", "r2")),
         listen=endpoints,
         tracker=tracker,

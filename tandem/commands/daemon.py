@@ -16,7 +16,15 @@ from drivers.registry import DEFAULT_PROTOCOL, UnknownProtocolError, protocol_na
 from drivers.registry import open_base as open_registered_base
 from messages.keys import CellKeys
 from tandem.bus import Bus, BusConfig
-from tandem.cli_common import UsageError, add_scenario_argument, scenario_from_args
+from tandem.cli_common import (
+    SIM_CELL,
+    UsageError,
+    add_scenario_options,
+    cell_name,
+    endpoint,
+    positive_number,
+    scenario_from_args,
+)
 from tandem.daemon import DaemonSettings, RobotDaemon
 from tandem.realtime import RealtimeError, make_realtime
 
@@ -26,7 +34,7 @@ _log = logging.getLogger(__name__)
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register `tandem daemon`."""
     p = sub.add_parser("daemon", help="the on-robot daemon: follow schedules, drive the base, report status")
-    add_scenario_argument(p)
+    add_scenario_options(p, positional=True, default=None)
     p.add_argument("--robot", required=True, metavar="ID", help="this robot's id (r1 or r2)")
     p.add_argument("--partner", default=None, metavar="ID", help="the other robot's id (default: the other of r1/r2)")
     p.add_argument("--port", required=True, metavar="DEV", help="serial device of the base")
@@ -36,18 +44,30 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         default=DEFAULT_PROTOCOL,
         help=f"base protocol (default: {DEFAULT_PROTOCOL})",
     )
-    p.add_argument("--cell", default="sim", help="cell name: keys live under tandem/<cell>/ (default: sim)")
     p.add_argument(
-        "--connect", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint, e.g. tcp/10.0.0.2:7447"
+        "--cell",
+        type=cell_name,
+        default=SIM_CELL,
+        help=f"cell name: keys live under tandem/<cell>/ (default: {SIM_CELL})",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        type=endpoint,
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint, e.g. tcp/10.0.0.2:7447",
     )
     p.add_argument(
         "--tracking-timeout",
-        type=float,
+        type=positive_number,
         default=DaemonSettings.tracking_timeout_s,
         metavar="S",
         help=f"stop the base when no tracker frame came for S seconds (default: {DaemonSettings.tracking_timeout_s})",
     )
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on")
+    p.add_argument(
+        "--listen", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on"
+    )
     p.add_argument(
         "--realtime",
         type=int,
@@ -110,9 +130,6 @@ def run(args: argparse.Namespace) -> int:
     driver = open_base(args.protocol, args.port, lambda d, b: holder[0].on_serial(d, b) if holder else None)
     mode = "peer" if args.listen and not args.connect else "client"
     with driver, Bus(BusConfig(mode=mode, listen=tuple(args.listen), connect=tuple(args.connect))) as bus:
-        if not args.tracking_timeout > 0.0:
-            msg = f"--tracking-timeout must be > 0 s, got {args.tracking_timeout}"
-            raise UsageError(msg)
         settings = DaemonSettings(tracking_timeout_s=args.tracking_timeout)
         daemon = RobotDaemon(
             scenario, args.robot, partner, driver, bus, CellKeys(args.cell), settings, on_fatal=on_fatal

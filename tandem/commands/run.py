@@ -1,4 +1,4 @@
-"""`tandem run [SCENARIO]`: the main job, the assembly task through the whole runtime."""
+"""`tandem run [SCENARIO]` (or `--scenario FILE`): the main job, the assembly task through the whole runtime."""
 
 from __future__ import annotations
 
@@ -6,7 +6,19 @@ import argparse
 import sys
 from pathlib import Path
 
-from tandem.cli_common import UsageError, add_json_option, emit_json, resolve_path
+from tandem.cli_common import (
+    SIM_CELL,
+    TASK_SCENARIO,
+    UsageError,
+    add_json_option,
+    add_scenario_options,
+    cell_name,
+    emit_json,
+    new_file,
+    non_negative_int,
+    positive_number,
+    scenario_path,
+)
 from tandem.loop_stats import loop_line
 from tandem.rerun_live import RerunTap
 from tandem.run_log import default_log_path, open_recorder
@@ -14,21 +26,23 @@ from tandem.scenario_file import load_scenario
 from tandem.task_model import prepare_task
 from tandem.task_progress import envelope_progress
 
-DEFAULT_SCENARIO = "scenarios/assembly.toml"
-
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register `tandem run`."""
     p = sub.add_parser("run", help="run the task end to end: coordinator, robot daemons, bases, tracker over Zenoh")
-    p.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO, metavar="SCENARIO", help="scenario TOML file")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
+    add_scenario_options(p, positional=True, default=TASK_SCENARIO, set_example="task.E_p_m=0.2")
     p.add_argument("--backend", choices=("sim", "hardware"), default="sim", help="simulated or real cell")
-    p.add_argument("--speed", type=float, default=4.0, help="sim clock rate against real time (default: 4)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the plan and of the simulated world")
-    p.add_argument("--cell", default="sim", help="sim cell name: keys live under tandem/<cell>/ ([hardware].cell)")
+    p.add_argument("--speed", type=positive_number, default=4.0, help="sim clock rate against real time (default: 4)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the plan and of the simulated world")
+    p.add_argument(
+        "--cell",
+        type=cell_name,
+        default=SIM_CELL,
+        help="sim cell name: keys live under tandem/<cell>/ ([hardware].cell)",
+    )
     p.add_argument(
         "--log",
-        type=Path,
+        type=new_file,
         default=None,
         metavar="PATH",
         help="MCAP log file (default: runs/<UTC time>-<scenario>.mcap)",
@@ -44,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     from tandem.hardware_run import run_hardware
     from tandem.sim_run import run_sim
 
-    path = resolve_path(args.scenario)
+    path = scenario_path(args)
     scenario = load_scenario(path, args.overrides)
     with envelope_progress(enabled=not args.json) as progress:
         model = prepare_task(scenario, args.seed, progress)

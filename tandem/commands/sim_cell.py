@@ -24,7 +24,17 @@ from messages.control import Event
 from messages.keys import CellKeys
 from messages.scenario_digest import ScenarioDigest
 from tandem.bus import Bus, BusConfig
-from tandem.cli_common import UsageError, add_scenario_argument, emit_json, scenario_from_args
+from tandem.cli_common import (
+    SIM_CELL,
+    UsageError,
+    add_scenario_options,
+    cell_name,
+    emit_json,
+    endpoint,
+    non_negative_int,
+    positive_number,
+    scenario_from_args,
+)
 from tandem.config_digest import DigestCheck, DigestState, watch_scenario_digest
 from tandem.sim_host import SimHost
 
@@ -37,11 +47,13 @@ WAIT_NOTICE_S = 5.0
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register `tandem sim-cell`."""
     p = sub.add_parser("sim-cell", help="the simulated world, tracker and emulated bases on the bus")
-    add_scenario_argument(p)
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulated world")
-    p.add_argument("--speed", type=float, default=1.0, help="sim clock rate against real time")
-    p.add_argument("--cell", default="sim", help="cell name: keys live under tandem/<cell>/")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="Zenoh router endpoint")
+    add_scenario_options(p, positional=True, default=None)
+    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the simulated world")
+    p.add_argument("--speed", type=positive_number, default=1.0, help="sim clock rate against real time")
+    p.add_argument("--cell", type=cell_name, default=SIM_CELL, help="cell name: keys live under tandem/<cell>/")
+    p.add_argument(
+        "--connect", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="Zenoh router endpoint"
+    )
     p.set_defaults(run=run)
 
 

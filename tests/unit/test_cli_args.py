@@ -32,7 +32,7 @@ SCENARIO_COMMANDS: dict[str, tuple[tuple[str, ...], bool, str | None]] = {
 }
 # `tandem run` still declares its own positional (tandem/commands/run.py); it joins once that file calls
 # add_scenario_options. Strict xfail: the day it passes, this mark has to go.
-PENDING = {"run": "tandem/commands/run.py does not call add_scenario_options yet"}
+PENDING: dict[str, str] = {}
 
 
 def commands(positional_only: bool = False) -> list[object]:
