@@ -30,6 +30,7 @@ from tandem.sim_run import (
     stop_processes,
     summarize,
 )
+from tandem.task_loop import Progress
 from tandem.task_model import TaskModel
 
 HARDWARE_TRACKING_TIMEOUT_S = 0.25
@@ -57,8 +58,10 @@ def run_hardware(
     on_ready: Callable[[dict[str, Any]], None] | None = None,
     recorder: Recorder | None = None,
     taps: Sequence[Any] = (),
+    progress: Callable[[Progress], None] | None = None,
+    daemon_log_level: str = "info",
 ) -> RunSummary:
-    """Run the task once on the real cell.
+    """Run the task once on the real cell (`progress`, `daemon_log_level`: as `tandem.sim_run.run_sim`'s).
 
     Raises:
         ValueError: the scenario has no `[hardware]` section.
@@ -75,7 +78,9 @@ def run_hardware(
         for tap in (recorder, *taps):
             if tap is not None:
                 tap.attach(bus, keys)
-        coordinator = Coordinator(scenario, model, bus, keys, pushes=nominal_pushes(scenario, model, seed))
+        coordinator = Coordinator(
+            scenario, model, bus, keys, pushes=nominal_pushes(scenario, model, seed), progress=progress
+        )
         coordinator.start()
         partners = dict(zip(ROBOTS, reversed(ROBOTS), strict=True))
         try:
@@ -91,6 +96,7 @@ def run_hardware(
                     HARDWARE_TRACKING_TIMEOUT_S,
                     hw.protocol,
                     hw.realtime,
+                    daemon_log_level,
                 )
                 procs.append(subprocess.Popen(cmd, text=True, start_new_session=True))
             if hw.tracker is not None:

@@ -58,6 +58,7 @@ class RunSummary:
         contact: who touched an obstacle first, when and where ("" without contact).
         daemons: exit status of each daemon process.
         control_loop: each daemon's own loop timing (frame received → command written) from its last status.
+        events: every event of the cell by kind (filled in by `tandem run`'s tally; empty without one).
     """
 
     success: bool
@@ -74,6 +75,7 @@ class RunSummary:
     contact: str = ""
     daemons: dict[str, int | None] = field(default_factory=dict)
     control_loop: dict[str, dict[str, float]] = field(default_factory=dict)
+    events: dict[str, int] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """The `--json` object."""
@@ -91,6 +93,7 @@ class RunSummary:
             "contact": self.contact or None,
             "daemons": self.daemons,
             "control_loop": self.control_loop,
+            "events": self.events,
         }
 
 
@@ -114,12 +117,14 @@ def daemon_command(
     tracking_timeout_s: float = SIM_TRACKING_TIMEOUT_S,
     protocol: str = DEFAULT_PROTOCOL,
     realtime: int = 0,
+    log_level: str = "info",
 ) -> list[str]:
     """The command line of one robot daemon (`realtime`: its SCHED_FIFO priority, 0 for none)."""
     cmd = [sys.executable, "-m", "tandem.cli", "daemon", *_common(scenario_path, overrides, connect, cell)]
     cmd += ["--robot", robot, "--partner", partner, "--port", port, "--protocol", protocol]
     if realtime:
         cmd += ["--realtime", str(realtime)]
+    cmd += ["--log-level", log_level]
     return [*cmd, "--tracking-timeout", str(tracking_timeout_s)]
 
 
@@ -215,6 +220,7 @@ def run_sim(
     progress: Callable[[Progress], None] | None = None,
     recorder: Recorder | None = None,
     taps: Sequence[Any] = (),
+    daemon_log_level: str = "info",
 ) -> RunSummary:
     """Run the task once through the whole runtime in the simulated backend.
 
@@ -228,6 +234,7 @@ def run_sim(
         on_ready: called with the cell's handles once every process runs.
         recorder: records everything on the cell's keys (closed by the caller).
         progress: the task loop's progress reports (a status line).
+        daemon_log_level: what the daemons log to the shared stderr (`tandem run` without `-v`: warning).
     """
     assert scenario.task is not None
     keys = CellKeys(cell)
@@ -260,7 +267,16 @@ def run_sim(
             partners = dict(zip(ROBOTS, reversed(ROBOTS), strict=True))
             daemons = {
                 rid: subprocess.Popen(
-                    daemon_command(scenario_path, overrides, rid, partners[rid], ports[rid], endpoints, cell),
+                    daemon_command(
+                        scenario_path,
+                        overrides,
+                        rid,
+                        partners[rid],
+                        ports[rid],
+                        endpoints,
+                        cell,
+                        log_level=daemon_log_level,
+                    ),
                     text=True,
                     start_new_session=True,
                 )

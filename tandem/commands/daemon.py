@@ -75,6 +75,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         metavar="PRIO",
         help="run under SCHED_FIFO at PRIO (1-99; 50 is a usual choice) with memory locked; fails if not permitted",
     )
+    p.add_argument(
+        "--log-level",
+        choices=("debug", "info", "warning"),
+        default="info",
+        help="what the daemon logs to stderr (default: info, every event)",
+    )
     p.set_defaults(run=run)
 
 
@@ -104,7 +110,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.connect and not args.listen:
         msg = "give --connect ENDPOINT (the coordinator's router) or --listen ENDPOINT"
         raise UsageError(msg)
-    logging.getLogger().setLevel(min(logging.getLogger().level, logging.INFO))
+    # A daemon on a robot logs every event (its journal is the robot's record); `tandem run` passes `warning`.
+    logging.getLogger().setLevel(min(logging.getLogger().level, getattr(logging, args.log_level.upper())))
     # A thread waiting for the GIL gets it after at most the switch interval: at CPython's 5 ms the frame
     # callback waited behind the watchdog often enough to make the 99th percentile latency 6 ms.
     sys.setswitchinterval(0.0005)

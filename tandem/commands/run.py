@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
+from typing import Any
 
 from tandem.cli_common import (
     SIM_CELL,
@@ -22,6 +24,7 @@ from tandem.cli_common import (
 from tandem.loop_stats import loop_line
 from tandem.rerun_live import RerunTap
 from tandem.run_log import default_log_path, open_recorder
+from tandem.run_status import EventTally, StatusLine
 from tandem.scenario_file import load_scenario
 from tandem.task_model import prepare_task
 from tandem.task_progress import envelope_progress
@@ -49,6 +52,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     p.add_argument("--no-log", action="store_true", help="do not record the run")
     p.add_argument("--rerun", type=Path, default=None, metavar="OUT.rrd", help="stream the run into a Rerun recording")
+    p.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        default=argparse.SUPPRESS,  # so that `tandem -v run` keeps the global flag
+        help="log every event of every process (the daemons' full log) instead of the status line",
+    )
     add_json_option(p)
     p.set_defaults(run=run)
 
@@ -73,19 +83,50 @@ def run(args: argparse.Namespace) -> int:
         except FileExistsError as err:
             msg = f"--log {log_path}: the file exists; not overwriting it"
             raise UsageError(msg) from err
-    taps = [RerunTap(args.rerun, scenario)] if args.rerun is not None else []
+    verbose = bool(getattr(args, "verbose", False))
+    if verbose:
+        logging.getLogger().setLevel(min(logging.getLogger().level, logging.INFO))
+    tally = EventTally()
+    taps: list[Any] = [tally]
+    if args.rerun is not None:
+        taps.append(RerunTap(args.rerun, scenario))
+    # With -v the log is the display; a status line would be torn by the log lines between its updates.
+    status = StatusLine(enabled=not (verbose or args.json))
+    level = "info" if verbose else "warning"
     try:
         if args.backend == "hardware":
-            summary = run_hardware(scenario, path, args.overrides, model, args.seed, recorder=recorder, taps=taps)
+            summary = run_hardware(
+                scenario,
+                path,
+                args.overrides,
+                model,
+                args.seed,
+                recorder=recorder,
+                taps=taps,
+                progress=status,
+                daemon_log_level=level,
+            )
         else:
             summary = run_sim(
-                scenario, path, args.overrides, model, args.seed, args.speed, args.cell, recorder=recorder, taps=taps
+                scenario,
+                path,
+                args.overrides,
+                model,
+                args.seed,
+                args.speed,
+                args.cell,
+                progress=status,
+                recorder=recorder,
+                taps=taps,
+                daemon_log_level=level,
             )
     finally:
+        status.close()
         if recorder is not None:
             recorder.close()
         for tap in taps:
             tap.close()
+    summary.events = tally.counts()
     s = summary
     print(
         f"{scenario.name}: {'success' if s.success else 'FAILED'} ({s.outcome}); final error "
@@ -96,6 +137,8 @@ def run(args: argparse.Namespace) -> int:
     )
     for rid, loop in s.control_loop.items():
         print(loop_line(rid, loop, "tracker frame in → wheel command written"), file=sys.stdout)
+    for line in tally.lines():
+        print(line, file=sys.stdout)
     if args.json:
         emit_json(s.to_json())
     return 0 if s.success else 1
