@@ -1,4 +1,4 @@
-"""Point-offset feedback-linearised trajectory following of a differential-drive robot (PHYSICS.md §6.1).
+"""Point-offset feedback-linearised trajectory following of a differential-drive robot (docs/physics.md §6.1).
 
 Unicycle ẋ = v cos ψ, ẏ = v sin ψ, ψ̇ = ω. The point p = c + ℓ (cos ψ, sin ψ) has ṗ = M(ψ) (v, ω) with
 det M = ℓ ≠ 0, so (v, ω) = M⁻¹ (ṗ_d + k (p_d − p)) makes the error obey ė = −k e. Driving backwards, the point is

@@ -1,6 +1,6 @@
 """From (primitive, d, sensed part pose) to both robots' schedules with one common push start time.
 
-Each robot's schedule (PHYSICS.md §5.3, §6.2):
+Each robot's schedule (docs/physics.md §5.3, §6.2):
 1. transition to the pre-approach point B_j = A_j − lead_in · u_j, by the first of three routes that is clear:
    direct (straight to B_j; a robot already behind its approach pose on its line, as in a repeated primitive,
    drives straight on); around (along the part's convex hull grown by r + margin, mitred at the corners, in the
@@ -388,7 +388,7 @@ def _circle_route(
     centre: tuple[float, float],
     radius: float,
 ) -> list[_Builder]:
-    """Out to the transition circle, along it, and in (PHYSICS.md §5.3)."""
+    """Out to the transition circle, along it, and in (docs/physics.md §5.3)."""
     ctl = scenario.control
     px, py = centre
     r = scenario.robot.radius_m

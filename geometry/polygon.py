@@ -45,7 +45,7 @@ def polar_moment_about(vertices: F64, point: F64) -> float:
 
 
 def radius_of_gyration(vertices: F64, com: F64) -> float:
-    """Radius of gyration about `com` of a uniform lamina [m] (ρ_g in PHYSICS.md §1.2)."""
+    """Radius of gyration about `com` of a uniform lamina [m] (ρ_g in docs/physics.md §1.2)."""
     return float(np.sqrt(polar_moment_about(vertices, com) / abs(signed_area(vertices))))
 
 
@@ -108,7 +108,7 @@ class EdgeFrames:
 
 
 def edge_frames(vertices: F64) -> EdgeFrames:
-    """Edge frames of a clockwise polygon (PHYSICS.md §1.2)."""
+    """Edge frames of a clockwise polygon (docs/physics.md §1.2)."""
     d = np.roll(vertices, -1, axis=0) - vertices
     length = np.hypot(d[:, 0], d[:, 1])
     e = d / length[:, None]

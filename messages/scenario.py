@@ -7,7 +7,7 @@ it lives in `messages`.
 Conventions (stated once here, referred to everywhere else):
 - Units are SI: metres, seconds, newtons, radians, unless a field name says otherwise (`_deg`).
 - Angles are counter-clockwise positive.
-- The *drawing frame* is the frame the part's vertices are written in (PHYSICS.md §1.2: outer corner of the L
+- The *drawing frame* is the frame the part's vertices are written in (docs/physics.md §1.2: outer corner of the L
   at the origin). The *body frame* has its origin at the centre of mass and the drawing frame's axes
   (paper §III-B). A part pose q = (x, y, theta) places the body frame in the world frame.
 - Vertices are listed clockwise (interior on the right); edge k runs from vertex k to vertex k+1 (mod n).
@@ -122,7 +122,7 @@ class SupportSpec:
     Attributes:
         nominal_m: the nominal three support points [m; drawing frame].
         min_barycentric: every sampled support triangle must hold the COM with all barycentric weights at least
-            this (PHYSICS.md §3.2: COM strictly inside).
+            this (docs/physics.md §3.2: COM strictly inside).
         include_vertex_sets: add every admissible triple of part vertices as a deterministic extreme sample
             (they maximise the friction moment and bound the force check).
     """
@@ -134,7 +134,7 @@ class SupportSpec:
 
 @dataclass(frozen=True)
 class PhiSpec:
-    """Thresholds of the robustness property Φ (paper Eqs. 8–10, PHYSICS.md §3.1).
+    """Thresholds of the robustness property Φ (paper Eqs. 8–10, docs/physics.md §3.1).
 
     Attributes:
         lambda_min_N: Eq. 10 as a margin: each normal force must stay at least this [N].
@@ -158,7 +158,7 @@ class PhiSpec:
 
 @dataclass(frozen=True)
 class SamplingSpec:
-    """How the Monte Carlo robustness check draws from the uncertainty set (PHYSICS.md §3.2).
+    """How the Monte Carlo robustness check draws from the uncertainty set (docs/physics.md §3.2).
 
     Attributes:
         boundary_fraction: probability that a scalar uncertain quantity is drawn on the boundary of its set
@@ -172,7 +172,7 @@ class SamplingSpec:
 
 @dataclass(frozen=True)
 class MechanicsSpec:
-    """Numerical settings of the quasi-static simulator (PHYSICS.md §2.4).
+    """Numerical settings of the quasi-static simulator (docs/physics.md §2.4).
 
     Attributes:
         dt_s: integration step [s].
@@ -190,7 +190,7 @@ class MechanicsSpec:
 
 @dataclass(frozen=True)
 class BoundsSpec:
-    """Settings of the reachable-set bounds (Eqs. 12–17, PHYSICS.md §4).
+    """Settings of the reachable-set bounds (Eqs. 12–17, docs/physics.md §4).
 
     Attributes:
         form: `corrected` (default) or `printed`.
@@ -241,7 +241,7 @@ class TrackerSpec:
 
 @dataclass(frozen=True)
 class ControlSpec:
-    """The per-robot trajectory follower and the primitive sequencer (PHYSICS.md §5.3, §6).
+    """The per-robot trajectory follower and the primitive sequencer (docs/physics.md §5.3, §6).
 
     Attributes:
         rate_hz: control loop rate [Hz].
@@ -308,7 +308,7 @@ class PlanningSpec:
 
 @dataclass(frozen=True)
 class TrackingSpec:
-    """The hybrid path tracker with primitives (PHYSICS.md §5.2).
+    """The hybrid path tracker with primitives (docs/physics.md §5.2).
 
     Attributes:
         heading_tolerance_rad: θ_tol: a larger heading error is corrected by a rotation primitive [rad].

@@ -1,25 +1,25 @@
-"""Reachable-set bounds of the robust primitives (paper §IV-C, Eqs. 12–17; PHYSICS.md §4).
+"""Reachable-set bounds of the robust primitives (paper §IV-C, Eqs. 12–17; docs/physics.md §4).
 
 A bound is a box B(d) = [x_lo, x_hi] × [y_lo, y_hi] × [θ_lo, θ_hi] holding the part's true final pose in the
 primitive's start frame: the planned (sensed) body frame at the start, so it includes the sensing errors
 E_t, E_θ of the start pose. Two forms are offered:
 
-`printed` evaluates the equations exactly as printed, with the undefined symbols read as in PHYSICS.md §4:
+`printed` evaluates the equations exactly as printed, with the undefined symbols read as in docs/physics.md §4:
 Δd_j = `bounds.ratchet_m`, γ_j the angle between edge j and the push, d_s the contacts' separation across
 the push, d_h their separation along the pushed edges, c_j = |COM − P_j| and α_j the angle of COM − P_j.
 
 `corrected` (the default) repairs what does not hold:
 - Eq. 12's ceiling is the number of complete rolling/sliding switching cycles, ⌈E_v,rel d / (4 E_d v)⌉ (the
   printed ⌈E_d d / (4 E_d v)⌉ = ⌈d/4v⌉ has units of seconds); the slip per cycle Δd follows from the
-  contact geometry instead of being left undefined (PHYSICS.md's Δd = E_d is not conservative for contacts
-  staggered along the push: see `translation_box`), and the lateral offset also gets the part's rotation
-  about its contacts and each robot's own lateral tracking error E_d/2.
+  contact geometry instead of being left undefined (the simpler reading Δd = E_d, docs/physics.md §4.2, is not
+  conservative for contacts staggered along the push: see `translation_box`), and the lateral offset also gets the
+  part's rotation about its contacts and each robot's own lateral tracking error E_d/2.
 - Eq. 13 uses each robot's tracking error E_d/2 (not E_d) plus the start-pose error E_t and an overshoot
   allowance δ_os, and the COM's along-push swing from the same rotation.
 - Eq. 14 is kept: the lead of one robot over the other is bounded by E_d across a separation that sliding
   can shrink to d_s − E_d, plus E_θ for the start orientation.
 - Eqs. 15–17 (rotations) are replaced by the rigid kinematics of two disks on two parallel, facing edges
-  (PHYSICS.md §2.4: θ = ψ − acos(W/|D|)), swept over the start-pose errors and both robots' tracking errors,
+  (docs/physics.md §2.4: θ = ψ − acos(W/|D|)), swept over the start-pose errors and both robots' tracking errors,
   with the contacts anywhere on their edges away from the ends (Φ keeps them there).
 
 Every corrected bound is checked against the Monte Carlo rollouts of the mechanics (`tandem verify`).
@@ -261,7 +261,7 @@ def two_disk_orientation(prim: PrimitiveGeometry, robot_radius_m: float, relativ
     """Part orientation [rad] for robot centre offsets C2 − C1 `(N, 2)`, both disks touching their edges.
 
     The two pushed edges are parallel and face each other, so (C2 − C1)·n1(θ) = W_c + 2r fixes θ
-    (PHYSICS.md §2.4); the branch is the one with θ = 0 at the primitive's nominal start.
+    (docs/physics.md §2.4); the branch is the one with θ = 0 at the primitive's nominal start.
     """
     n1 = prim.normals[0]
     width = float((prim.points[1] - prim.points[0]) @ n1) + 2.0 * robot_radius_m

@@ -11,7 +11,7 @@ tracking tube E_p, plus a margin) must stay inside the workspace and clear of ev
 
 OMPL objects live only inside `plan_path`: states are copied out as floats, nothing of OMPL outlives the call.
 OMPL's logging is off unless asked for. RRTConnect stops at its first solution, so a seed reproduces the path;
-PRM grows its roadmap in a thread and is not bit-reproducible (LIBRARIES.md).
+PRM grows its roadmap in a thread and is not bit-reproducible (docs/libraries.md).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Part geometry and robust motion primitives (Table I) in the part's body frame.
 
-Table I's columns are read as in PHYSICS.md §1.3: robot j touches edge `vertex` at arc length `s_m` from that
+Table I's columns are read as in docs/physics.md §1.3: robot j touches edge `vertex` at arc length `s_m` from that
 vertex, P_j = v_k + s e_k; its centre starts at C_j = P_j − r n_in and it drives straight along
 u_j = R(φ_j) n_in at speed v_j. Everything here is in the body frame (origin at the COM, axes of the drawing
 frame), which is also the primitive's start frame when the part is at its planned pose.

@@ -4,10 +4,10 @@ The part's planned (sensed) pose defines the frame everything is expressed in: t
 Table I in that frame, so a sample's true part pose at the start is its sensing offset (δx, δy, δθ). Each robot
 then slides along its heading until it touches the true part (both contacts at t = 0, the paper's step 3) and
 drives its straight line at v_j u_j + e_j(t) for the primitive's duration, where e_j is the piecewise-constant
-velocity error, reflected whenever the robot's own tracking error exceeds E_d/2 (PHYSICS.md §3.2: the robots
+velocity error, reflected whenever the robot's own tracking error exceeds E_d/2 (docs/physics.md §3.2: the robots
 are position controlled, so each stays within E_d/2 of its line and their relative error within E_d).
 
-Φ (paper Eqs. 8–10, PHYSICS.md §3.1) is checked at every step in *every* solution. The first failure of a
+Φ (paper Eqs. 8–10, docs/physics.md §3.1) is checked at every step in *every* solution. The first failure of a
 sample names its cause; with `stop_on_failure` the sample then leaves the batch.
 """
 

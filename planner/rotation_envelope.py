@@ -2,7 +2,7 @@
 
 The corrected rotation bound (`planner.bounds`) is kinematic: it pins the orientation tightly but leaves the
 contacts free to be anywhere on their edges, so its COM box is ±0.15–0.25 m wide even for a push of a few
-centimetres, and no orientation correction would ever fit a tracking tube. PHYSICS.md §5.2 allows the boxes
+centimetres, and no orientation correction would ever fit a tracking tube. docs/physics.md §5.2 allows the boxes
 to come "from Monte Carlo tables of d": one batched rollout of the primitive at its longest distance gives the
 pose of every sample at every step, hence the envelope at every shorter distance (robot travel is linear in
 time). Every sample counts (not only those that keep Φ), because the tracker executes the primitive whatever

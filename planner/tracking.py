@@ -1,4 +1,4 @@
-"""Tracking a planned path with robust primitives: the hybrid tracker of the paper's §V-D (PHYSICS.md §5.2).
+"""Tracking a planned path with robust primitives: the hybrid tracker of the paper's §V-D (docs/physics.md §5.2).
 
 The path's legs are followed in order: a *rotate* leg turns the part in place to its target orientation, a
 *translate* leg moves it along a straight edge at constant orientation. At every decision the sensed pose

@@ -1,4 +1,4 @@
-"""The uncertainty set of §III-C and how the robustness check samples it (PHYSICS.md §3.2).
+"""The uncertainty set of §III-C and how the robustness check samples it (docs/physics.md §3.2).
 
 Every draw comes from one seeded `numpy.random.Generator`, in a fixed order (supports, μ_c, sensing
 orientation, sensing position, robot velocity errors), so a seed reproduces a sample set exactly. Scalar
@@ -6,7 +6,7 @@ quantities are drawn on the boundary of their set with probability `boundary_fra
 monotone in them, so the boundary is where failures live.
 
 μ_s is not sampled: the kinematics do not depend on it (the quasi-static system is homogeneous in (λ, μ_s),
-PHYSICS.md §2.1), and the force checks are evaluated at the ends of its range instead, which is the exact
+docs/physics.md §2.1), and the force checks are evaluated at the ends of its range instead, which is the exact
 worst case rather than a sample of it.
 """
 
@@ -82,7 +82,7 @@ def _biased_disk(rng: np.random.Generator, radius: float, shape: tuple[int, ...]
 def draw_uncertainty(
     scenario: Scenario, part: PartGeometry, n: int, duration_s: float, rng: np.random.Generator
 ) -> UncertaintySamples:
-    """N samples of supports, μ_c, sensing offsets and velocity errors (PHYSICS.md §3.2).
+    """N samples of supports, μ_c, sensing offsets and velocity errors (docs/physics.md §3.2).
 
     The first samples carry the deterministic vertex support sets (when the scenario asks for them), the rest
     random support triangles; every other quantity is random for all samples.

@@ -1,7 +1,7 @@
 """Collision checking of the part (grown by the room the robots need) and of robot disks against a workspace.
 
 Geometry is built once (shapely, prepared); poses are checked in batches: vertex arrays are transformed with
-numpy and tested with shapely's vectorised predicates (LIBRARIES.md: ≈ 2 µs a pose).
+numpy and tested with shapely's vectorised predicates (docs/libraries.md: ≈ 2 µs a pose).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Piecewise-constant robot velocity errors (PHYSICS.md §3.2): |e| ≤ E_v, exponential dwell times."""
+"""Piecewise-constant robot velocity errors (docs/physics.md §3.2): |e| ≤ E_v, exponential dwell times."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The Zenoh bus: session configuration, typed publish and subscribe, liveliness.
 
 One process's session is a router (the coordinator's, or the run's host): Zenoh peers do not relay for each
-other, so a hub must be a router (LIBRARIES.md). Every other process connects to it as a client. Multicast and
+other, so a hub must be a router (docs/libraries.md). Every other process connects to it as a client. Multicast and
 gossip scouting are off: endpoints are explicit (loopback by default), so a test cell never meets a lab's.
 A killed process's liveliness token vanishes within milliseconds (its sockets close); a frozen one's when the
 link lease (3 s) expires. 1 s was tried first: under heavy CPU contention a daemon's session missed its

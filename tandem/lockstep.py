@@ -197,7 +197,7 @@ def run_trial(
     push_from = plan.schedules[0].t0_ns + round(plan.push_start_s * NS)
     end = plan.schedules[0].t0_ns + round(max(s.duration_s for s in plan.schedules) * NS)
     # "Both contacts held": from the first step where both robots carry load while pushing at speed (one robot
-    # touches first: the approach transient of PHYSICS.md §6.2), both normal forces stay > 0 until the
+    # touches first: the approach transient of docs/physics.md §6.2), both normal forces stay > 0 until the
     # robots slow down at the end of the push.
     both = False
     held = True

@@ -1,6 +1,6 @@
 """From a world state (part pose, robot disks and velocities) to the solver's `ContactProblem`.
 
-Contact geometry (PHYSICS.md §2.4): for each robot centre C the closest point P of the part boundary gives
+Contact geometry (docs/physics.md §2.4): for each robot centre C the closest point P of the part boundary gives
 gap = |P − C| − r and the inward normal n = (P − C)/|P − C| (robot → part); at a corner this is
 automatically the vertex normal. Contacts with gap < `contact_gap_m` are active and carry the Baumgarte-like
 term gap/h, which keeps the disks tangent while time stepping.

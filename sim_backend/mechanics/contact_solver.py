@@ -1,4 +1,4 @@
-"""Exact quasi-static two-contact solver by contact-mode enumeration (paper Eqs. 2–7, PHYSICS.md §2.3).
+"""Exact quasi-static two-contact solver by contact-mode enumeration (paper Eqs. 2–7, docs/physics.md §2.3).
 
 Model. Unknowns are the part twist ξ = (v_x, v_y, ω) [m/s, m/s, rad/s; world frame, COM velocity] and, per
 robot contact j, the normal and tangential contact forces λ_n,j, λ_t,j [N] along the inward normal n_j
@@ -26,7 +26,7 @@ pairs the system is square and is solved exactly:
   one-parameter family λ_p + τ η, reported by its τ-interval.
 
 Every mode pair that passes its inequalities is a solution; duplicates (e.g. `stick` and a slide with v_t = 0)
-are merged by twist. "No solution" and "several solutions" are results, never hidden (PHYSICS.md decision 2).
+are merged by twist. "No solution" and "several solutions" are results, never hidden (docs/physics.md decision 2).
 
 Everything is batched over a leading sample axis B; a single problem is a batch of one.
 """

@@ -1,4 +1,4 @@
-"""Quasi-static time stepping of the part pushed by two kinematic robots (PHYSICS.md §2.4).
+"""Quasi-static time stepping of the part pushed by two kinematic robots (docs/physics.md §2.4).
 
 One step, in this order (a fixed order, so replays are bit-exact):
 1. contact geometry of both robot disks against the part at its current pose;

@@ -1,6 +1,6 @@
 """Three-point support model: support loads (paper Eq. 2) and the support friction wrench.
 
-Model (PHYSICS.md §2.1). The part rests on three support points with world-frame offsets a_i from the centre
+Model (docs/physics.md §2.1). The part rests on three support points with world-frame offsets a_i from the centre
 of mass. For a part twist ξ = (v_x, v_y, ω) (COM velocity [m/s], spin [rad/s], world frame) support i slides
 at u_i = v + ω J a_i = M_i ξ with J a = (−a_y, a_x) and M_i = [I₂ | J a_i]. Isotropic Coulomb friction gives
 f_i = −μ_s w_i u_i/|u_i|, and the resultant wrench about the COM is

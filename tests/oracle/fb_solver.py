@@ -2,7 +2,7 @@
 
 Slow and obvious on purpose: it shares no code with `sim_backend.mechanics.contact_solver` (not even the
 friction wrench), writes Eqs. 3–7 as one residual of 11 unknowns, and solves it from many random starts with
-scipy's least squares. It is the oracle the enumerator is checked against (STYLE.md R13).
+scipy's least squares. It is the oracle the enumerator is checked against (docs/architecture.md, "numerical kernels").
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ from tests.conftest import SCENARIO
 
 
 def test_printed_eq14_reproduces_table_ii_for_plus_y() -> None:
-    """PHYSICS.md §4.1: with E_θ = 0.08 rad Eq. 14 gives Table II's ±8.67° for +Y exactly (to its rounding)."""
+    """docs/physics.md §4.1: with E_θ = 0.08 rad Eq. 14 gives Table II's ±8.67° for +Y exactly (to its rounding)."""
     s = load_scenario(SCENARIO, (f"errors.E_theta_deg={math.degrees(0.08)}",))
     part, prim = scenario_primitive(s, "y+")
     box = reachable_box(s, part, prim, 1.0, "printed")
@@ -25,7 +25,7 @@ def test_printed_eq14_reproduces_table_ii_for_plus_y() -> None:
 
 
 def test_printed_eq14_for_plus_x_gives_7_6_not_table_ii(scenario: Scenario) -> None:
-    """PHYSICS.md §4.2: +X with d_s = 0.8 m yields 7.60° (E_θ = 0.08 rad) or 8.01° (5°), not Table II's 8.40°."""
+    """docs/physics.md §4.2: +X with d_s = 0.8 m yields 7.60° (E_θ = 0.08 rad) or 8.01° (5°), not Table II's 8.40°."""
     s = load_scenario(SCENARIO, (f"errors.E_theta_deg={math.degrees(0.08)}",))
     part, prim = scenario_primitive(s, "x+")
     assert math.degrees(reachable_box(s, part, prim, 1.0, "printed").theta[1]) == pytest.approx(7.60, abs=0.005)
@@ -60,7 +60,7 @@ def test_translation_bounds_grow_with_distance_and_stay_symmetric_in_theta(
 
 
 def test_corrected_rotation_box_holds_the_nominal_rotation(scenario: Scenario, part: PartGeometry) -> None:
-    """The kinematic sweep contains the nominal rollout; the printed Eq. 16 does not (PHYSICS.md §4.1)."""
+    """The kinematic sweep contains the nominal rollout; the printed Eq. 16 does not (docs/physics.md §4.1)."""
     for name in ("theta+", "theta-"):
         _, prim = scenario_primitive(scenario, name)
         nominal = rollout_nominal(scenario, name, 0.5)

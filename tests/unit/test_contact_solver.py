@@ -49,7 +49,7 @@ def residuals(p: ContactProblem, b: int, s: ContactSolution) -> dict[str, float]
 
 
 def test_nominal_translations_match_the_decoded_table(scenario: Scenario, part: PartGeometry) -> None:
-    """PHYSICS.md §1.3: nominal twists and normal forces of the four translation rows."""
+    """docs/physics.md §1.3: nominal twists and normal forces of the four translation rows."""
     expected = {
         # name: (twist, λ_n of robots 1/2 or their family ranges)
         "x+": ((0.1, 0.0, 0.0), ((0.705, 0.705), (1.257, 1.257))),
@@ -68,7 +68,7 @@ def test_nominal_translations_match_the_decoded_table(scenario: Scenario, part: 
 
 
 def test_nominal_rotation_spins_at_the_anchor_rate(scenario: Scenario, part: PartGeometry) -> None:
-    """PHYSICS.md §7: nominal +θ has ω(0) = 0.1912 rad/s, COM velocity (−0.0004, −0.0215) m/s, slide/slide."""
+    """docs/physics.md §7: nominal +θ has ω(0) = 0.1912 rad/s, COM velocity (−0.0004, −0.0215) m/s, slide/slide."""
     (s,) = solve_contacts(primitive_problem(scenario, part, "theta+")).solutions(0)
     assert s.modes == (SLN, SLN)
     assert s.twist[2] == pytest.approx(0.1912, abs=5e-5)
@@ -82,7 +82,7 @@ def test_nominal_rotation_spins_at_the_anchor_rate(scenario: Scenario, part: Par
 
 
 def test_part_floor_friction_scales_forces_and_leaves_motion_unchanged(scenario: Scenario, part: PartGeometry) -> None:
-    """PHYSICS.md §2.1: the system is homogeneous in (λ, μ_s)."""
+    """docs/physics.md §2.1: the system is homogeneous in (λ, μ_s)."""
     base = random_problems(scenario, part, 12, seed=7, velocity_error_m_s=0.01)
     for p in base:
         scaled = dataclasses.replace(p, support_friction=2.5 * p.support_friction)

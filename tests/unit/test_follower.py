@@ -83,7 +83,7 @@ def test_converges_onto_a_circle() -> None:
 
 
 def test_steady_error_under_a_constant_velocity_bias_is_bias_over_k() -> None:
-    """PHYSICS.md §6.1: a constant disturbance δv leaves |e| ≈ δv / k."""
+    """docs/physics.md §6.1: a constant disturbance δv leaves |e| ≈ δv / k."""
     bias = (0.0, 0.01)
     run = simulate(line, x=0.0, y=0.0, psi=0.0, seconds=15.0, bias=bias)
     steady = [point_error(s, line(s[0])) for s in run[-300:]]

@@ -20,7 +20,7 @@ L_SHAPE = np.array([[0.0, 1.0], [0.4, 1.0], [0.4, 0.4], [1.0, 0.4], [1.0, 0.0], 
 
 
 def test_l_shape_mass_properties_match_physics_notes(part: PartGeometry) -> None:
-    """PHYSICS.md §1.2: area 0.64 m², COM (0.3875, 0.3875), ρ_g = 0.3954 m, circumradius 0.7248 m."""
+    """docs/physics.md §1.2: area 0.64 m², COM (0.3875, 0.3875), ρ_g = 0.3954 m, circumradius 0.7248 m."""
     assert signed_area(L_SHAPE) == pytest.approx(-0.64, abs=1e-12)  # clockwise
     np.testing.assert_allclose(centroid(L_SHAPE), (0.3875, 0.3875), atol=1e-12)
     assert part.radius_of_gyration_m == pytest.approx(0.3954, abs=5e-5)
@@ -28,7 +28,7 @@ def test_l_shape_mass_properties_match_physics_notes(part: PartGeometry) -> None
 
 
 def test_inward_normals_of_a_clockwise_polygon_point_inside() -> None:
-    """PHYSICS.md §1.2 edge table: n_in = (e_y, −e_x)."""
+    """docs/physics.md §1.2 edge table: n_in = (e_y, −e_x)."""
     e = edge_frames(L_SHAPE)
     expected = [(0, -1), (-1, 0), (0, -1), (-1, 0), (0, 1), (1, 0)]
     np.testing.assert_allclose(e.inward_normal, expected, atol=1e-12)

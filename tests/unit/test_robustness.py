@@ -23,7 +23,7 @@ def test_the_same_seed_gives_the_same_verdict(scenario: Scenario) -> None:
 
 
 def test_rotation_primitives_fail_the_force_limit_under_the_rigid_model(scenario: Scenario) -> None:
-    """PHYSICS.md §3.4: ±θ need 7–80 N against t_max = 5 N; most samples fail Eq. 9, reported as such."""
+    """docs/physics.md §3.4: ±θ need 7–80 N against t_max = 5 N; most samples fail Eq. 9, reported as such."""
     v = verify_primitive(scenario, "theta+", 60, seed=0)
     assert v.failures["force"] > 40
     assert v.max_force_N > 7.0

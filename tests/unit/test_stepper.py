@@ -40,14 +40,14 @@ def test_body_displacement_inverts_a_pose_composition() -> None:
 
 @pytest.mark.parametrize(("distance", "theta_deg"), [(0.3, 28.0), (0.4, 33.5), (0.5, 37.2)])
 def test_rotation_primitive_hits_the_kinematic_anchors(scenario: Scenario, distance: float, theta_deg: float) -> None:
-    """PHYSICS.md §7: nominal +θ reaches 28.0°, 33.5°, 37.2° at d = 0.3, 0.4, 0.5 m (rounded to 0.1°)."""
+    """docs/physics.md §7: nominal +θ reaches 28.0°, 33.5°, 37.2° at d = 0.3, 0.4, 0.5 m (rounded to 0.1°)."""
     result = rollout_nominal(scenario, "theta+", distance)
     assert math.degrees(result.final[2]) == pytest.approx(theta_deg, abs=0.06)
     assert result.solutions_max >= 1
 
 
 def test_rotation_follows_the_two_disk_kinematics(scenario: Scenario, part: PartGeometry) -> None:
-    """PHYSICS.md §2.4: with contacts on parallel edges, θ = ψ − acos(W/|D|) for D = C1 − C2, W = W_c + 2r."""
+    """docs/physics.md §2.4: with contacts on parallel edges, θ = ψ − acos(W/|D|) for D = C1 − C2, W = W_c + 2r."""
     _, prim = scenario_primitive(scenario, "theta+")
     for d in (0.1, 0.25, 0.45):
         result = rollout_nominal(scenario, "theta+", d)
@@ -56,7 +56,7 @@ def test_rotation_follows_the_two_disk_kinematics(scenario: Scenario, part: Part
         W = 1.0 + 2 * scenario.robot.radius_m
         psi = math.atan2(-D[0], D[1])
         theta = psi - math.acos(W / math.hypot(*D))
-        # First-order time stepping at h = 0.05 s: ~0.03° from the h → 0 limit (PHYSICS.md §2.4).
+        # First-order time stepping at h = 0.05 s: ~0.03° from the h → 0 limit (docs/physics.md §2.4).
         assert math.degrees(result.final[2]) == pytest.approx(math.degrees(theta), abs=0.05)
 
 

@@ -64,7 +64,7 @@ def test_dissipation_is_exactly_one_homogeneous() -> None:
 
 
 def test_pure_translation_friction_acts_at_the_com() -> None:
-    """PHYSICS.md §7: for pure translation the resultant is −μ_s m g v̂ with no moment (Σ w_i s_i = 0)."""
+    """docs/physics.md §7: for pure translation the resultant is −μ_s m g v̂ with no moment (Σ w_i s_i = 0)."""
     w = support_loads_checked(SUPPORTS, 24.525)
     wf = friction_wrench(np.array([0.1, 0.0, 0.0]), SUPPORTS, 0.08 * w, 1e-6, 0.72)
     np.testing.assert_allclose(wf, (-0.08 * 24.525, 0.0, 0.0), atol=1e-9)
