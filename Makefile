@@ -4,8 +4,12 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.tandem-installed
 DEMO_SPEED ?= 6
+# pytest-xdist workers for the test targets (the machines have 2 cores); PYTEST_WORKERS=0 runs in one process.
+# loadgroup keeps each xdist_group on one worker: the tests of the one recorded run share it (tests/conftest.py).
+PYTEST_WORKERS ?= 2
+XDIST  := -n $(PYTEST_WORKERS) --dist loadgroup
 
-.PHONY: setup demo test lint typecheck bench clean
+.PHONY: setup demo test test-fast lint typecheck bench clean
 
 setup: $(STAMP)
 
@@ -20,12 +24,18 @@ $(STAMP): pyproject.toml
 demo: setup
 	$(VENV)/bin/tandem run scenarios/assembly.toml --speed $(DEMO_SPEED)
 
+# The whole gate: lint (with the import contracts), mypy --strict, then every test.
 test: setup lint typecheck
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q $(XDIST)
+
+# The edit loop: the unit tests (and whatever tests/oracle holds) but those marked slow, which `make test` runs.
+test-fast: setup
+	$(PY) -m pytest -q $(XDIST) -m "not slow" tests/unit tests/oracle
 
 lint: setup
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/lint-imports --no-cache --no-logo
 
 typecheck: setup
 	$(VENV)/bin/mypy

@@ -16,6 +16,19 @@ REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "scenarios" / "l_shape.toml"
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Keep every test of the one recorded run (the `recorded` session fixture, about a minute) on one xdist worker.
+
+    Under xdist a session fixture is made once in each worker that needs it; with `--dist loadgroup` this group
+    makes it once per run.
+    """
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
+    for item in items:
+        if "recorded" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group("recorded"))
+
+
 @pytest.fixture(scope="session")
 def scenario() -> Scenario:
     """The shipped L-shape scenario."""

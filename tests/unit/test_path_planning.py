@@ -33,6 +33,7 @@ def assembly() -> Scenario:
     return load_scenario(ASSEMBLY)
 
 
+@pytest.mark.slow
 def test_same_seed_same_path(assembly: Scenario) -> None:
     a = plan_path(assembly, 3)
     b = plan_path(assembly, 3)
