@@ -125,18 +125,22 @@ class Bus:
         self.decoders.append(decoder)
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if self.closed:
-                return
-            message = decoder(sample.payload.to_bytes())
-            if message is None:
-                return
-            try:
-                callback(str(sample.key_expr), message)
-            except Exception:  # a handler's bug must not kill Zenoh's callback thread silently
-                _log.exception("handler for %s failed", key)
+            self._deliver(sample, decoder, callback, key)
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
         return decoder
+
+    def _deliver(self, sample: zenoh.Sample, decoder: Decoder, callback: Callable[[str, Any], None], key: str) -> None:
+        """Decode `sample` and hand it to `callback`; on a Zenoh thread, so nothing may escape."""
+        if self.closed:
+            return
+        message = decoder(sample.payload.to_bytes())
+        if message is None:
+            return
+        try:
+            callback(str(sample.key_expr), message)
+        except Exception:  # a handler's bug must not kill Zenoh's callback thread silently
+            _log.exception("handler for %s failed", key)
 
     def subscribe_raw(self, key: str, callback: Callable[[zenoh.Sample], None]) -> None:
         """Call `callback(sample)` for every sample on `key` (the recorder's view)."""
@@ -176,16 +180,8 @@ class Bus:
         self.decoders.append(decoder)
 
         def on_reply(reply: zenoh.Reply) -> None:
-            sample = reply.ok
-            if sample is None or self.closed:
-                return
-            message = decoder(sample.payload.to_bytes())
-            if message is None:
-                return
-            try:
-                callback(str(sample.key_expr), message)
-            except Exception:  # as in `subscribe`: a handler's bug must not die silently in Zenoh's thread
-                _log.exception("reply handler for %s failed", key)
+            if reply.ok is not None:
+                self._deliver(reply.ok, decoder, callback, key)
 
         self.session.get(key, on_reply, timeout=timeout_s)
         return decoder

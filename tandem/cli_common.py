@@ -188,6 +188,16 @@ def positive_number(text: str) -> float:
     return value
 
 
+def add_cell_option(parser: argparse.ArgumentParser, help_text: str | None = None) -> None:
+    """`--cell NAME`: the cell whose keys (`tandem/<cell>/…`) a process uses, checked as it parses."""
+    parser.add_argument(
+        "--cell",
+        type=cell_name,
+        default=SIM_CELL,
+        help=help_text or f"cell name: keys live under tandem/<cell>/ (default: {SIM_CELL})",
+    )
+
+
 def existing_file(text: str) -> Path:
     """An argparse type: a file that exists.
 

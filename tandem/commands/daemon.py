@@ -17,10 +17,9 @@ from drivers.registry import open_base as open_registered_base
 from messages.keys import CellKeys
 from tandem.bus import Bus, BusConfig
 from tandem.cli_common import (
-    SIM_CELL,
     UsageError,
+    add_cell_option,
     add_scenario_options,
-    cell_name,
     endpoint,
     positive_number,
     scenario_from_args,
@@ -44,12 +43,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         default=DEFAULT_PROTOCOL,
         help=f"base protocol (default: {DEFAULT_PROTOCOL})",
     )
-    p.add_argument(
-        "--cell",
-        type=cell_name,
-        default=SIM_CELL,
-        help=f"cell name: keys live under tandem/<cell>/ (default: {SIM_CELL})",
-    )
+    add_cell_option(p)
     p.add_argument(
         "--connect",
         action="append",

@@ -9,12 +9,11 @@ from pathlib import Path
 from typing import Any
 
 from tandem.cli_common import (
-    SIM_CELL,
     TASK_SCENARIO,
     UsageError,
+    add_cell_option,
     add_json_option,
     add_scenario_options,
-    cell_name,
     emit_json,
     new_file,
     non_negative_int,
@@ -37,12 +36,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--backend", choices=("sim", "hardware"), default="sim", help="simulated or real cell")
     p.add_argument("--speed", type=positive_number, default=4.0, help="sim clock rate against real time (default: 4)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the plan and of the simulated world")
-    p.add_argument(
-        "--cell",
-        type=cell_name,
-        default=SIM_CELL,
-        help="sim cell name: keys live under tandem/<cell>/ ([hardware].cell)",
-    )
+    add_cell_option(p, "sim cell name: keys live under tandem/<cell>/ (hardware: [hardware].cell)")
     p.add_argument(
         "--log",
         type=new_file,

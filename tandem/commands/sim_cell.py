@@ -25,10 +25,9 @@ from messages.keys import CellKeys
 from messages.scenario_digest import ScenarioDigest
 from tandem.bus import Bus, BusConfig
 from tandem.cli_common import (
-    SIM_CELL,
     UsageError,
+    add_cell_option,
     add_scenario_options,
-    cell_name,
     emit_json,
     endpoint,
     non_negative_int,
@@ -50,7 +49,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     add_scenario_options(p, positional=True, default=None)
     p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the simulated world")
     p.add_argument("--speed", type=positive_number, default=1.0, help="sim clock rate against real time")
-    p.add_argument("--cell", type=cell_name, default=SIM_CELL, help="cell name: keys live under tandem/<cell>/")
+    add_cell_option(p)
     p.add_argument(
         "--connect", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="Zenoh router endpoint"
     )

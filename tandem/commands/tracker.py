@@ -13,10 +13,9 @@ from messages.keys import CellKeys
 from messages.scenario import HardwareTrackerSpec, field_default
 from tandem.bus import Bus, BusConfig
 from tandem.cli_common import (
-    SIM_CELL,
     UsageError,
+    add_cell_option,
     add_json_option,
-    cell_name,
     emit_json,
     endpoint,
     key_value,
@@ -56,12 +55,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         metavar="KEY=VALUE",
         help="extra motioncapture setting, e.g. rigid_bodies='lshape(1,2,0,1,0,0,0)' for the mock (repeatable)",
     )
-    p.add_argument(
-        "--cell",
-        type=cell_name,
-        default=SIM_CELL,
-        help=f"cell name: keys live under tandem/<cell>/ (default: {SIM_CELL})",
-    )
+    add_cell_option(p)
     p.add_argument(
         "--connect", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="Zenoh router endpoint"
     )
