@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
+from tandem.bus import Bus, router
 from tandem.run_log import open_recorder
 from tandem.scenario_file import load_scenario
 from tandem.sim_run import RunSummary, run_sim
@@ -14,6 +16,16 @@ from tandem.task_model import prepare_task
 REPO = Path(__file__).resolve().parents[2]
 TINY = REPO / "tests" / "data" / "tiny_task.toml"
 CELL = "logs"
+
+
+@pytest.fixture
+def hub() -> Iterator[Bus]:
+    """A router session on loopback (any free port, scouting off), closed after the test."""
+    bus = router()
+    try:
+        yield bus
+    finally:
+        bus.close()
 
 
 @pytest.fixture(scope="session")

@@ -8,26 +8,16 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 
 import pytest
 
 from messages.control import WheelCommand
 from messages.keys import CellKeys
 from messages.tracker import BodyPose, TrackerFrame
-from tandem.bus import Bus, client, router
+from tandem.bus import Bus, client
 from tests.integration.waiting import wait_for
 
 KEYS = CellKeys("test")
-
-
-@pytest.fixture
-def hub() -> Iterator[Bus]:
-    bus = router()
-    try:
-        yield bus
-    finally:
-        bus.close()
 
 
 def test_the_router_listens_on_loopback_only(hub: Bus) -> None:

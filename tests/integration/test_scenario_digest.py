@@ -20,7 +20,7 @@ from messages.scenario import Scenario
 from messages.scenario_digest import SHORT, ScenarioDigest, scenario_digest
 from messages.tracker import BodyPose, TrackerFrame
 from sim_backend.create2_emulator import Create2Emulator
-from tandem.bus import Bus, client, router
+from tandem.bus import Bus, client
 from tandem.config_digest import DigestCheck, DigestState, serve_scenario_digest
 from tandem.daemon import DaemonSettings, RobotDaemon
 from tandem.scenario_file import load_scenario
@@ -83,15 +83,6 @@ class Coordinator:
     def kinds(self) -> list[str]:
         with self.lock:
             return [e.kind for e in self.events]
-
-
-@pytest.fixture
-def hub() -> Iterator[Bus]:
-    bus = router()
-    try:
-        yield bus
-    finally:
-        bus.close()
 
 
 @pytest.fixture
