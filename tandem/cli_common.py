@@ -317,10 +317,44 @@ def primitive_distance(scenario: Scenario, name: str, distance: float | None) ->
     return prim, d
 
 
-def add_jobs_option(parser: argparse.ArgumentParser) -> None:
+def add_jobs_option(parser: argparse.ArgumentParser | argparse._MutuallyExclusiveGroup) -> None:
     """`--jobs J`: parallel processes, ≥ 1 (None: one per core)."""
     parser.add_argument(
         "--jobs", type=positive_int, default=None, metavar="J", help="parallel processes (default: one per core)"
+    )
+
+
+DASK_PORT = 8786
+"""The Dask scheduler's usual port, used when a `--cluster` address gives none."""
+_DASK_ADDRESS = re.compile(
+    r"^tcp://(?P<host>[A-Za-z0-9](?:[A-Za-z0-9.-]*[A-Za-z0-9])?|\[[0-9A-Fa-f:.]+\])(?::(?P<port>\d+))?$"
+)
+
+
+def cluster_address(text: str) -> str:
+    """An argparse type: a Dask scheduler address `tcp://HOST[:PORT]` (port 1–65535, default 8786), with its port.
+
+    Raises:
+        argparse.ArgumentTypeError: anything else.
+    """
+    m = _DASK_ADDRESS.match(text)
+    port = int(m["port"]) if m and m["port"] is not None else DASK_PORT
+    if m is None or not 1 <= port <= 65535:
+        msg = f"expected a Dask scheduler address tcp://HOST:PORT like tcp://10.0.0.5:8786, found {text!r}"
+        raise argparse.ArgumentTypeError(msg)
+    return f"tcp://{m['host']}:{port}"
+
+
+def add_work_options(parser: argparse.ArgumentParser) -> None:
+    """`--jobs J` (local processes) or `--cluster tcp://HOST:PORT` (a Dask scheduler's workers), not both."""
+    where = parser.add_mutually_exclusive_group()
+    add_jobs_option(where)
+    where.add_argument(
+        "--cluster",
+        type=cluster_address,
+        default=None,
+        metavar="ADDRESS",
+        help="run the work items on the workers of this Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: locally)",
     )
 
 

@@ -2,17 +2,17 @@
 
 `--nominal`: the mechanics alone (nominal supports and friction, no errors). Otherwise `--trials N` closed-loop
 trials through the whole stack in lockstep simulation (tracker noise → estimator → follower → bases → mechanics),
-each with fresh supports, friction, tracker biases and velocity errors; trials run in parallel processes and are
-fixed by (seed, trial index).
+each with fresh supports, friction, tracker biases and velocity errors; trials run in parallel processes (or on a
+Dask cluster's workers, `--cluster`) and are fixed by (seed, trial index).
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -23,10 +23,10 @@ from planner.bounds import BoundsError, Box, reachable_box
 from planner.primitives import scenario_primitive
 from planner.robustness import rollout_nominal
 from tandem.cli_common import (
-    add_jobs_option,
     add_json_option,
     add_primitive_arguments,
     add_scenario_options,
+    add_work_options,
     emit_json,
     figure_file,
     non_negative_int,
@@ -36,6 +36,7 @@ from tandem.cli_common import (
     scenario_from_args,
 )
 from tandem.lockstep import TrialResult, run_trial
+from tandem.work_pool import map_items
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -49,7 +50,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     p.add_argument("--trials", type=positive_int, default=10, metavar="N", help="closed-loop trials (default: 10)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="random seed (default: 0)")
-    add_jobs_option(p)
+    add_work_options(p)
     p.add_argument(
         "--png", type=figure_file, default=None, metavar="FILE", help="plot the part trajectories over the bounds"
     )
@@ -58,7 +59,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.set_defaults(run=run)
 
 
-def _trial(scenario: Scenario, primitive: str, distance: float, seed: int, trial: int, box: Box | None) -> TrialResult:
+def _trial(scenario: Scenario, primitive: str, distance: float, seed: int, box: Box | None, trial: int) -> TrialResult:
+    """One work item: trial `trial`, fixed by (seed, trial index) and by nothing else."""
     return run_trial(scenario, primitive, distance, seed, trial, box)
 
 
@@ -74,9 +76,16 @@ def _ranges(values: list[list[float]]) -> dict[str, list[float]] | None:
 
 
 def run_trials(
-    scenario: Scenario, primitive: str, distance: float, trials: int, seed: int, jobs: int, show: bool
+    scenario: Scenario,
+    primitive: str,
+    distance: float,
+    trials: int,
+    seed: int,
+    jobs: int,
+    show: bool,
+    cluster: str | None = None,
 ) -> tuple[list[TrialResult], Box | None, str | None]:
-    """Every trial (in parallel when `jobs` > 1) and the bounds they are compared with."""
+    """Every trial (in `jobs` processes, or on the Dask scheduler `cluster`) and the bounds they are compared with."""
     from tqdm import tqdm
 
     part, prim = scenario_primitive(scenario, primitive)
@@ -85,23 +94,10 @@ def run_trials(
         bounds_error = None
     except BoundsError as err:
         box, bounds_error = None, str(err)
-    bar = tqdm(total=trials, desc=primitive, unit="trial", leave=False, disable=None if show else True)
-    try:
-        if jobs <= 1:
-            results = []
-            for k in range(trials):
-                results.append(run_trial(scenario, primitive, distance, seed, k, box))
-                bar.update(1)
-            return results, box, bounds_error
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(_trial, scenario, primitive, distance, seed, k, box) for k in range(trials)]
-            out = []
-            for f in futures:
-                out.append(f.result())
-                bar.update(1)
-            return out, box, bounds_error
-    finally:
-        bar.close()
+    item = functools.partial(_trial, scenario, primitive, distance, seed, box)
+    with tqdm(total=trials, desc=primitive, unit="trial", leave=False, disable=None if show else True) as bar:
+        results = map_items(item, range(trials), jobs, cluster, lambda _i: bar.update(1), label="rollout")
+    return results, box, bounds_error
 
 
 def summarize(results: list[TrialResult], box: Box | None, bounds_error: str | None, wall_s: float) -> dict[str, Any]:
@@ -205,7 +201,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     jobs = args.jobs or min(args.trials, os.cpu_count() or 1)
     started = time.perf_counter()
-    results, box, bounds_error = run_trials(scenario, args.primitive, d, args.trials, args.seed, jobs, not args.json)
+    results, box, bounds_error = run_trials(
+        scenario, args.primitive, d, args.trials, args.seed, jobs, not args.json, args.cluster
+    )
     summary = summarize(results, box, bounds_error, time.perf_counter() - started)
     summary.update({"primitive": args.primitive, "distance_m": d, "seed": args.seed})
     if args.png is not None:

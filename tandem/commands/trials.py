@@ -3,20 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import statistics
 import sys
 import time
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 from messages.scenario import Scenario
 from tandem.cli_common import (
-    add_jobs_option,
     add_json_option,
     add_scenario_options,
+    add_work_options,
     emit_json,
     figure_file,
     non_negative_int,
@@ -26,6 +26,7 @@ from tandem.cli_common import (
 from tandem.task import RunResult, run_task
 from tandem.task_model import TaskModel, prepare_task
 from tandem.task_progress import envelope_progress
+from tandem.work_pool import map_items
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -36,37 +37,26 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument(
         "--seed", type=non_negative_int, default=0, metavar="S", help="seed of the plan and of every run (default: 0)"
     )
-    add_jobs_option(p)
+    add_work_options(p)
     p.add_argument("--png", type=figure_file, default=None, metavar="FILE", help="draw every run's part trajectory")
     add_json_option(p)
     p.set_defaults(run=run)
 
 
 def _run(scenario: Scenario, model: TaskModel, seed: int, run: int) -> RunResult:
+    """One work item: run `run`, fixed by (seed, run index) and by nothing else (the model is shared)."""
     return run_task(scenario, model, seed, run)
 
 
-def run_all(scenario: Scenario, model: TaskModel, n: int, seed: int, jobs: int, show: bool) -> list[RunResult]:
-    """Every run, in parallel when `jobs` > 1, in run order."""
+def run_all(
+    scenario: Scenario, model: TaskModel, n: int, seed: int, jobs: int, show: bool, cluster: str | None = None
+) -> list[RunResult]:
+    """Every run (in `jobs` processes, or on the Dask scheduler `cluster`), in run order."""
     from tqdm import tqdm
 
-    bar = tqdm(total=n, desc="runs", unit="run", leave=False, disable=None if show else True, file=sys.stderr)
-    try:
-        if jobs <= 1:
-            out = []
-            for k in range(n):
-                out.append(run_task(scenario, model, seed, k))
-                bar.update(1)
-            return out
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(_run, scenario, model, seed, k) for k in range(n)]
-            results = []
-            for f in futures:
-                results.append(f.result())
-                bar.update(1)
-            return results
-    finally:
-        bar.close()
+    item = functools.partial(_run, scenario, model, seed)
+    with tqdm(total=n, desc="runs", unit="run", leave=False, disable=None if show else True, file=sys.stderr) as bar:
+        return map_items(item, range(n), jobs, cluster, lambda _i: bar.update(1), label="trials")
 
 
 def _spread(values: list[float]) -> dict[str, float]:
@@ -101,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     with envelope_progress(enabled=not args.json) as progress:
         model = prepare_task(scenario, args.seed, progress)
     jobs = args.jobs or min(args.n, os.cpu_count() or 1)
-    results = run_all(scenario, model, args.n, args.seed, jobs, not args.json)
+    results = run_all(scenario, model, args.n, args.seed, jobs, not args.json, args.cluster)
     summary = summarize(results, time.perf_counter() - started)
     summary.update({"scenario": scenario.name, "seed": args.seed, "path": [list(s) for s in model.path.states]})
     if args.png is not None:

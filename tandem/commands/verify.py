@@ -1,18 +1,15 @@
 """`tandem verify [PRIM ...]`: the Monte Carlo robustness check of §IV-B for each primitive.
 
-Primitives are checked in parallel processes (`--jobs`); each primitive's samples are fixed by (seed, name),
-so the numbers do not depend on how many run at once or in which order.
+Primitives are checked in parallel processes (`--jobs`) or on a Dask cluster's workers (`--cluster`); each
+primitive's samples are fixed by (seed, name), so the numbers do not depend on where or how many run at once.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
+import functools
 import os
-import queue
 import time
-from concurrent.futures import Future, ProcessPoolExecutor
-from multiprocessing import Manager
 from typing import Any
 
 from messages.scenario import BoundsForm, Scenario
@@ -20,14 +17,15 @@ from planner.robustness import Verification, verify_primitive
 from tandem.cli_common import (
     UsageError,
     add_distance_option,
-    add_jobs_option,
     add_json_option,
     add_scenario_options,
+    add_work_options,
     emit_json,
     non_negative_int,
     positive_int,
     scenario_from_args,
 )
+from tandem.work_pool import map_items
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -40,70 +38,27 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="random seed (default: 0)")
     add_distance_option(p)
     p.add_argument("--form", choices=("printed", "corrected"), default=None, help="bounds to compare against")
-    add_jobs_option(p)
+    add_work_options(p)
     add_scenario_options(p)
     add_json_option(p)
     p.set_defaults(run=run)
 
 
-def _worker(
-    scenario: Scenario,
-    name: str,
-    samples: int,
-    seed: int,
-    distance: float | None,
-    form: BoundsForm | None,
-    updates: Any,
+def _verify_one(
+    scenario: Scenario, samples: int, seed: int, distance: float | None, form: BoundsForm | None, name: str
 ) -> Verification:
-    def progress(done: int, total: int) -> None:
-        if updates is not None and (done == total or done % 5 == 0):
-            updates.put((name, done, total))
-
-    return verify_primitive(scenario, name, samples, seed, distance, form, progress)
+    """One work item: primitive `name`'s samples, fixed by (seed, name) and by nothing else."""
+    return verify_primitive(scenario, name, samples, seed, distance, form)
 
 
 def _run_all(scenario: Scenario, names: list[str], args: argparse.Namespace, show: bool) -> list[Verification]:
     from tqdm import tqdm
 
     jobs = args.jobs or min(len(names), os.cpu_count() or 1)
-    bars = {
-        n: tqdm(total=1, desc=f"{n:>7}", unit="step", position=i, leave=False, disable=None if show else True)
-        for i, n in enumerate(names)
-    }
-    seen = dict.fromkeys(names, 0)
-
-    def update(name: str, done: int, total: int) -> None:
-        bar = bars[name]
-        bar.total = total
-        bar.update(done - seen[name])
-        seen[name] = done
-
-    try:
-        if jobs <= 1:
-            out = []
-            for n in names:
-
-                def progress(done: int, total: int, name: str = n) -> None:
-                    update(name, done, total)
-
-                out.append(verify_primitive(scenario, n, args.samples, args.seed, args.distance, args.form, progress))
-            return out
-        with Manager() as manager, ProcessPoolExecutor(max_workers=jobs) as pool:
-            updates = manager.Queue() if show else None
-            futures: list[Future[Verification]] = [
-                pool.submit(_worker, scenario, n, args.samples, args.seed, args.distance, args.form, updates)
-                for n in names
-            ]
-            while not all(f.done() for f in futures):
-                if updates is None:
-                    time.sleep(0.1)
-                    continue
-                with contextlib.suppress(queue.Empty):
-                    update(*updates.get(timeout=0.1))
-            return [f.result() for f in futures]
-    finally:
-        for bar in bars.values():
-            bar.close()
+    item = functools.partial(_verify_one, scenario, args.samples, args.seed, args.distance, args.form)
+    total = len(names) * args.samples
+    with tqdm(total=total, desc="verify", unit="sample", leave=False, disable=None if show else True) as bar:
+        return map_items(item, names, jobs, args.cluster, lambda _i: bar.update(args.samples), label="verify")
 
 
 def _range(box: dict[str, list[float]] | None, key: str, digits: int) -> str:
