@@ -12,6 +12,8 @@ which `map_items` checks before submitting anything.
 
 from __future__ import annotations
 
+import asyncio
+import socket
 import uuid
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
@@ -88,10 +90,19 @@ def _map_dask(
     connect: Any = distributed.Client
     completed: Any = distributed.as_completed
     try:
-        client = connect(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
-    except (OSError, TimeoutError) as err:
-        msg = f"cannot reach the Dask scheduler at {address}: {err}"
+        # A plain TCP connect first: a refused or unroutable address fails here at once (or after the timeout),
+        # before Dask starts its IO loop thread.
+        host, _, port = address.removeprefix("tcp://").rpartition(":")
+        socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S).close()
+        # Then Dask's own handshake, in a loop of our own: whatever answers there but a Dask server fails here.
+        asyncio.run(asyncio.wait_for(_handshake(address), 2 * CONNECT_TIMEOUT_S))
+    except (OSError, TimeoutError) as err:  # refused, unroutable, unknown host, timed out
+        msg = f"cannot reach the Dask scheduler at {address}: {err or type(err).__name__}"
         raise ClusterError(msg) from err
+    except Exception as err:  # a reply, but not Dask's handshake
+        msg = f"cannot reach the Dask scheduler at {address}: what answers there is not one ({type(err).__name__})"
+        raise ClusterError(msg) from err
+    client = connect(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
     try:
         _check_workers(client, address)
         # Explicit keys, unique to this run: tasks of other runs on the same scheduler never alias these.
@@ -112,6 +123,14 @@ def _map_dask(
         return [results[i] for i in range(len(items))]
     finally:
         client.close()
+
+
+async def _handshake(address: str) -> None:
+    from distributed.comm import core
+
+    connect: Any = core.connect  # untyped
+    comm = await connect(address, timeout=CONNECT_TIMEOUT_S)
+    await comm.close()
 
 
 def _check_workers(client: Any, address: str) -> None:

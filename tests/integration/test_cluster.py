@@ -1,0 +1,224 @@
+"""`--cluster`: the Monte Carlo commands on a real Dask scheduler and workers (loopback subprocesses of .venv/bin).
+
+Each cluster is a `dask scheduler` and two `dask worker` processes (no nanny, one thread, no dashboard, bound to
+127.0.0.1) started by the test and always stopped. The commands that use it run as `tandem` subprocesses, so this
+test process never holds a Dask client while it forks the local pool's processes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tandem import work_pool
+from tandem.cli import main
+
+REPO = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+DASK = str(BIN / "dask")
+TANDEM = str(BIN / "tandem")
+
+VERIFY = ["verify", "x+", "y+", "--samples", "40", "--seed", "3"]
+ROLLOUT = ["rollout", "x+", "--trials", "8", "--distance", "0.3", "--seed", "5"]
+
+
+@dataclass
+class Cluster:
+    """A loopback Dask scheduler and its worker processes."""
+
+    address: str
+    scheduler: subprocess.Popen[bytes]
+    workers: list[subprocess.Popen[bytes]] = field(default_factory=list)
+
+
+def _stop(procs: list[subprocess.Popen[bytes]]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(timeout=5)
+
+
+def _start_cluster(tmp: Path, n_workers: int) -> Iterator[Cluster]:
+    file = tmp / "scheduler.json"
+    procs: list[subprocess.Popen[bytes]] = []
+    log = (tmp / "dask.log").open("wb")
+    try:
+        sched = subprocess.Popen(
+            [DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", str(file)],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            cwd=tmp,
+        )
+        procs.append(sched)
+        deadline = time.monotonic() + 20
+        while not file.exists() or not file.read_text().strip().endswith("}"):
+            assert sched.poll() is None, "the scheduler exited"
+            assert time.monotonic() < deadline, "the scheduler did not start in 20 s"
+            time.sleep(0.1)
+        address = json.loads(file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        cluster = Cluster(address, sched)
+        for i in range(n_workers):
+            w = subprocess.Popen(
+                [
+                    *(DASK, "worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard"),
+                    *("--host", "127.0.0.1", "--local-directory", str(tmp / f"w{i}"), "--death-timeout", "30"),
+                ],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                cwd=tmp,
+            )
+            procs.append(w)
+            cluster.workers.append(w)
+        yield cluster
+    finally:
+        _stop(procs)
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
+    """A scheduler and two workers shared by the tests that do not harm them."""
+    yield from _start_cluster(tmp_path_factory.mktemp("dask"), 2)
+
+
+def _local(args: list[str], capsys: pytest.CaptureFixture[str]) -> dict[str, Any]:
+    """The command's JSON run in this process (local work items), without its wall time."""
+    capsys.readouterr()
+    assert main([*args, "--json"]) == 0
+    out: dict[str, Any] = json.loads(capsys.readouterr().out.splitlines()[-1])
+    out.pop("wall_s")
+    return out
+
+
+def _remote(args: list[str], cluster: Cluster) -> dict[str, Any]:
+    """The command's JSON run as a `tandem` subprocess with `--cluster`, without its wall time."""
+    done = subprocess.run(
+        [TANDEM, *args, "--json", "--cluster", cluster.address],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    out: dict[str, Any] = json.loads(done.stdout.splitlines()[-1])
+    out.pop("wall_s")
+    return out
+
+
+def test_verify_same_json_locally_and_on_the_cluster(cluster: Cluster, capsys: pytest.CaptureFixture[str]) -> None:
+    one = _local([*VERIFY, "--jobs", "1"], capsys)
+    assert _local([*VERIFY, "--jobs", "2"], capsys) == one
+    assert _remote(VERIFY, cluster) == one
+    assert [p["primitive"] for p in one["primitives"]] == ["x+", "y+"]
+
+
+def test_rollout_same_json_locally_and_on_the_cluster(cluster: Cluster, capsys: pytest.CaptureFixture[str]) -> None:
+    local = _local([*ROLLOUT, "--jobs", "2"], capsys)
+    assert _remote(ROLLOUT, cluster) == local
+    assert [r["trial"] for r in local["results"]] == list(range(8))
+
+
+def test_a_lost_worker_changes_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from distributed import Client
+
+    local = _local([*ROLLOUT, "--jobs", "2"], capsys)
+    for cluster in _start_cluster(tmp_path, 2):
+        with Client(cluster.address, timeout=10, set_as_default=False) as watch:  # type: ignore[no-untyped-call]
+            watch.wait_for_workers(2, timeout=30)
+            pids: dict[str, int] = watch.run(os.getpid)
+            mine = {w.pid for w in cluster.workers}
+            assert set(pids.values()) == mine
+            run = subprocess.Popen(
+                [TANDEM, *ROLLOUT, "--json", "--cluster", cluster.address],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            try:
+                # Kill a worker that is computing once a few of the 8 trials (~1 s each) have finished: the
+                # scheduler forgets a trial once the command has gathered its result.
+                deadline = time.monotonic() + 60
+                victim, seen = None, 0
+                while victim is None:
+                    assert run.poll() is None, "the run ended before a worker could be killed"
+                    assert time.monotonic() < deadline
+                    known = watch.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks))
+                    seen = max(seen, known)
+                    busy = [w for w, keys in watch.processing().items() if keys]
+                    if seen == 8 and known <= 6 and busy:
+                        victim = pids[busy[0]]
+                    else:
+                        time.sleep(0.05)
+                os.kill(victim, signal.SIGKILL)
+                out, err = run.communicate(timeout=120)
+            finally:
+                if run.poll() is None:
+                    run.kill()
+                    run.wait()
+            assert run.returncode == 0, err
+            assert len(watch.scheduler_info()["workers"]) == 1
+        remote = json.loads(out.splitlines()[-1])
+        remote.pop("wall_s")
+        assert remote == local
+
+
+def test_an_unreachable_scheduler_is_an_error_not_a_hang(capsys: pytest.CaptureFixture[str]) -> None:
+    started = time.monotonic()
+    # Port 9 (discard) on loopback: nothing listens there.
+    assert main(["verify", "x+", "--samples", "5", "--cluster", "tcp://127.0.0.1:9"]) == 2
+    assert time.monotonic() - started < 2 * work_pool.CONNECT_TIMEOUT_S
+    assert "tandem: error: cannot reach the Dask scheduler at tcp://127.0.0.1:9: " in capsys.readouterr().err
+
+
+def test_a_server_that_is_not_dask_is_an_error(capsys: pytest.CaptureFixture[str]) -> None:
+    with socket.create_server(("127.0.0.1", 0)) as server:
+        port = server.getsockname()[1]
+
+        def answer() -> None:
+            conn, _ = server.accept()  # the TCP probe
+            conn.close()
+            conn, _ = server.accept()  # the handshake
+            with conn:
+                conn.sendall(b"HTTP/1.1 400 Bad Request\r\n\r\n")
+
+        thread = threading.Thread(target=answer, daemon=True)
+        thread.start()
+        started = time.monotonic()
+        assert main(["verify", "x+", "--samples", "5", "--cluster", f"tcp://127.0.0.1:{port}"]) == 2
+        assert time.monotonic() - started < 2 * work_pool.CONNECT_TIMEOUT_S
+        thread.join(timeout=5)
+    err = capsys.readouterr().err
+    assert f"tandem: error: cannot reach the Dask scheduler at tcp://127.0.0.1:{port}: " in err
+
+
+@pytest.mark.parametrize("address", ["127.0.0.1:8786", "http://host:8786", "tcp://", "tcp://host:0", "tcp://a b:1"])
+def test_a_malformed_address_is_refused_while_parsing(address: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as stop:
+        main(["verify", "--cluster", address])
+    assert stop.value.code == 2
+    assert "argument --cluster: expected a Dask scheduler address" in capsys.readouterr().err
+
+
+def test_jobs_and_cluster_exclude_each_other(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as stop:
+        main(["trials", "tests/data/tiny_task.toml", "--jobs", "2", "--cluster", "tcp://127.0.0.1:8786"])
+    assert stop.value.code == 2
+    assert "not allowed with argument" in capsys.readouterr().err
