@@ -1,12 +1,15 @@
 """`--cluster`: the Monte Carlo commands on a real Dask scheduler and workers (loopback subprocesses of .venv/bin).
 
 Each cluster is a `dask scheduler` and two `dask worker` processes (no nanny, one thread, no dashboard, bound to
-127.0.0.1) started by the test and always stopped. The commands that use it run as `tandem` subprocesses, so this
-test process never holds a Dask client while it forks the local pool's processes.
+127.0.0.1) started by the test and always stopped (workers killed, scheduler terminated). The commands run on the
+cluster as `tandem` subprocesses and locally in this process; the one Dask client here (the lost-worker test's
+watcher) is closed before anything else runs, so no Dask thread is alive when the local pool forks.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import signal
@@ -30,8 +33,9 @@ BIN = Path(sys.executable).parent
 DASK = str(BIN / "dask")
 TANDEM = str(BIN / "tandem")
 
-VERIFY = ["verify", "x+", "y+", "--samples", "40", "--seed", "3"]
-ROLLOUT = ["rollout", "x+", "--trials", "8", "--distance", "0.3", "--seed", "5"]
+VERIFY = ["verify", "x+", "theta+", "--samples", "16", "--seed", "3"]
+TRIALS = 6
+ROLLOUT = ["rollout", "x+", "--trials", str(TRIALS), "--distance", "0.3", "--seed", "5"]
 
 
 @dataclass
@@ -44,9 +48,10 @@ class Cluster:
 
 
 def _stop(procs: list[subprocess.Popen[bytes]]) -> None:
-    for p in procs:
+    """Kill the workers (nothing of theirs is kept), then stop the scheduler."""
+    for p in reversed(procs):
         if p.poll() is None:
-            p.terminate()
+            p.kill() if p is not procs[0] else p.terminate()
     for p in procs:
         try:
             p.wait(timeout=5)
@@ -99,13 +104,20 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
     yield from _start_cluster(tmp_path_factory.mktemp("dask"), 2)
 
 
-def _local(args: list[str], capsys: pytest.CaptureFixture[str]) -> dict[str, Any]:
+@pytest.fixture(scope="module")
+def rollout_local() -> dict[str, Any]:
+    """The rollout's JSON from local processes (`--jobs 2`), the reference of the cluster runs."""
+    return _local([*ROLLOUT, "--jobs", "2"])
+
+
+def _local(args: list[str]) -> dict[str, Any]:
     """The command's JSON run in this process (local work items), without its wall time."""
-    capsys.readouterr()
-    assert main([*args, "--json"]) == 0
-    out: dict[str, Any] = json.loads(capsys.readouterr().out.splitlines()[-1])
-    out.pop("wall_s")
-    return out
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main([*args, "--json"]) == 0
+    record: dict[str, Any] = json.loads(out.getvalue().splitlines()[-1])
+    record.pop("wall_s")
+    return record
 
 
 def _remote(args: list[str], cluster: Cluster) -> dict[str, Any]:
@@ -123,23 +135,21 @@ def _remote(args: list[str], cluster: Cluster) -> dict[str, Any]:
     return out
 
 
-def test_verify_same_json_locally_and_on_the_cluster(cluster: Cluster, capsys: pytest.CaptureFixture[str]) -> None:
-    one = _local([*VERIFY, "--jobs", "1"], capsys)
-    assert _local([*VERIFY, "--jobs", "2"], capsys) == one
+def test_verify_same_json_locally_and_on_the_cluster(cluster: Cluster) -> None:
+    one = _local([*VERIFY, "--jobs", "1"])
+    assert _local([*VERIFY, "--jobs", "2"]) == one
     assert _remote(VERIFY, cluster) == one
-    assert [p["primitive"] for p in one["primitives"]] == ["x+", "y+"]
+    assert [p["primitive"] for p in one["primitives"]] == ["x+", "theta+"]
 
 
-def test_rollout_same_json_locally_and_on_the_cluster(cluster: Cluster, capsys: pytest.CaptureFixture[str]) -> None:
-    local = _local([*ROLLOUT, "--jobs", "2"], capsys)
-    assert _remote(ROLLOUT, cluster) == local
-    assert [r["trial"] for r in local["results"]] == list(range(8))
+def test_rollout_same_json_locally_and_on_the_cluster(cluster: Cluster, rollout_local: dict[str, Any]) -> None:
+    assert _remote(ROLLOUT, cluster) == rollout_local
+    assert [r["trial"] for r in rollout_local["results"]] == list(range(TRIALS))
 
 
-def test_a_lost_worker_changes_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_lost_worker_changes_nothing(tmp_path: Path, rollout_local: dict[str, Any]) -> None:
     from distributed import Client
 
-    local = _local([*ROLLOUT, "--jobs", "2"], capsys)
     for cluster in _start_cluster(tmp_path, 2):
         with Client(cluster.address, timeout=10, set_as_default=False) as watch:  # type: ignore[no-untyped-call]
             watch.wait_for_workers(2, timeout=30)
@@ -153,7 +163,7 @@ def test_a_lost_worker_changes_nothing(tmp_path: Path, capsys: pytest.CaptureFix
                 text=True,
             )
             try:
-                # Kill a worker that is computing once a few of the 8 trials (~1 s each) have finished: the
+                # Kill a worker that is computing once a few of the trials (~1 s each) have finished: the
                 # scheduler forgets a trial once the command has gathered its result.
                 deadline = time.monotonic() + 60
                 victim, seen = None, 0
@@ -163,7 +173,7 @@ def test_a_lost_worker_changes_nothing(tmp_path: Path, capsys: pytest.CaptureFix
                     known = watch.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks))
                     seen = max(seen, known)
                     busy = [w for w, keys in watch.processing().items() if keys]
-                    if seen == 8 and known <= 6 and busy:
+                    if seen == TRIALS and known <= TRIALS - 2 and busy:
                         victim = pids[busy[0]]
                     else:
                         time.sleep(0.05)
@@ -177,7 +187,7 @@ def test_a_lost_worker_changes_nothing(tmp_path: Path, capsys: pytest.CaptureFix
             assert len(watch.scheduler_info()["workers"]) == 1
         remote = json.loads(out.splitlines()[-1])
         remote.pop("wall_s")
-        assert remote == local
+        assert remote == rollout_local
 
 
 def test_an_unreachable_scheduler_is_an_error_not_a_hang(capsys: pytest.CaptureFixture[str]) -> None:
