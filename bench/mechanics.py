@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -20,6 +22,7 @@ import numpy as np
 
 from geometry.part import PartGeometry
 from planner.contact_samples import random_problems, stack_problems
+from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
 from sim_backend.mechanics.contact_solver import solve_contacts
 from tandem.scenario_file import load_scenario
 
@@ -60,6 +63,49 @@ def solver_rates(problems: int = 2048, scalar_problems: int = 128, repeats: int 
     return {"batched_solves_per_s": batched, "scalar_solves_per_s": scalar, "batched_ratio": batched / scalar}
 
 
+def compiled_rates(problems: int = 2048, scalar_problems: int = 256, repeats: int = 5) -> dict[str, float]:
+    """Solves per second of the compiled solver, one problem per call (warm), against numpy's one-problem path.
+
+    Both are measured here on the same problems, after asserting identical solution sets and twists.
+    """
+    scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
+    part = PartGeometry.from_spec(scenario.part)
+    singles = random_problems(scenario, part, problems, seed=2024, velocity_error_m_s=0.01)
+    for b, p in enumerate(singles[:scalar_problems]):
+        ref, got = solve_contacts(p), solve_contacts_compiled(p)
+        same = np.array_equal(ref.distinct, got.distinct) and np.array_equal(ref.truncated, got.truncated)
+        if not same or not np.allclose(got.twist, ref.twist, rtol=1e-12, atol=0.0):
+            msg = f"problem {b}: compiled and numpy solvers found different solutions"
+            raise AssertionError(msg)
+    compiled = problems / _best_of(repeats, lambda: [solve_contacts_compiled(p) for p in singles])
+    scalar = scalar_problems / _best_of(repeats, lambda: [solve_contacts(p) for p in singles[:scalar_problems]])
+    return {
+        "compiled_solves_per_s": compiled,
+        "compiled_ratio": compiled / scalar,
+        "compiled_numpy_scalar_per_s": scalar,
+    }
+
+
+def compile_seconds() -> float:
+    """Wall time of the first compiled solve in a fresh interpreter with an empty numba cache (cold compile)."""
+    code = (
+        "import time\n"
+        "from bench.mechanics import REPO, random_problems, load_scenario, PartGeometry\n"
+        "sc = load_scenario(REPO / 'scenarios' / 'l_shape.toml')\n"
+        "(p,) = random_problems(sc, PartGeometry.from_spec(sc.part), 1, seed=1, velocity_error_m_s=0.01)\n"
+        "t = time.perf_counter()\n"
+        "from sim_backend.mechanics.compiled_solver import solve_contacts_compiled\n"
+        "solve_contacts_compiled(p)\n"
+        "print(time.perf_counter() - t)\n"
+    )
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        proc = subprocess.run(
+            [sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, check=True
+        )
+    return float(proc.stdout.strip().splitlines()[-1])
+
+
 def verify_all_seconds(samples: int = 1000) -> float:
     """Wall time of `tandem verify` on every primitive at `samples` samples, as a user runs it."""
     started = time.perf_counter()
@@ -81,6 +127,12 @@ def run() -> dict[str, Any]:
     print(
         f"contact solver: batched {figures['batched_solves_per_s']:.0f}/s, one at a time "
         f"{figures['scalar_solves_per_s']:.0f}/s, ratio {figures['batched_ratio']:.1f}x (identical solution sets)"
+    )
+    figures.update(compiled_rates())
+    figures["compile_s"] = compile_seconds()
+    print(
+        f"compiled solver: {figures['compiled_solves_per_s']:.0f}/s one problem per call, "
+        f"{figures['compiled_ratio']:.0f}x numpy's one-problem path; cold compile {figures['compile_s']:.1f} s"
     )
     figures["verify_all_s"] = verify_all_seconds()
     print(f"verify of all six primitives at 1000 samples: {figures['verify_all_s']:.1f} s")

@@ -26,6 +26,7 @@ The compiled solver never raises on a division by zero (error_model="numpy"), li
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
@@ -143,23 +144,26 @@ def _friction_wrench(xi: F64, a: F64, fw: F64, eps: float, length: float, out: F
     vx, vy, om = xi[0], xi[1], xi[2]
     ss = (vx * vx + vy * vy) + (length * om) * (length * om)
     reg2 = eps * eps * ss + _REST2
-    fx = np.empty(3)
-    fy = np.empty(3)
-    mom = np.empty(3)
-    ws = np.empty(3)
+    fx = fy = mom = ws = 0.0
     for i in range(3):
         ux = vx - om * a[i, 1]
         uy = vy + om * a[i, 0]
         s = math.sqrt((ux * ux + uy * uy) + reg2)
         w = fw[i] / s
-        ws[i] = w
-        fx[i] = -w * ux
-        fy[i] = -w * uy
-        mom[i] = a[i, 0] * fy[i] - a[i, 1] * fx[i]
-    reg = -eps * eps * ((ws[0] + ws[1]) + ws[2])
-    out[0] = ((fx[0] + fx[1]) + fx[2]) + reg * vx
-    out[1] = ((fy[0] + fy[1]) + fy[2]) + reg * vy
-    out[2] = ((mom[0] + mom[1]) + mom[2]) + reg * (length * length) * om
+        fxi = -w * ux
+        fyi = -w * uy
+        mi = a[i, 0] * fyi - a[i, 1] * fxi
+        if i == 0:
+            fx, fy, mom, ws = fxi, fyi, mi, w
+        else:
+            fx += fxi
+            fy += fyi
+            mom += mi
+            ws += w
+    reg = -eps * eps * ws
+    out[0] = fx + reg * vx
+    out[1] = fy + reg * vy
+    out[2] = mom + reg * (length * length) * om
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -1055,6 +1059,7 @@ def _solve_batch(
         )
 
 
+@functools.cache
 def _modes(max_roots: int) -> np.ndarray[Any, np.dtype[np.int8]]:
     """The slot order of `contact_solver._merge`: k4, k3, k2 (each mode × its root slots), k1, k0."""
     R = max_roots + 2
@@ -1062,6 +1067,7 @@ def _modes(max_roots: int) -> np.ndarray[Any, np.dtype[np.int8]]:
     return np.array(pairs, dtype=np.int8)
 
 
+@functools.cache
 def _tan_beta(per_support: int) -> F64:
     beta = (np.arange(per_support) + 0.5) / per_support * np.pi - 0.5 * np.pi
     return np.ascontiguousarray(np.tan(beta))
