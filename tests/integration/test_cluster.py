@@ -232,3 +232,31 @@ def test_jobs_and_cluster_exclude_each_other(capsys: pytest.CaptureFixture[str])
         main(["trials", "tests/data/tiny_task.toml", "--jobs", "2", "--cluster", "tcp://127.0.0.1:8786"])
     assert stop.value.code == 2
     assert "not allowed with argument" in capsys.readouterr().err
+
+
+def test_the_work_items_pickle_by_reference() -> None:
+    """What a worker receives: each command's work item pickles, its function by module and name (so a worker
+    needs Tandem installed, not this process's code), and computes the same after the round trip."""
+    import functools
+    import pickle
+
+    import cloudpickle  # type: ignore[import-untyped]
+
+    from tandem.commands import rollout, trials, verify
+    from tandem.scenario_file import load_scenario
+    from tandem.task_model import prepare_task
+
+    scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
+    task = load_scenario(REPO / "tests" / "data" / "tiny_task.toml")
+    items: list[functools.partial[Any]] = [
+        functools.partial(verify._verify_one, scenario, 8, 0, None, None),
+        functools.partial(rollout._trial, scenario, "x+", 0.3, 0, None),
+        functools.partial(trials._run, task, prepare_task(task, 0), 0),
+    ]
+    for item in items:
+        for dumps in (pickle.dumps, cloudpickle.dumps):
+            data = dumps(item)
+            assert item.func.__module__.encode() in data
+            assert pickle.loads(data).func is item.func
+    again = pickle.loads(cloudpickle.dumps(items[0]))
+    assert again("x+").to_json() == items[0]("x+").to_json()
