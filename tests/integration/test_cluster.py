@@ -33,6 +33,9 @@ BIN = Path(sys.executable).parent
 DASK = str(BIN / "dask")
 TANDEM = str(BIN / "tandem")
 
+# One xdist worker runs this module (`make test` uses --dist loadgroup): one shared cluster, not one per worker.
+pytestmark = pytest.mark.xdist_group("cluster")
+
 VERIFY = ["verify", "x+", "theta+", "--samples", "16", "--seed", "3"]
 TRIALS = 6
 ROLLOUT = ["rollout", "x+", "--trials", str(TRIALS), "--distance", "0.3", "--seed", "5"]
