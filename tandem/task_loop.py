@@ -108,12 +108,16 @@ class Decision:
     Attributes:
         sensed: the sensed part pose the tracker decided from.
         robots: the robots' estimated poses the sequencer planned from.
-        choice: `primitive d=… mode` for a push, `done`, or `stuck: …`.
+        choice: the primitive pushed (`x+` …), `done`, or `stuck: <reason>`.
+        distance_m: the push's robot travel [m] (0 without a push).
+        mode: the tracker's mode of the push (`orient`, `lateral`, `advance`; "" without a push).
     """
 
     sensed: Pose
     robots: tuple[Pose, Pose]
     choice: str
+    distance_m: float = 0.0
+    mode: str = ""
 
 
 @dataclass(frozen=True)
@@ -275,9 +279,7 @@ class TaskLoop:
                 result.outcome = f"stuck: {decision.reason}"
                 self._report(result, "", sensed, t_first)
                 return
-            result.decisions.append(
-                Decision(sensed, robots, f"{decision.primitive} d={decision.distance_m!r} {decision.mode}")
-            )
+            result.decisions.append(Decision(sensed, robots, decision.primitive, decision.distance_m, decision.mode))
             self._report(result, decision.primitive, sensed, t_first)
             plan = plans[id(decision)]
             for e in plan.events:

@@ -101,15 +101,8 @@ def _close(a: Pose, b: Pose) -> bool:
 
 def _same(a: Decision, b: Decision) -> bool:
     poses = _close(a.sensed, b.sensed) and all(_close(p, q) for p, q in zip(a.robots, b.robots, strict=True))
-    return poses and _kind(a) == _kind(b) and math.isclose(_distance(a), _distance(b), rel_tol=1e-9, abs_tol=1e-12)
-
-
-def _kind(d: Decision) -> str:
-    return d.choice.split(" d=")[0] + " " + d.choice.split()[-1]
-
-
-def _distance(d: Decision) -> float:
-    return float(d.choice.split(" d=")[1].split()[0]) if " d=" in d.choice else 0.0
+    same_push = (a.choice, a.mode) == (b.choice, b.mode)
+    return poses and same_push and math.isclose(a.distance_m, b.distance_m, rel_tol=1e-9, abs_tol=1e-12)
 
 
 @pytest.mark.timeout(240)
@@ -142,7 +135,7 @@ def test_the_coordinator_on_the_bus_makes_the_lockstep_decisions_from_the_same_p
             robots.close()
 
     bus = result.decisions
-    assert [d.choice.split(" d=")[0] for d in bus] == [d.choice.split(" d=")[0] for d in lockstep.decisions]
+    assert [d.choice for d in bus] == [d.choice for d in lockstep.decisions]
     diverged = [k for k, (a, b) in enumerate(zip(bus, lockstep.decisions, strict=True)) if not _same(a, b)]
     assert not diverged, f"decisions {diverged} differ: {bus[diverged[0]]} vs {lockstep.decisions[diverged[0]]}"
     assert result.outcome == "goal"
