@@ -117,20 +117,10 @@ def test_warm_start_matches(scenario: Scenario, part: PartGeometry) -> None:
     assert _max_rel_difference(a, c) <= RTOL
 
 
-@pytest.mark.parametrize("seed", [11, 12])
-def test_every_compiled_solution_satisfies_the_complementarity_system(
-    scenario: Scenario, part: PartGeometry, seed: int
+def test_every_compiled_solution_of_the_regression_states_satisfies_the_complementarity_system(
+    scenario: Scenario,
 ) -> None:
-    """The property test of test_contact_solver.py on the compiled solver: Eqs. 3–7 to 1e-8."""
-    batch = stack_problems(random_problems(scenario, part, 60, seed=seed, velocity_error_m_s=0.05))
-    sols = solve_contacts_compiled(batch)
-    checked = 0
-    for b in range(batch.batch):
-        for s in sols.solutions(b):
-            worst = residuals(batch, b, s)
-            assert max(worst.values()) <= RESIDUAL_TOL, (b, s.modes, worst)
-            checked += 1
-    assert checked >= 60
+    """The random-problem property runs on both solvers in test_contact_solver.py; here the tests/data states."""
     for _, p in _regression_problems(scenario):
         for s in solve_contacts_compiled(p).solutions(0):
             assert max(residuals(p, 0, s).values()) <= RESIDUAL_TOL

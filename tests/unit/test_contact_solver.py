@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -10,12 +11,14 @@ import pytest
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.contact_samples import primitive_problem, random_problems, stack_problems
+from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
 from sim_backend.mechanics.contact_solver import (
     SLN,
     SLP,
     STICK,
     ContactProblem,
     ContactSolution,
+    ContactSolutions,
     solve_contacts,
 )
 from tests.oracle.fb_solver import OracleProblem, support_wrench
@@ -108,12 +111,15 @@ def test_robot_speed_scales_the_twist_and_not_the_forces(scenario: Scenario, par
             np.testing.assert_allclose(sb.lambda_n, sa.lambda_n, rtol=1e-6, atol=1e-8)
 
 
+@pytest.mark.parametrize("solve", [solve_contacts, solve_contacts_compiled], ids=["numpy", "compiled"])
 @pytest.mark.parametrize("seed", [11, 12])
-def test_every_solution_satisfies_the_complementarity_system(scenario: Scenario, part: PartGeometry, seed: int) -> None:
-    """Property: on random configurations every returned solution satisfies Eqs. 3–7 to 1e-8."""
+def test_every_solution_satisfies_the_complementarity_system(
+    scenario: Scenario, part: PartGeometry, seed: int, solve: Callable[[ContactProblem], ContactSolutions]
+) -> None:
+    """Property: on random configurations every solution of either solver satisfies Eqs. 3–7 to 1e-8."""
     problems = random_problems(scenario, part, 60, seed=seed, velocity_error_m_s=0.05)
     batch = stack_problems(problems)
-    sols = solve_contacts(batch)
+    sols = solve(batch)
     checked = 0
     for b in range(batch.batch):
         for s in sols.solutions(b):
