@@ -40,11 +40,13 @@ from sim_backend.mechanics.contact_solver import (
     _K2,
     _K3,
     _LADDER,
+    ALL_GROUPS,
     DEFAULT_SETTINGS,
     SEP,
     STICK,
     ContactProblem,
     ContactSolutions,
+    ModeGroup,
     SolverSettings,
 )
 from sim_backend.mechanics.support_friction import REST_SPEED_M_S
@@ -57,6 +59,22 @@ _F = TypeVar("_F", bound=Callable[..., Any])
 def _kernel(fn: _F) -> _F:
     """`numba.njit` with the module's options (nopython, cached, numpy's error model), typed for mypy."""
     return cast(_F, njit(**_JIT)(fn))
+
+
+# Mode groups as bits, in slot order (contact_solver.ModeGroup).
+G_K4, G_K3, G_K2, G_K1, G_K0 = 1, 2, 4, 8, 16
+_GROUP_BITS = {
+    ModeGroup.STICK_STICK: G_K4,
+    ModeGroup.STICK_SLIDE: G_K3,
+    ModeGroup.TWO_ROWS: G_K2,
+    ModeGroup.ONE_SLIDE: G_K1,
+    ModeGroup.FREE: G_K0,
+}
+
+
+def group_bits(groups: frozenset[ModeGroup]) -> int:
+    """The bit mask of `groups`."""
+    return sum(_GROUP_BITS[g] for g in groups)
 
 
 _INV_PHI = 0.5 * (np.sqrt(5.0) - 1.0)
@@ -919,44 +937,56 @@ def _solve_one(
     ln_max: F64,
     force_max: F64,
     plane: F64,
+    groups: int,
 ) -> bool:
     C = valid.shape[0]
     R = max_roots + 2
-    _solve_k4(
-        N, T, bn, bt, active, a, fw, mu, length, eps, tf, tv, valid, twist, lam_n, lam_t, ln_min, ln_max, force_max, 0
-    )
-    _solve_k3(N, T, bn, bt, active, a, fw, mu, length, eps, tf, tv, valid, twist, lam_n, lam_t, 1)
-    trunc = _solve_k2(
-        N, T, bn, bt, active, a, fw, mu, length, eps, tan_beta, max_roots, tf, tv, rtol, valid, twist, lam_n, lam_t, 5
-    )
+    if groups & G_K4:
+        _solve_k4(
+            N, T, bn, bt, active, a, fw, mu, length, eps, tf, tv, valid, twist, lam_n, lam_t, ln_min, ln_max,
+            force_max, 0,
+        )  # fmt: skip
+    if groups & G_K3:
+        _solve_k3(N, T, bn, bt, active, a, fw, mu, length, eps, tf, tv, valid, twist, lam_n, lam_t, 1)
+    trunc = False
+    if groups & G_K2:
+        trunc = _solve_k2(
+            N, T, bn, bt, active, a, fw, mu, length, eps, tan_beta, max_roots, tf, tv, rtol, valid, twist, lam_n,
+            lam_t, 5,
+        )  # fmt: skip
     k1 = 5 + 6 * R
-    unconv = _solve_k1(
-        N,
-        T,
-        bn,
-        bt,
-        active,
-        a,
-        fw,
-        mu,
-        length,
-        eps,
-        dirs,
-        ladder,
-        warm,
-        has_warm,
-        tf,
-        tv,
-        rtol,
-        valid,
-        twist,
-        lam_n,
-        lam_t,
-        k1,
-        plane,
-    )
+    unconv = False
+    if groups & G_K1:
+        unconv = _solve_k1(
+            N,
+            T,
+            bn,
+            bt,
+            active,
+            a,
+            fw,
+            mu,
+            length,
+            eps,
+            dirs,
+            ladder,
+            warm,
+            has_warm,
+            tf,
+            tv,
+            rtol,
+            valid,
+            twist,
+            lam_n,
+            lam_t,
+            k1,
+            plane,
+        )
+    elif has_warm:
+        plane[:] = warm  # numpy's solver hands the warm start back when it does not minimise
     s0 = k1 + 4
-    valid[s0] = ((-bn[0] >= -tv) or not active[0]) and ((-bn[1] >= -tv) or not active[1])
+    if groups & G_K0:
+        valid[s0] = ((-bn[0] >= -tv) or not active[0]) and ((-bn[1] >= -tv) or not active[1])
     twist[s0] = 0.0
     lam_n[s0] = 0.0
     lam_t[s0] = 0.0
@@ -1024,6 +1054,7 @@ def _solve_batch(
     force_max: F64,
     plane: F64,
     truncated: Any,
+    groups: int,
 ) -> None:
     for b in range(N.shape[0]):
         truncated[b] = _solve_one(
@@ -1056,6 +1087,7 @@ def _solve_batch(
             ln_max[b],
             force_max[b],
             plane[b],
+            groups,
         )
 
 
@@ -1074,10 +1106,17 @@ def _tan_beta(per_support: int) -> F64:
 
 
 def solve_contacts_compiled(
-    problem: ContactProblem, settings: SolverSettings = DEFAULT_SETTINGS, warm_start: F64 | None = None
+    problem: ContactProblem,
+    settings: SolverSettings = DEFAULT_SETTINGS,
+    warm_start: F64 | None = None,
+    groups: frozenset[ModeGroup] = ALL_GROUPS,
 ) -> ContactSolutions:
-    """`contact_solver.solve_contacts` (all mode groups), compiled: the same slots, solutions and flags.
+    """`contact_solver.solve_contacts`, compiled: the same solutions, flags and plane minimisers.
 
+    With every group (the default) the slots are numpy's too. With some groups only, the slots keep the full
+    layout (the other groups' slots are never valid) where numpy's solver returns just the solved groups'
+    slots, in the same order: the solutions, which slot of them is lowest, and their merging (only among the
+    solved groups) are the same.
     Problems are solved one after another by compiled scalar code (`settings.chunk` plays no part).
     """
     B = problem.batch
@@ -1127,6 +1166,7 @@ def solve_contacts_compiled(
         force_max,
         plane,
         truncated,
+        group_bits(groups),
     )
     return ContactSolutions(
         valid=valid,

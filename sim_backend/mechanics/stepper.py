@@ -13,14 +13,17 @@ All functions are pure and batched over a leading sample axis B.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from geometry.linalg import F64, rot2
+from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
 from sim_backend.mechanics.contact_problem import ContactGeometry, build_problem, contact_geometry
 from sim_backend.mechanics.contact_solver import (
+    ALL_GROUPS,
     DEFAULT_SETTINGS,
     ContactMode,
     ContactProblem,
@@ -28,9 +31,21 @@ from sim_backend.mechanics.contact_solver import (
     ModeGroup,
     SolverSettings,
     mode_group,
-    solve_contacts,
 )
 from sim_backend.mechanics.support_friction import dissipation
+
+SolveFn = Callable[[ContactProblem, SolverSettings, F64 | None, frozenset[ModeGroup]], ContactSolutions]
+"""A contact solver: (problem, settings, warm start, groups) → solutions."""
+
+
+def _compiled(
+    problem: ContactProblem, settings: SolverSettings, warm: F64 | None, groups: frozenset[ModeGroup]
+) -> ContactSolutions:
+    return solve_contacts_compiled(problem, settings, warm, groups)
+
+
+PRODUCTION_SOLVER: SolveFn = _compiled
+"""The product's solver: the compiled one. `contact_solver.solve_contacts` is the reference tests compare it to."""
 
 
 @dataclass(frozen=True)
@@ -121,6 +136,7 @@ def solve_state(
     settings: StepSettings,
     previous_twist: F64 | None = None,
     warm_start: F64 | None = None,
+    solve: SolveFn = PRODUCTION_SOLVER,
 ) -> ContactState:
     """All contact solutions at the current state, and the one to propagate.
 
@@ -132,9 +148,10 @@ def solve_state(
         settings: step settings.
         previous_twist: `(B, 3)` twist propagated at the previous step, or None on the first step.
         warm_start: `plane_twists` of the previous step's solutions, or None.
+        solve: the contact solver (the reference one in tests).
     """
     geometry, problem = _problem(pose, robot_centres, robot_velocities, part, settings)
-    solutions = solve_contacts(problem, settings.solver, warm_start)
+    solutions = solve(problem, settings.solver, warm_start, ALL_GROUPS)
     chosen, twist = select_solution(
         solutions,
         previous_twist,
@@ -199,6 +216,7 @@ def solve_state_persistent(
     settings: StepSettings,
     previous: ContactState | None,
     robot_spins: F64 | None = None,
+    solve: SolveFn = PRODUCTION_SOLVER,
 ) -> ContactState:
     """One simulated world (B = 1): keep the previous mode group while it still solves the problem.
 
@@ -212,15 +230,16 @@ def solve_state_persistent(
     """
     geometry, problem = _problem(pose, robot_centres, robot_velocities, part, settings, robot_spins)
     if not np.any(problem.active):
-        sol = solve_contacts(problem, settings.solver, None, frozenset({ModeGroup.FREE}))
-        return ContactState(geometry, sol, np.zeros(1, dtype=np.int64), np.zeros((1, 3)), complete=False)
+        sol = solve(problem, settings.solver, None, frozenset({ModeGroup.FREE}))
+        free = np.full(1, sol.modes.shape[0] - 1, dtype=np.int64)  # the sep/sep slot is the last in any layout
+        return ContactState(geometry, sol, free, np.zeros((1, 3)), complete=False)
     prev_twist = None if previous is None else previous.twist
     warm = None if previous is None else previous.solutions.plane_twists
     modes = None if previous is None else previous.modes
     first = _PERSIST[mode_group(modes)] if modes is not None else None
     order = ([first] if first is not None else []) + [g for g in _CASCADE if g != first]
     for groups in order:
-        sol = solve_contacts(problem, settings.solver, warm, groups)
+        sol = solve(problem, settings.solver, warm, groups)
         if np.any(sol.distinct):
             chosen, twist = select_solution(
                 sol,
@@ -234,7 +253,7 @@ def solve_state_persistent(
         if ModeGroup.ONE_SLIDE in groups:
             warm = sol.plane_twists
     # No group has a solution: confirm with the full enumeration (and report it as such).
-    sol = solve_contacts(problem, settings.solver, warm)
+    sol = solve(problem, settings.solver, warm, ALL_GROUPS)
     chosen, twist = select_solution(
         sol,
         prev_twist,

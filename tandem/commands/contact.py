@@ -28,8 +28,9 @@ import numpy as np
 from geometry.linalg import F64
 from geometry.polygon import self_intersection, signed_area
 from messages.scenario import MechanicsSpec
+from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
 from sim_backend.mechanics.contact_problem import ContactGeometry, build_problem, contact_geometry
-from sim_backend.mechanics.contact_solver import ContactProblem, solve_contacts
+from sim_backend.mechanics.contact_solver import ContactProblem
 from sim_backend.mechanics.support_friction import SupportError, support_loads_checked
 from tandem.cli_common import (
     UsageError,
@@ -187,7 +188,7 @@ def build_contact_problem(cfg: ContactInput) -> tuple[ContactProblem, ContactGeo
 def solve_input(cfg: ContactInput) -> dict[str, Any]:
     """Every solution of the configuration, as the `--json` object."""
     problem, geometry = build_contact_problem(cfg)
-    solutions = solve_contacts(problem)
+    solutions = solve_contacts_compiled(problem)
     out = []
     for s in solutions.solutions(0):
         out.append(

@@ -4,18 +4,22 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
+from geometry.linalg import F64
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.contact_samples import random_problems, stack_problems
 from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
 from sim_backend.mechanics.contact_solver import (
     DEFAULT_SETTINGS,
+    ContactMode,
     ContactProblem,
     ContactSolutions,
+    ModeGroup,
     SolverSettings,
     solve_contacts,
 )
@@ -124,3 +128,89 @@ def test_every_compiled_solution_of_the_regression_states_satisfies_the_compleme
     for _, p in _regression_problems(scenario):
         for s in solve_contacts_compiled(p).solutions(0):
             assert max(residuals(p, 0, s).values()) <= RESIDUAL_TOL
+
+
+def _compact(c: ContactSolutions, a: ContactSolutions) -> ContactSolutions:
+    """The compiled full-layout result restricted to the slots whose mode pairs numpy's subset solve returned."""
+    full = [tuple(m) for m in c.modes]
+    # Slots of a mode pair repeat (root slots): take the numpy layout's pairs in order, each at its next slot.
+    taken: list[int] = []
+    for m in a.modes:
+        start = taken[-1] + 1 if taken else 0
+        taken.append(full.index(tuple(m), start))
+    idx = np.array(taken)
+    fields = {name: getattr(c, name) for name in c.__dict__}
+    for name in ("valid", "distinct", "twist", "lambda_n", "lambda_t", "lambda_n_min", "lambda_n_max", "force_max"):
+        fields[name] = fields[name][:, idx]
+    fields["modes"] = c.modes[idx]
+    return ContactSolutions(**fields)
+
+
+@pytest.mark.parametrize(
+    "groups",
+    [
+        frozenset({ModeGroup.STICK_STICK, ModeGroup.STICK_SLIDE}),
+        frozenset({ModeGroup.TWO_ROWS}),
+        frozenset({ModeGroup.ONE_SLIDE}),
+        frozenset({ModeGroup.FREE}),
+    ],
+    ids=["closed-form", "two-rows", "one-slide", "free"],
+)
+def test_a_subset_of_mode_groups_matches_the_numpy_subset_solve(
+    scenario: Scenario, part: PartGeometry, groups: frozenset[ModeGroup]
+) -> None:
+    """A simulated world solves one group at a time: same solutions, merging among that group only, same flags.
+
+    Other groups' slots are never valid, and the plane minimisers are the warm start handed back when the
+    single-slide group is not solved.
+    """
+    batch = stack_problems(random_problems(scenario, part, 150, seed=108, velocity_error_m_s=0.05))
+    warm = solve_contacts(
+        stack_problems(random_problems(scenario, part, 150, seed=109, velocity_error_m_s=0.05))
+    ).plane_twists
+    for w in (None, warm):
+        a = solve_contacts(batch, warm_start=w, groups=groups)
+        c = solve_contacts_compiled(batch, warm_start=w, groups=groups)
+        assert int(np.sum(c.valid)) == int(np.sum(a.valid)) > 0 or groups == frozenset({ModeGroup.FREE})
+        assert _max_rel_difference(a, _compact(c, a)) <= RTOL
+
+
+def test_a_closed_loop_world_steps_bit_identically_with_either_solver(scenario: Scenario) -> None:
+    """The lockstep world (persistent mode groups, B = 1) under the reference solver and the compiled one.
+
+    Every step's solve inputs, propagated twist and mode pair are identical: a closed loop amplifies any
+    difference into different trajectories within seconds.
+    """
+    import sim_backend.world as world_module
+    from sim_backend.mechanics import stepper
+    from tandem.lockstep import run_trial
+
+    def reference(p: ContactProblem, s: SolverSettings, w: F64 | None, g: frozenset[ModeGroup]) -> ContactSolutions:
+        return solve_contacts(p, s, w, g)
+
+    runs = []
+    original = world_module.solve_state_persistent
+    try:
+        for solve in (reference, stepper.PRODUCTION_SOLVER):
+            steps: list[tuple[F64, F64, object]] = []
+
+            def recorded(
+                *args: Any, solve: stepper.SolveFn = solve, steps: list[tuple[F64, F64, object]] = steps, **kw: Any
+            ) -> stepper.ContactState:
+                state = stepper.solve_state_persistent(*args, **kw, solve=solve)
+                steps.append((args[1].copy(), state.twist.copy(), state.modes))
+                return state
+
+            world_module.solve_state_persistent = recorded  # type: ignore[assignment]
+            result = run_trial(scenario, "theta+", 0.3, seed=5, trial=2, box=None)
+            runs.append((steps, result.final))
+    finally:
+        world_module.solve_state_persistent = original
+    (a, fa), (c, fc) = runs
+    assert len(a) == len(c) > 100
+    assert sum(1 for s in a if s[2] is not None and s[2] != (ContactMode.SEP, ContactMode.SEP)) > 50
+    for i, (x, y) in enumerate(zip(a, c, strict=True)):
+        assert np.array_equal(x[0], y[0]), f"step {i}: robot centres"
+        assert np.array_equal(x[1], y[1]), f"step {i}: twist"
+        assert x[2] == y[2], f"step {i}: modes"
+    assert fa == fc
