@@ -3,8 +3,9 @@
 Recorder: the bus messages of a real recorded sim run (tracker frames, commands, serial traffic, status,
 events …, in their order and with their log times) go through `Recorder.record` (type lookup, JSON Schema
 channels, plus the Foxglove protobuf poses, transforms and logs it derives) and through a bare
-`mcap.Writer.add_message` with one channel per key, both zstd; best of seven each, interleaved. Replay: a real sim
-run of the tiny task is recorded, then re-executed; speed = recorded cell-clock seconds per wall second of `check`.
+`mcap.Writer.add_message` with one channel per key, both with the recorder's compression (zstd) and chunk size;
+best of seven each, interleaved. Replay: a real sim run of the tiny task is recorded, then re-executed; speed =
+recorded cell-clock seconds per wall second of `check`.
 """
 
 from __future__ import annotations
@@ -15,9 +16,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import Writer
 
-from logs.recorder import Recorder
+from logs.recorder import CHUNK_SIZE, COMPRESSION, Recorder
 from logs.replay import check, load_run
 
 REPO = Path(__file__).resolve().parents[1]
@@ -30,7 +31,9 @@ Recorded = list[tuple[str, int, bytes]]
 def _bare(path: Path, messages: Recorded) -> float:
     started = time.perf_counter()
     with path.open("wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD)
+        # The recorder's chunk settings: the writer's default 1 MiB chunks are cheaper to build than its 4 MiB
+        # ones, which made the ratio partly a comparison of chunk sizes.
+        w = Writer(f, compression=COMPRESSION, chunk_size=CHUNK_SIZE)
         w.start()
         sid = w.register_schema("tandem", "jsonschema", b"{}")
         channels: dict[str, int] = {}

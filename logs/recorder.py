@@ -58,6 +58,9 @@ class CellSubscriber(Protocol):
 
 
 POLL_S = 0.005  # the writer's sleep when it has drained everything [s]
+BATCH = 512  # messages the writer drains between two looks at the clock (≈ 2 ms of writing)
+CHUNK_SIZE = 4 * 1024 * 1024  # a chunk is closed at this size [B] or every `flush_period_s`, whichever is first
+COMPRESSION = CompressionType.ZSTD  # of every chunk
 PROFILE = ""  # our own JSON channels plus Foxglove's protobuf ones: no single MCAP profile fits
 
 
@@ -72,6 +75,26 @@ def _sniff_type(payload: bytes) -> str:
     except ValueError:
         return ""
     return str(raw.get("type", "")) if isinstance(raw, dict) else ""
+
+
+class _Channel:
+    """A channel the writer sends to: its id and message count, and for a bus channel how to route and derive.
+
+    `prefix` is how its messages begin: a key carries one type, so comparing a payload's first bytes with those
+    of the key's last channel is all the routing almost every message needs. `derive` writes the viz messages
+    of one of its messages (`None` for most types).
+    """
+
+    __slots__ = ("cid", "count", "derive", "prefix", "topic")
+
+    def __init__(
+        self, topic: str, cid: int, prefix: bytes = b"", derive: Callable[[int, bytes], None] | None = None
+    ) -> None:
+        self.topic = topic
+        self.cid = cid
+        self.prefix = prefix
+        self.derive = derive
+        self.count = 0
 
 
 class Recorder:
@@ -102,30 +125,41 @@ class Recorder:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self._file: IO[bytes] = path.open("xb")
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
+        self._writer = Writer(self._file, compression=COMPRESSION, chunk_size=CHUNK_SIZE)
         self._writer.start(profile=PROFILE, library="tandem")
         self._writer.add_metadata("manifest", {k: json.dumps(v, sort_keys=True) for k, v in manifest.items()})
         self._writer.flush()  # type: ignore[no-untyped-call]
         self._scene = scene
         self._flush_ns = round(flush_period_s * 1e9)
         self._viz_every = max(1, viz_every)
-        self._frames_seen = 0
+        self._frames_to_viz = 1  # tracker frames until the next one converted for the viewers (the first is)
         self._clock = clock_ns
         # Appending to a deque is atomic and wakes nobody; the writer drains it every `POLL_S`. A queue that woke
         # the writer for every sample cost a thread switch per message (a third of the recorder's throughput).
         self._pending: deque[tuple[int, int, str, bytes]] = deque()
         self._stopping = threading.Event()
         self._channels: dict[tuple[str, str], int] = {}
-        self._routes: dict[tuple[str, str], tuple[int, type[Any] | None]] = {}
         self._schemas: dict[str, int] = {}
-        self._by_key: dict[str, tuple[bytes, tuple[int, type[Any] | None]]] = {}
-        self._viz_channels: dict[str, int] = {}
+        # Every channel the writer sends to, in the order they were registered (for `counts`); bus channels by
+        # (key, type name), the last one of each key by key, viz channels by topic.
+        self._sent: list[_Channel] = []
+        self._routes: dict[tuple[str, str], _Channel] = {}
+        self._by_key: dict[str, _Channel] = {}
+        self._viz_channels: dict[str, _Channel] = {}
+        self._pose_channels: dict[str, _Channel] = {}
         self._bodies = foxglove.BodyViz()
-        self.counts: Counter[str] = Counter()
         self.undecodable = 0
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
         self._closed = False
+
+    @property
+    def counts(self) -> Counter[str]:
+        """Messages written so far, by topic (the key for bus messages, of whatever type)."""
+        counts: Counter[str] = Counter()
+        for channel in list(self._sent):
+            counts[channel.topic] += channel.count
+        return counts
 
     # -- inputs (any thread) -----------------------------------------------------------------------------
 
@@ -158,11 +192,7 @@ class Recorder:
         while True:
             stopping = self._stopping.is_set()  # read before draining: whatever came before close() is written
             while pending:
-                item = pending.popleft()
-                try:
-                    self._write(*item)
-                except Exception:  # one bad message must not end the recording
-                    _log.exception("recorder could not write a message")
+                self._drain(min(len(pending), BATCH))
                 if time.monotonic_ns() - last_flush >= self._flush_ns:
                     break
             if time.monotonic_ns() - last_flush >= self._flush_ns:
@@ -173,6 +203,26 @@ class Recorder:
                 break
             if not pending:
                 self._stopping.wait(POLL_S)
+
+    def _drain(self, n: int) -> None:
+        """Write the `n` oldest queued messages and what they derive."""
+        # The per-message path is a dict lookup, a prefix check and the write: everything else (sniffing the
+        # type, registering the channel) happens once per key and type, in `_route`.
+        popleft = self._pending.popleft
+        by_key = self._by_key
+        add = self._writer.add_message
+        for _ in range(n):
+            log_ns, publish_ns, key, payload = popleft()
+            try:
+                channel = by_key.get(key)
+                if channel is None or not payload.startswith(channel.prefix):
+                    channel = self._route(key, payload)
+                add(channel.cid, log_ns, payload, publish_ns)
+                channel.count += 1
+                if channel.derive is not None:
+                    channel.derive(log_ns, payload)
+            except Exception:  # one bad message must not end the recording
+                _log.exception("recorder could not write a message")
 
     def _schema(self, name: str, encoding: str, data: bytes) -> int:
         sid = self._schemas.get(name)
@@ -191,76 +241,89 @@ class Recorder:
             self._channels[(topic, schema_name)] = cid
         return cid
 
-    def _write(self, log_ns: int, publish_ns: int, key: str, payload: bytes) -> None:
-        # A key carries one type: checking the payload's first bytes against the key's last type is a tenth of
-        # the cost of sniffing it.
-        known = self._by_key.get(key)
-        if known is not None and payload.startswith(known[0]):
-            cid, cls = known[1]
-        else:
-            type_name = _sniff_type(payload)
-            route = self._routes.get((key, type_name))
-            if route is None:
-                route = self._route(key, type_name)
-            cid, cls = route
-            if cls is not None:
-                self._by_key[key] = (b'{"type":"' + type_name.encode() + b'"', route)
-        self._writer.add_message(cid, log_ns, payload, publish_ns)
-        self.counts[key] += 1
-        if cls is None:
+    def _route(self, key: str, payload: bytes) -> _Channel:
+        """The channel of a message whose type is not its key's last one (or the key's first message)."""
+        type_name = _sniff_type(payload)
+        channel = self._routes.get((key, type_name))
+        if channel is None:
+            cls = MESSAGE_TYPES.get(type_name)
+            if cls is None:
+                # Not ours (or garbage a peer sent): kept as it was, for whoever investigates.
+                cid = self._channel(key, "tandem.Unknown", "", lambda: b"", "json")
+                channel = _Channel(key, cid, derive=self._undecodable)
+            else:
+                cid = self._channel(
+                    key, f"tandem.{type_name}", "jsonschema", lambda: json.dumps(json_schema(cls)).encode(), "json"
+                )
+                derive = {TrackerFrame: self._frame_viz, Event: self._event_viz, Plan: self._plan_viz}.get(cls)
+                channel = _Channel(key, cid, b'{"type":"' + type_name.encode() + b'"', derive)
+            self._routes[(key, type_name)] = channel
+            self._sent.append(channel)
+        if channel.prefix:  # never for unknown types: an empty prefix would match any payload
+            self._by_key[key] = channel
+        return channel
+
+    def _undecodable(self, log_ns: int, payload: bytes) -> None:
+        self.undecodable += 1
+
+    def _frame_viz(self, log_ns: int, payload: bytes) -> None:
+        # Poses for the viewers from every `viz_every`-th frame (10 Hz of a 100 Hz tracker, whatever the sim
+        # speed): a part moving ≤ 0.11 m/s moves 1 cm between them, and converting every frame would cost the
+        # recorder most of its throughput. Every frame stays in its JSON channel.
+        self._frames_to_viz -= 1
+        if self._frames_to_viz:
+            return
+        self._frames_to_viz = self._viz_every
+        try:
+            t_ns, bodies = foxglove.frame_bodies(json.loads(payload))
+            poses, transforms = self._bodies.encode(t_ns, bodies)
+        except (KeyError, TypeError, ValueError):
             self.undecodable += 1
             return
-        if cls is TrackerFrame:
-            # Poses for the viewers from every `viz_every`-th frame (10 Hz of a 100 Hz tracker, whatever the sim
-            # speed): a part moving ≤ 0.11 m/s moves 1 cm between them, and converting every frame would cost the
-            # recorder most of its throughput. Every frame stays in its JSON channel.
-            self._frames_seen += 1
-            if (self._frames_seen - 1) % self._viz_every:
-                return
-            try:
-                t_ns, bodies = foxglove.frame_bodies(json.loads(payload))
-                poses, transforms = self._bodies.encode(t_ns, bodies)
-            except (KeyError, TypeError, ValueError):
-                self.undecodable += 1
-                return
-            for name, pose in poses:
-                self._viz(f"/viz/{name}/pose", PoseInFrame, pose, log_ns)
-            self._viz("/viz/tf", FrameTransforms, transforms, log_ns)
-        elif cls is Event or cls is Plan:
-            try:
-                message = from_dict(cls, json.loads(payload))
-            except (MessageError, ValueError):
-                self.undecodable += 1
-                return
-            if isinstance(message, Event):
-                self._viz("/viz/log", Log, foxglove.log(message).SerializeToString(), log_ns)
-            elif isinstance(message, Plan) and self._scene is not None:
-                self._viz("/viz/scene", SceneUpdate, self._scene(message).SerializeToString(), log_ns)
+        add = self._writer.add_message
+        for name, pose in poses:
+            channel = self._pose_channels.get(name)
+            if channel is None:
+                channel = self._pose_channels[name] = self._viz_channel(f"/viz/{name}/pose", PoseInFrame)
+            add(channel.cid, log_ns, pose, log_ns)
+            channel.count += 1
+        self._viz("/viz/tf", FrameTransforms, transforms, log_ns)
 
-    def _route(self, key: str, type_name: str) -> tuple[int, type[Any] | None]:
-        cls = MESSAGE_TYPES.get(type_name)
-        if cls is None:
-            # Not ours (or garbage a peer sent): kept as it was, for whoever investigates.
-            cid = self._channel(key, "tandem.Unknown", "", lambda: b"", "json")
-        else:
+    def _event_viz(self, log_ns: int, payload: bytes) -> None:
+        try:
+            event = from_dict(Event, json.loads(payload))
+        except (MessageError, ValueError):
+            self.undecodable += 1
+            return
+        self._viz("/viz/log", Log, foxglove.log(event).SerializeToString(), log_ns)
+
+    def _plan_viz(self, log_ns: int, payload: bytes) -> None:
+        try:
+            plan = from_dict(Plan, json.loads(payload))
+        except (MessageError, ValueError):
+            self.undecodable += 1
+            return
+        if self._scene is not None:
+            self._viz("/viz/scene", SceneUpdate, self._scene(plan).SerializeToString(), log_ns)
+
+    def _viz_channel(self, topic: str, cls: type[ProtoMessage]) -> _Channel:
+        channel = self._viz_channels.get(topic)
+        if channel is None:
             cid = self._channel(
-                key, f"tandem.{type_name}", "jsonschema", lambda: json.dumps(json_schema(cls)).encode(), "json"
-            )
-        self._routes[(key, type_name)] = (cid, cls)
-        return cid, cls
-
-    def _viz(self, topic: str, cls: type[ProtoMessage], data: bytes, log_ns: int) -> None:
-        cid = self._viz_channels.get(topic)
-        if cid is None:
-            cid = self._viz_channels[topic] = self._channel(
                 topic,
                 cls.DESCRIPTOR.full_name,
                 "protobuf",
                 lambda: build_file_descriptor_set(cls).SerializeToString(),
                 "protobuf",
             )
-        self._writer.add_message(cid, log_ns, data, log_ns)
-        self.counts[topic] += 1
+            channel = self._viz_channels[topic] = _Channel(topic, cid)
+            self._sent.append(channel)
+        return channel
+
+    def _viz(self, topic: str, cls: type[ProtoMessage], data: bytes, log_ns: int) -> None:
+        channel = self._viz_channel(topic, cls)
+        self._writer.add_message(channel.cid, log_ns, data, log_ns)
+        channel.count += 1
 
     def close(self) -> None:
         """Write what is queued, finish the file (summary, indexes) and close it. Idempotent."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections import Counter
 from pathlib import Path
 
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -14,7 +15,7 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from mcap.reader import make_reader
 
 from logs.foxglove import WORLD, BodyViz, stamp
-from logs.recorder import Recorder
+from logs.recorder import BATCH, Recorder
 from messages.codec import encode
 from messages.control import Event
 from messages.tracker import BodyPose, TrackerFrame
@@ -94,3 +95,40 @@ def test_channels_follow_key_and_type_and_poses_come_from_one_frame_in_ten(tmp_p
     assert poses[1].timestamp.seconds == 0
     assert poses[1].timestamp.nanos == 100_000_000
     assert rec.undecodable == 2
+
+
+def test_every_message_lands_on_its_types_channel_across_batches_and_flushes(tmp_path: Path) -> None:
+    # More messages than one drain batch, a chunk closed after every batch, and a key whose type changes back and
+    # forth: the per-key route cache must follow every change and lose nothing.
+    path = tmp_path / "run.mcap"
+    rec = Recorder(path, {"test": True}, flush_period_s=0.0, viz_every=1)
+    key = "tandem/t/mixed"
+    sent: list[tuple[str, int]] = []
+    for k in range(3 * BATCH + 7):
+        if k % 5 == 4:
+            payload = encode(Event(k, "test", "tick", f"event {k}"))
+            schema = "tandem.Event"
+        else:
+            payload = encode(TrackerFrame(k, k, (BodyPose("part", 0.001 * k, 0.0, 0.0),)))
+            schema = "tandem.TrackerFrame"
+        rec.record(key, payload, log_ns=10 + k)
+        sent.append((schema, 10 + k))
+    rec.close()
+
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        got = [(s.name if s else "", m.log_time) for s, c, m in reader.iter_messages(topics=[key]) if c.topic == key]
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    assert summary.statistics is not None
+    file_counts = Counter[str]()
+    for cid, c in summary.channels.items():
+        file_counts[c.topic] += summary.statistics.channel_message_counts.get(cid, 0)
+    assert got == sent
+    frames = sum(1 for schema, _ in sent if schema == "tandem.TrackerFrame")
+    assert rec.counts == file_counts
+    assert rec.counts[key] == len(sent)
+    assert rec.counts["/viz/part/pose"] == rec.counts["/viz/tf"] == frames
+    assert rec.counts["/viz/log"] == len(sent) - frames
+    assert rec.undecodable == 0
