@@ -28,9 +28,11 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
+import numba
 import numpy as np
 from numba import njit
 
@@ -59,6 +61,11 @@ _F = TypeVar("_F", bound=Callable[..., Any])
 def _kernel(fn: _F) -> _F:
     """`numba.njit` with the module's options (nopython, cached, numpy's error model), typed for mypy."""
     return cast(_F, njit(**_JIT)(fn))
+
+
+def _parallel_kernel(fn: _F) -> _F:
+    """`_kernel` whose `numba.prange` loops run on numba's thread pool."""
+    return cast(_F, njit(parallel=True, **_JIT)(fn))
 
 
 # Mode groups as bits, in slot order (contact_solver.ModeGroup).
@@ -130,30 +137,29 @@ def _nmin(a: float, b: float) -> float:
 
 @_kernel
 def _solve3_rows(r0: F64, r1: F64, r2: F64, rhs: F64, x: F64) -> float:
-    c0 = np.empty(3)
-    c1 = np.empty(3)
-    c2 = np.empty(3)
-    _cross(r1, r2, c0)
-    _cross(r2, r0, c1)
-    _cross(r0, r1, c2)
-    det = _dotv(r0, c0)
+    # Cofactors as scalars (`_cross` of the rows), not arrays: this runs several times per problem.
+    c00, c01, c02 = r1[1] * r2[2] - r1[2] * r2[1], r1[2] * r2[0] - r1[0] * r2[2], r1[0] * r2[1] - r1[1] * r2[0]
+    c10, c11, c12 = r2[1] * r0[2] - r2[2] * r0[1], r2[2] * r0[0] - r2[0] * r0[2], r2[0] * r0[1] - r2[1] * r0[0]
+    c20, c21, c22 = r0[1] * r1[2] - r0[2] * r1[1], r0[2] * r1[0] - r0[0] * r1[2], r0[0] * r1[1] - r0[1] * r1[0]
+    det = _dot3(r0[0], r0[1], r0[2], c00, c01, c02)
     inv = 1.0 / det if det != 0.0 else np.nan
-    for i in range(3):
-        x[i] = ((c0[i] * rhs[0] + c1[i] * rhs[1]) + c2[i] * rhs[2]) * inv
+    x[0] = ((c00 * rhs[0] + c10 * rhs[1]) + c20 * rhs[2]) * inv
+    x[1] = ((c01 * rhs[0] + c11 * rhs[1]) + c21 * rhs[2]) * inv
+    x[2] = ((c02 * rhs[0] + c12 * rhs[1]) + c22 * rhs[2]) * inv
     return float(det)
 
 
 @_kernel
 def _solve3_cols(g0: F64, g1: F64, g2: F64, rhs: F64, x: F64) -> float:
-    c = np.empty(3)
-    _cross(g1, g2, c)
-    det = _dotv(g0, c)
+    cx, cy, cz = g1[1] * g2[2] - g1[2] * g2[1], g1[2] * g2[0] - g1[0] * g2[2], g1[0] * g2[1] - g1[1] * g2[0]
+    det = _dot3(g0[0], g0[1], g0[2], cx, cy, cz)
     inv = 1.0 / det if det != 0.0 else np.nan
-    x[0] = _dotv(rhs, c) * inv
-    _cross(rhs, g2, c)
-    x[1] = _dotv(g0, c) * inv
-    _cross(g1, rhs, c)
-    x[2] = _dotv(g0, c) * inv
+    x0 = _dot3(rhs[0], rhs[1], rhs[2], cx, cy, cz) * inv
+    cx, cy, cz = rhs[1] * g2[2] - rhs[2] * g2[1], rhs[2] * g2[0] - rhs[0] * g2[2], rhs[0] * g2[1] - rhs[1] * g2[0]
+    x1 = _dot3(g0[0], g0[1], g0[2], cx, cy, cz) * inv
+    cx, cy, cz = g1[1] * rhs[2] - g1[2] * rhs[1], g1[2] * rhs[0] - g1[0] * rhs[2], g1[0] * rhs[1] - g1[1] * rhs[0]
+    x[0], x[1] = x0, x1
+    x[2] = _dot3(g0[0], g0[1], g0[2], cx, cy, cz) * inv
     return float(det)
 
 
@@ -207,12 +213,19 @@ def _solve_k3(
     lam_n: F64,
     lam_t: F64,
     base: int,
+    ws: F64,
 ) -> None:
-    rhs = np.empty(3)
-    xi = np.empty(3)
-    wf = np.empty(3)
-    gk = np.empty(3)
-    lam = np.empty(3)
+    o = 0  # scratch views into `ws`: one allocation per batch, not per problem
+    rhs = ws[o : o + 3]
+    o += 3
+    xi = ws[o : o + 3]
+    o += 3
+    wf = ws[o : o + 3]
+    o += 3
+    gk = ws[o : o + 3]
+    o += 3
+    lam = ws[o : o + 3]
+    o += 3
     for c in range(4):
         j = 0 if c < 2 else 1
         k = 1 - j
@@ -271,6 +284,44 @@ def _h_dh(alpha: float, ln: F64) -> tuple[float, float]:
         h += num * inv_s
         dh += (f - num * slope / s2) * inv_s
     return h, dh
+
+
+@_kernel
+def _h_grid(grid: F64, ln: F64, out: F64) -> None:
+    """`_h` at every grid point, with the line's coefficients held in registers (the scan's hot loop)."""
+    e0, e1, e2 = ln[0, 0], ln[0, 1], ln[0, 2]
+    f0, f1, f2 = ln[1, 0], ln[1, 1], ln[1, 2]
+    a0, a1, a2 = ln[2, 0], ln[2, 1], ln[2, 2]
+    b0, b1, b2 = 2.0 * ln[3, 0], 2.0 * ln[3, 1], 2.0 * ln[3, 2]
+    c0, c1, c2 = ln[4, 0], ln[4, 1], ln[4, 2]
+    for m in range(grid.shape[0]):
+        x = grid[m]
+        h = 0.0 + (f0 * x + e0) / math.sqrt((c0 * x + b0) * x + a0)
+        h += (f1 * x + e1) / math.sqrt((c1 * x + b1) * x + a1)
+        h += (f2 * x + e2) / math.sqrt((c2 * x + b2) * x + a2)
+        out[m] = h
+
+
+@_kernel
+def _merge3(runs: F64, P: int, out: F64) -> None:
+    """Merge three sorted runs of length P (no NaN) into `out`, ascending."""
+    i0, i1, i2 = 0, P, 2 * P
+    for m in range(3 * P):
+        best = -1
+        v = 0.0
+        if i0 < P:
+            best, v = 0, runs[i0]
+        if i1 < 2 * P and (best < 0 or runs[i1] < v):
+            best, v = 1, runs[i1]
+        if i2 < 3 * P and (best < 0 or runs[i2] < v):
+            best, v = 2, runs[i2]
+        out[m] = v
+        if best == 0:
+            i0 += 1
+        elif best == 1:
+            i1 += 1
+        else:
+            i2 += 1
 
 
 @_kernel
@@ -349,28 +400,50 @@ def _solve_k2(
     lam_n: F64,
     lam_t: F64,
     base: int,
+    ws: F64,
 ) -> bool:
     R = max_roots + 2
     P = tan_beta.shape[0]
     G = 3 * P
     truncated = False
-    R0 = np.empty(3)
-    R1 = np.empty(3)
-    G0 = np.empty(3)
-    G1 = np.empty(3)
-    z = np.empty(3)
-    y = np.empty(3)
-    xi_p = np.empty(3)
-    xi = np.empty(3)
-    wf = np.empty(3)
-    cr = np.empty(3)
-    ln = np.empty((5, 3))
-    grid = np.empty(G)
-    hg = np.empty(G)
-    lo_s = np.empty(R)
-    hi_s = np.empty(R)
-    hlo_s = np.empty(R)
-    slot = np.zeros(R, dtype=np.bool_)
+    o = 0  # scratch views into `ws`: one allocation per batch, not per problem
+    R0 = ws[o : o + 3]
+    o += 3
+    R1 = ws[o : o + 3]
+    o += 3
+    G0 = ws[o : o + 3]
+    o += 3
+    G1 = ws[o : o + 3]
+    o += 3
+    z = ws[o : o + 3]
+    o += 3
+    y = ws[o : o + 3]
+    o += 3
+    xi_p = ws[o : o + 3]
+    o += 3
+    xi = ws[o : o + 3]
+    o += 3
+    wf = ws[o : o + 3]
+    o += 3
+    cr = ws[o : o + 3]
+    o += 3
+    ln = ws[o : o + 5 * 3].reshape((5, 3))
+    o += 5 * 3
+    grid = ws[o : o + G]
+    o += G
+    runs = ws[o : o + G]
+    o += G
+    hg = ws[o : o + G]
+    o += G
+    lo_s = ws[o : o + R]
+    o += R
+    hi_s = ws[o : o + R]
+    o += R
+    hlo_s = ws[o : o + R]
+    o += R
+    slot = ws[o : o + R]
+    slot[:] = 0.0
+    o += R
     e2 = eps * eps
     fsum = (fw[0] + fw[1]) + fw[2]
     for mi in range(6):
@@ -428,7 +501,14 @@ def _solve_k2(
             ln[2, i] = (px * px + py * py) + e2 * d_xx
             ln[3, i] = (px * qx + py * qy) + e2 * d_xz
             ln[4, i] = (qx * qx + qy * qy) + e2 * d_zz
-        # _scan_grid
+        if not ok:
+            # numpy's solver masks this mode's brackets: no slot, no truncation, whatever its grid holds.
+            for r in range(R):
+                valid[base + mi * R + r] = False
+            continue
+        # _scan_grid: each support's points are sorted already (width > 0, tan β increasing), so merging the
+        # three runs gives np.sort's array without a sort (a NaN run falls back to the sort).
+        finite = True
         for i in range(3):
             q0, q1, q2 = ln[2, i], ln[3, i], ln[4, i]
             pos = q2 > 0.0
@@ -437,11 +517,16 @@ def _solve_k2(
             width = math.sqrt(_nmax(q0 * q2s - q1 * q1, 0.0)) / q2s if pos else 1.0
             width = _nmax(width, 1e-15 * (1.0 + abs(centre)))
             for m in range(P):
-                grid[i * P + m] = centre + width * tan_beta[m]
-        grid.sort()
+                v = centre + width * tan_beta[m]
+                runs[i * P + m] = v
+                finite = finite and not math.isnan(v)
+        if finite:
+            _merge3(runs, P, grid)
+        else:
+            grid[:] = runs
+            grid.sort()
         # _root_brackets
-        for m in range(G):
-            hg[m] = _h(grid[m], ln)
+        _h_grid(grid, ln, hg)
         n_change = 0
         for m in range(G - 1):
             if ok and np.signbit(hg[m]) != np.signbit(hg[m + 1]):
@@ -630,26 +715,46 @@ def _solve_k1(
     lam_t: F64,
     base: int,
     plane: F64,
+    ws: F64,
 ) -> bool:
     e2 = eps * eps
     unconverged = False
-    us = np.array([1.0, 1.0, 1.0 / length])
-    g = np.empty(3)
-    gs = np.empty(3)
-    ghat = np.empty(3)
-    ref = np.empty(3)
-    e1 = np.empty(3)
-    e2v = np.empty(3)
-    x0 = np.empty(3)
-    p0 = np.empty((3, 2))
-    Q = np.empty((3, 2, 2))
-    u = np.empty((3, 2))
-    xi = np.empty(3)
-    wf = np.empty(3)
-    rel = np.empty(3)
+    o = 0  # scratch views into `ws`: one allocation per batch, not per problem
+    us = ws[o : o + 3]
+    us[0] = 1.0
+    us[1] = 1.0
+    us[2] = 1.0 / length
+    o += 3
+    g = ws[o : o + 3]
+    o += 3
+    gs = ws[o : o + 3]
+    o += 3
+    ghat = ws[o : o + 3]
+    o += 3
+    ref = ws[o : o + 3]
+    o += 3
+    e1 = ws[o : o + 3]
+    o += 3
+    e2v = ws[o : o + 3]
+    o += 3
+    x0 = ws[o : o + 3]
+    o += 3
+    p0 = ws[o : o + 3 * 2].reshape((3, 2))
+    o += 3 * 2
+    Q = ws[o : o + 3 * 2 * 2].reshape((3, 2, 2))
+    o += 3 * 2 * 2
+    u = ws[o : o + 3 * 2].reshape((3, 2))
+    o += 3 * 2
+    xi = ws[o : o + 3]
+    o += 3
+    wf = ws[o : o + 3]
+    o += 3
+    rel = ws[o : o + 3]
+    o += 3
     fsum = (fw[0] + fw[1]) + fw[2]
     # The cold start's candidate twists (`_candidate_twists`), K = 36.
-    cand = np.empty((36, 3))
+    cand = ws[o : o + 36 * 3].reshape((36, 3))
+    o += 36 * 3
     cand[0, 0], cand[0, 1], cand[0, 2] = 0.0, -0.0, 1.0
     for i in range(3):
         cand[1 + i, 0], cand[1 + i, 1], cand[1 + i, 2] = a[i, 1], -a[i, 0], 1.0
@@ -734,8 +839,10 @@ def _solve_k1(
             gn = _normv(g)
             best_f = np.inf
             best_k = -1
-            bc0 = np.empty(36)
-            bc1 = np.empty(36)
+            bc0 = ws[o : o + 36]
+            o += 36
+            bc1 = ws[o : o + 36]
+            o += 36
             for m in range(36):
                 gr = _dotv(cand[m], g)
                 usable = abs(gr) > 1e-9 * gn
@@ -805,39 +912,56 @@ def _solve_k4(
     ln_max: F64,
     force_max: F64,
     s: int,
+    ws: F64,
 ) -> None:
-    A = np.empty((4, 3))
+    o = 0  # scratch views into `ws`: one allocation per batch, not per problem
+    A = ws[o : o + 4 * 3].reshape((4, 3))
+    o += 4 * 3
     A[0], A[1], A[2], A[3] = N[0], T[0], N[1], T[1]
-    b = np.array([bn[0], bt[0], bn[1], bt[1]])
-    AtA = np.empty((3, 3))
-    Atb = np.empty(3)
+    b = ws[o : o + 4]
+    b[0] = bn[0]
+    b[1] = bt[0]
+    b[2] = bn[1]
+    b[3] = bt[1]
+    o += 4
+    AtA = ws[o : o + 3 * 3].reshape((3, 3))
+    o += 3 * 3
+    Atb = ws[o : o + 3]
+    o += 3
     for i in range(3):
         for jj in range(3):
             AtA[i, jj] = ((A[0, i] * A[0, jj] + A[1, i] * A[1, jj]) + A[2, i] * A[2, jj]) + A[3, i] * A[3, jj]
         Atb[i] = ((A[0, i] * b[0] + A[1, i] * b[1]) + A[2, i] * b[2]) + A[3, i] * b[3]
-    xi = np.empty(3)
+    xi = ws[o : o + 3]
+    o += 3
     det = _solve3_rows(AtA[0], AtA[1], AtA[2], Atb, xi)
     trace = (AtA[0, 0] + AtA[1, 1]) + AtA[2, 2]
     ok = abs(det) > 1e-12 * math.pow(abs(trace), 3.0)
     if not ok:
         xi[:] = 0.0
-    r = np.empty(4)
+    r = ws[o : o + 4]
+    o += 4
     for kk in range(4):
         r[kk] = _dotv(A[kk], xi) - b[kk]
     ok = ok and math.sqrt((r[0] * r[0] + r[2] * r[2]) + (r[1] * r[1] + r[3] * r[3])) <= tv
-    wf = np.empty(3)
+    wf = ws[o : o + 3]
+    o += 3
     _friction_wrench(xi, a, fw, eps, length, wf)
     for i in range(3):
         wf[i] = -wf[i]
-    w_sol = np.empty(3)
+    w_sol = ws[o : o + 3]
+    o += 3
     _solve3_rows(AtA[0], AtA[1], AtA[2], wf, w_sol)
     if not ok:
         w_sol[:] = 0.0
-    lam_p = np.empty(4)
+    lam_p = ws[o : o + 4]
+    o += 4
     for kk in range(4):
         lam_p[kk] = _dotv(A[kk], w_sol)
-    c = np.empty(3)
-    eta = np.empty(4)
+    c = ws[o : o + 3]
+    o += 3
+    eta = ws[o : o + 4]
+    o += 4
     _cross(A[2], A[3], c)
     eta[0] = _dotv(A[1], c)
     eta[1] = -_dotv(A[0], c)
@@ -848,8 +972,10 @@ def _solve_k4(
     en = _nmax(math.sqrt((eta[0] * eta[0] + eta[2] * eta[2]) + (eta[1] * eta[1] + eta[3] * eta[3])), 1e-300)
     for kk in range(4):
         eta[kk] = eta[kk] / en
-    ca = np.empty(6)
-    cc = np.empty(6)
+    ca = ws[o : o + 6]
+    o += 6
+    cc = ws[o : o + 6]
+    o += 6
     for q in range(2):
         ln, lt = 2 * q, 2 * q + 1
         ca[3 * q], ca[3 * q + 1], ca[3 * q + 2] = lam_p[ln], mu * lam_p[ln] - lam_p[lt], mu * lam_p[ln] + lam_p[lt]
@@ -938,21 +1064,22 @@ def _solve_one(
     force_max: F64,
     plane: F64,
     groups: int,
+    ws: F64,
 ) -> bool:
     C = valid.shape[0]
     R = max_roots + 2
     if groups & G_K4:
         _solve_k4(
             N, T, bn, bt, active, a, fw, mu, length, eps, tf, tv, valid, twist, lam_n, lam_t, ln_min, ln_max,
-            force_max, 0,
+            force_max, 0, ws,
         )  # fmt: skip
     if groups & G_K3:
-        _solve_k3(N, T, bn, bt, active, a, fw, mu, length, eps, tf, tv, valid, twist, lam_n, lam_t, 1)
+        _solve_k3(N, T, bn, bt, active, a, fw, mu, length, eps, tf, tv, valid, twist, lam_n, lam_t, 1, ws)
     trunc = False
     if groups & G_K2:
         trunc = _solve_k2(
             N, T, bn, bt, active, a, fw, mu, length, eps, tan_beta, max_roots, tf, tv, rtol, valid, twist, lam_n,
-            lam_t, 5,
+            lam_t, 5, ws,
         )  # fmt: skip
     k1 = 5 + 6 * R
     unconv = False
@@ -981,6 +1108,7 @@ def _solve_one(
             lam_t,
             k1,
             plane,
+            ws,
         )
     elif has_warm:
         plane[:] = warm  # numpy's solver hands the warm start back when it does not minimise
@@ -990,36 +1118,113 @@ def _solve_one(
     twist[s0] = 0.0
     lam_n[s0] = 0.0
     lam_t[s0] = 0.0
-    for s in range(1, C):  # every slot but k = 4's is determinate: a point range, |F| per contact
-        for q in range(2):
-            ln_min[s, q] = lam_n[s, q]
-            ln_max[s, q] = lam_n[s, q]
-            force_max[s, q] = math.hypot(lam_n[s, q], lam_t[s, q])
     # _merge: invalid slots are zero; a valid slot is a duplicate of an earlier valid slot with a close twist.
-    tw = np.empty((C, 3))
-    mag = np.empty(C)
+    # Element loops, not slice assignments: a slice is an array view, and views cost reference counting.
     for s in range(C):
         if not valid[s]:
-            twist[s] = 0.0
-            lam_n[s] = 0.0
-            lam_t[s] = 0.0
-            ln_min[s] = 0.0
-            ln_max[s] = 0.0
-            force_max[s] = 0.0
+            for q in range(3):
+                twist[s, q] = 0.0
+            for q in range(2):
+                lam_n[s, q] = 0.0
+                lam_t[s, q] = 0.0
+                ln_min[s, q] = 0.0
+                ln_max[s, q] = 0.0
+                force_max[s, q] = 0.0
             distinct[s] = False
             continue
-        tw[s, 0], tw[s, 1], tw[s, 2] = twist[s, 0], twist[s, 1], twist[s, 2] * length
-        mag[s] = (abs(tw[s, 0]) + abs(tw[s, 1])) + abs(tw[s, 2])
+        if s > 0:  # every slot but k = 4's is determinate: a point range, |F| per contact
+            for q in range(2):
+                ln_min[s, q] = lam_n[s, q]
+                ln_max[s, q] = lam_n[s, q]
+                force_max[s, q] = math.hypot(lam_n[s, q], lam_t[s, q])
+        sx, sy, sw = twist[s, 0], twist[s, 1], twist[s, 2] * length
+        mag_s = (abs(sx) + abs(sy)) + abs(sw)
         dup = False
         for e in range(s):
             if not valid[e]:
                 continue
-            diff = (abs(tw[s, 0] - tw[e, 0]) + abs(tw[s, 1] - tw[e, 1])) + abs(tw[s, 2] - tw[e, 2])
-            if diff <= merge_tol + 1e-6 * _nmax(mag[s], mag[e]):
+            ex, ey, ew = twist[e, 0], twist[e, 1], twist[e, 2] * length
+            mag_e = (abs(ex) + abs(ey)) + abs(ew)
+            diff = (abs(sx - ex) + abs(sy - ey)) + abs(sw - ew)
+            if diff <= merge_tol + 1e-6 * _nmax(mag_s, mag_e):
                 dup = True
                 break
         distinct[s] = not dup
     return bool(trunc or unconv)
+
+
+@_kernel
+def _solve_range(
+    lo: int,
+    hi: int,
+    N: F64,
+    T: F64,
+    bn: F64,
+    bt: F64,
+    active: Any,
+    a: F64,
+    fw: F64,
+    mu: F64,
+    length: F64,
+    eps: float,
+    tan_beta: F64,
+    dirs: F64,
+    ladder: F64,
+    warm: F64,
+    has_warm: bool,
+    max_roots: int,
+    tf: float,
+    tv: float,
+    rtol: float,
+    merge_tol: float,
+    valid: Any,
+    distinct: Any,
+    twist: F64,
+    lam_n: F64,
+    lam_t: F64,
+    ln_min: F64,
+    ln_max: F64,
+    force_max: F64,
+    plane: F64,
+    truncated: Any,
+    groups: int,
+) -> None:
+    # One scratch buffer for every problem's temporaries: an allocation per problem costs as much as a mode.
+    ws = np.empty(1024 + 4 * 3 * tan_beta.shape[0] + 8 * (max_roots + 2))
+    for b in range(lo, hi):
+        truncated[b] = _solve_one(
+            N[b],
+            T[b],
+            bn[b],
+            bt[b],
+            active[b],
+            a[b],
+            fw[b],
+            mu[b],
+            length[b],
+            eps,
+            tan_beta,
+            dirs,
+            ladder,
+            warm[b],
+            has_warm,
+            max_roots,
+            tf,
+            tv,
+            rtol,
+            merge_tol,
+            valid[b],
+            distinct[b],
+            twist[b],
+            lam_n[b],
+            lam_t[b],
+            ln_min[b],
+            ln_max[b],
+            force_max[b],
+            plane[b],
+            groups,
+            ws,
+        )
 
 
 @_kernel
@@ -1056,39 +1261,122 @@ def _solve_batch(
     truncated: Any,
     groups: int,
 ) -> None:
-    for b in range(N.shape[0]):
-        truncated[b] = _solve_one(
-            N[b],
-            T[b],
-            bn[b],
-            bt[b],
-            active[b],
-            a[b],
-            fw[b],
-            mu[b],
-            length[b],
+    _solve_range(
+        0,
+        N.shape[0],
+        N,
+        T,
+        bn,
+        bt,
+        active,
+        a,
+        fw,
+        mu,
+        length,
+        eps,
+        tan_beta,
+        dirs,
+        ladder,
+        warm,
+        has_warm,
+        max_roots,
+        tf,
+        tv,
+        rtol,
+        merge_tol,
+        valid,
+        distinct,
+        twist,
+        lam_n,
+        lam_t,
+        ln_min,
+        ln_max,
+        force_max,
+        plane,
+        truncated,
+        groups,
+    )
+
+
+@_parallel_kernel
+def _solve_batch_parallel(
+    N: F64,
+    T: F64,
+    bn: F64,
+    bt: F64,
+    active: Any,
+    a: F64,
+    fw: F64,
+    mu: F64,
+    length: F64,
+    eps: float,
+    tan_beta: F64,
+    dirs: F64,
+    ladder: F64,
+    warm: F64,
+    has_warm: bool,
+    max_roots: int,
+    tf: float,
+    tv: float,
+    rtol: float,
+    merge_tol: float,
+    valid: Any,
+    distinct: Any,
+    twist: F64,
+    lam_n: F64,
+    lam_t: F64,
+    ln_min: F64,
+    ln_max: F64,
+    force_max: F64,
+    plane: F64,
+    truncated: Any,
+    groups: int,
+    chunks: int,
+) -> None:
+    B = N.shape[0]
+    for c in numba.prange(chunks):
+        _solve_range(
+            c * B // chunks,
+            (c + 1) * B // chunks,
+            N,
+            T,
+            bn,
+            bt,
+            active,
+            a,
+            fw,
+            mu,
+            length,
             eps,
             tan_beta,
             dirs,
             ladder,
-            warm[b],
+            warm,
             has_warm,
             max_roots,
             tf,
             tv,
             rtol,
             merge_tol,
-            valid[b],
-            distinct[b],
-            twist[b],
-            lam_n[b],
-            lam_t[b],
-            ln_min[b],
-            ln_max[b],
-            force_max[b],
-            plane[b],
+            valid,
+            distinct,
+            twist,
+            lam_n,
+            lam_t,
+            ln_min,
+            ln_max,
+            force_max,
+            plane,
+            truncated,
             groups,
         )
+
+
+PARALLEL_MIN_BATCH = 64
+"""Batches from this size are split over numba's threads; one world's single problem is not worth a hand-off."""
+# numba's default (workqueue) thread pool must not be entered by two threads at once: a second caller (e.g. a
+# Dask worker with several threads) solves on its own thread instead.
+_POOL = threading.Lock()
 
 
 @functools.cache
@@ -1135,39 +1423,50 @@ def solve_contacts_compiled(
     has_warm = warm_start is not None
     warm = np.ascontiguousarray(warm_start, dtype=np.float64) if warm_start is not None else plane
     f64 = np.ascontiguousarray
-    _solve_batch(
-        f64(problem.normal_rows, dtype=np.float64),
-        f64(problem.tangent_rows, dtype=np.float64),
-        f64(problem.normal_rhs, dtype=np.float64),
-        f64(problem.tangent_rhs, dtype=np.float64),
-        f64(problem.active, dtype=np.bool_),
-        f64(problem.support_offsets, dtype=np.float64),
-        f64(problem.support_friction, dtype=np.float64),
-        f64(problem.mu_c, dtype=np.float64),
-        f64(problem.length_scale_m, dtype=np.float64),
-        float(problem.smoothing),
-        _tan_beta(settings.scan_points_per_support),
-        _DIRS,
-        _LADDER_ARR,
-        warm,
-        has_warm,
-        settings.max_roots_per_mode,
-        settings.tol_force_N,
-        settings.tol_velocity_m_s,
-        settings.residual_tol_N,
-        settings.merge_tol_m_s,
-        valid,
-        distinct,
-        twist,
-        lam_n,
-        lam_t,
-        ln_min,
-        ln_max,
-        force_max,
-        plane,
-        truncated,
-        group_bits(groups),
-    )
+    threads = numba.get_num_threads()
+    parallel = B >= PARALLEL_MIN_BATCH and threads > 1 and _POOL.acquire(blocking=False)
+    solve: Callable[..., None] = _solve_batch
+    extra: tuple[int, ...] = ()
+    if parallel:
+        solve, extra = _solve_batch_parallel, (min(B, 8 * threads),)
+    try:
+        solve(
+            f64(problem.normal_rows, dtype=np.float64),
+            f64(problem.tangent_rows, dtype=np.float64),
+            f64(problem.normal_rhs, dtype=np.float64),
+            f64(problem.tangent_rhs, dtype=np.float64),
+            f64(problem.active, dtype=np.bool_),
+            f64(problem.support_offsets, dtype=np.float64),
+            f64(problem.support_friction, dtype=np.float64),
+            f64(problem.mu_c, dtype=np.float64),
+            f64(problem.length_scale_m, dtype=np.float64),
+            float(problem.smoothing),
+            _tan_beta(settings.scan_points_per_support),
+            _DIRS,
+            _LADDER_ARR,
+            warm,
+            has_warm,
+            settings.max_roots_per_mode,
+            settings.tol_force_N,
+            settings.tol_velocity_m_s,
+            settings.residual_tol_N,
+            settings.merge_tol_m_s,
+            valid,
+            distinct,
+            twist,
+            lam_n,
+            lam_t,
+            ln_min,
+            ln_max,
+            force_max,
+            plane,
+            truncated,
+            group_bits(groups),
+            *extra,
+        )
+    finally:
+        if parallel:
+            _POOL.release()
     return ContactSolutions(
         valid=valid,
         distinct=distinct,
@@ -1181,3 +1480,41 @@ def solve_contacts_compiled(
         truncated=truncated,
         plane_twists=plane,
     )
+
+
+@_kernel
+def _closest(twist: F64, distinct: Any, previous: F64, length: float, slot: Any, out: F64) -> None:
+    for b in range(twist.shape[0]):
+        best = -1
+        best_c = np.inf
+        for s in range(twist.shape[1]):
+            if not distinct[b, s]:
+                continue
+            c = (abs(twist[b, s, 0] - previous[b, 0]) + abs(twist[b, s, 1] - previous[b, 1])) + abs(
+                (twist[b, s, 2] - previous[b, 2]) * length
+            )
+            # np.argmin over costs with inf for the non-solutions: the first minimum, or the first NaN.
+            if best < 0 or (not math.isnan(best_c) and (math.isnan(c) or c < best_c)):
+                best, best_c = s, c
+        slot[b] = best
+        for q in range(3):
+            out[b, q] = twist[b, best, q] if best >= 0 else 0.0
+
+
+def closest_solution(solutions: ContactSolutions, previous_twist: F64, length_scale_m: float) -> tuple[Any, F64]:
+    """Per problem the distinct solution whose twist is closest (scaled L1) to `previous_twist` `(B, 3)`.
+
+    Returns (slot `(B,)`, −1 where no solution exists; twist `(B, 3)`, zero there); ties go to the lower slot.
+    """
+    B = solutions.twist.shape[0]
+    slot = np.empty(B, dtype=np.int64)
+    out = np.empty((B, 3))
+    _closest(
+        np.ascontiguousarray(solutions.twist),
+        np.ascontiguousarray(solutions.distinct),
+        np.ascontiguousarray(previous_twist, dtype=np.float64),
+        float(length_scale_m),
+        slot,
+        out,
+    )
+    return slot, out

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from geometry.linalg import F64, rot2
-from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
+from sim_backend.mechanics.compiled_solver import closest_solution, solve_contacts_compiled
 from sim_backend.mechanics.contact_problem import ContactGeometry, build_problem, contact_geometry
 from sim_backend.mechanics.contact_solver import (
     ALL_GROUPS,
@@ -278,17 +278,15 @@ def select_solution(
     Returns:
         (slot `(B,)` with −1 where no solution exists, twist `(B, 3)`).
     """
-    scale = np.array([1.0, 1.0, length_scale_m])
-    if previous_twist is None:
-        cost = dissipation(
-            solutions.twist,
-            support_offsets[:, None],
-            support_friction_N[:, None],
-            smoothing,
-            length_scale_m,
-        )
-    else:
-        cost = np.sum(np.abs((solutions.twist - previous_twist[:, None, :]) * scale), axis=-1)
+    if previous_twist is not None:
+        return closest_solution(solutions, previous_twist, length_scale_m)
+    cost = dissipation(
+        solutions.twist,
+        support_offsets[:, None],
+        support_friction_N[:, None],
+        smoothing,
+        length_scale_m,
+    )
     cost = np.where(solutions.distinct, cost, np.inf)
     slot = np.argmin(cost, axis=-1)
     has = np.any(solutions.distinct, axis=-1)

@@ -13,7 +13,7 @@ from geometry.linalg import F64
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.contact_samples import random_problems, stack_problems
-from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
+from sim_backend.mechanics.compiled_solver import closest_solution, solve_contacts_compiled
 from sim_backend.mechanics.contact_solver import (
     DEFAULT_SETTINGS,
     ContactMode,
@@ -214,3 +214,38 @@ def test_a_closed_loop_world_steps_bit_identically_with_either_solver(scenario: 
         assert np.array_equal(x[1], y[1]), f"step {i}: twist"
         assert x[2] == y[2], f"step {i}: modes"
     assert fa == fc
+
+
+def test_the_closest_solution_is_numpys_argmin_with_ties_and_nans() -> None:
+    """The continuity choice of the stepper: scaled-L1 argmin over distinct slots, first on ties, NaN first."""
+    rng = np.random.default_rng(110)
+    B, C, L = 400, 46, 0.31
+    twist = rng.normal(size=(B, C, 3))
+    twist[:, 10] = twist[:, 3]  # exact ties: the lower slot wins
+    twist[rng.random((B, C)) < 0.01, 2] = np.nan
+    distinct = rng.random((B, C)) < 0.2
+    distinct[:20] = False  # problems without a solution
+    previous = rng.normal(size=(B, 3))
+    previous[5] = twist[5, 3]  # a zero cost
+    cost = np.sum(np.abs((twist - previous[:, None, :]) * np.array([1.0, 1.0, L])), axis=-1)
+    cost = np.where(distinct, cost, np.inf)
+    has = np.any(distinct, axis=-1)
+    want_slot = np.where(has, np.argmin(cost, axis=-1), -1)
+    want = np.where(has[:, None], np.take_along_axis(twist, np.argmin(cost, axis=-1)[:, None, None], 1)[:, 0], 0.0)
+    sol = ContactSolutions(
+        valid=distinct,
+        distinct=distinct,
+        twist=twist,
+        lambda_n=np.zeros((B, C, 2)),
+        lambda_t=np.zeros((B, C, 2)),
+        lambda_n_min=np.zeros((B, C, 2)),
+        lambda_n_max=np.zeros((B, C, 2)),
+        force_max=np.zeros((B, C, 2)),
+        modes=np.zeros((C, 2), dtype=np.int8),
+        truncated=np.zeros(B, dtype=bool),
+        plane_twists=np.zeros((B, 4, 3)),
+    )
+    slot, got = closest_solution(sol, previous, L)
+    assert np.array_equal(slot, want_slot)
+    assert np.array_equal(got, want, equal_nan=True)
+    assert int(np.sum(np.isnan(got[:, 2]))) > 0
