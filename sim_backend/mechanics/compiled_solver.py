@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 import threading
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
@@ -1377,6 +1378,14 @@ PARALLEL_MIN_BATCH = 64
 # numba's default (workqueue) thread pool must not be entered by two threads at once: a second caller (e.g. a
 # Dask worker with several threads) solves on its own thread instead.
 _POOL = threading.Lock()
+# Nor is it fork-safe: a process forked from one whose pool ran (a worker of `work_pool`) solves serially.
+_POOL_PID: list[int] = []
+
+
+def _pool_usable() -> bool:
+    if not _POOL_PID:
+        _POOL_PID.append(os.getpid())
+    return _POOL_PID[0] == os.getpid()
 
 
 @functools.cache
@@ -1424,7 +1433,7 @@ def solve_contacts_compiled(
     warm = np.ascontiguousarray(warm_start, dtype=np.float64) if warm_start is not None else plane
     f64 = np.ascontiguousarray
     threads = numba.get_num_threads()
-    parallel = B >= PARALLEL_MIN_BATCH and threads > 1 and _POOL.acquire(blocking=False)
+    parallel = B >= PARALLEL_MIN_BATCH and threads > 1 and _pool_usable() and _POOL.acquire(blocking=False)
     solve: Callable[..., None] = _solve_batch
     extra: tuple[int, ...] = ()
     if parallel:

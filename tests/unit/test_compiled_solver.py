@@ -249,3 +249,30 @@ def test_the_closest_solution_is_numpys_argmin_with_ties_and_nans() -> None:
     assert np.array_equal(slot, want_slot)
     assert np.array_equal(got, want, equal_nan=True)
     assert int(np.sum(np.isnan(got[:, 2]))) > 0
+
+
+def _solve_twists(batch: ContactProblem) -> F64:
+    return solve_contacts_compiled(batch).twist
+
+
+def test_batches_on_threads_are_safe_from_other_threads_and_forked_processes(
+    scenario: Scenario, part: PartGeometry
+) -> None:
+    """numba's default thread pool is neither thread- nor fork-safe: concurrent callers and a process forked
+    after the pool ran (what `work_pool` does) must still get the serial solver's results, and never hang."""
+    import concurrent.futures
+    import multiprocessing
+
+    import numba
+
+    batch = stack_problems(random_problems(scenario, part, 200, seed=111, velocity_error_m_s=0.05))
+    want = solve_contacts(batch).twist
+    assert numba.get_num_threads() >= 1
+    assert np.array_equal(solve_contacts_compiled(batch).twist, want)  # the pool (if any) has run here
+    with concurrent.futures.ThreadPoolExecutor(4) as threads:
+        for got in threads.map(_solve_twists, [batch] * 8):
+            assert np.array_equal(got, want)
+    ctx = multiprocessing.get_context("fork")
+    with concurrent.futures.ProcessPoolExecutor(2, mp_context=ctx) as procs:
+        for got in procs.map(_solve_twists, [batch] * 4, timeout=120):
+            assert np.array_equal(got, want)
