@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.tandem-installed
+# numba caches the compiled mechanics next to their sources; compile them once here, not in every test worker.
+KERNELS := $(VENV)/.tandem-kernels
 DEMO_SPEED ?= 6
 # pytest-xdist workers for the test targets (the machines have 2 cores); PYTEST_WORKERS=0 runs in one process.
 # loadgroup keeps each xdist_group on one worker: the tests of the one recorded run share it (tests/conftest.py).
@@ -11,7 +13,7 @@ XDIST  := -n $(PYTEST_WORKERS) --dist loadgroup
 
 .PHONY: setup demo test test-fast lint typecheck bench clean
 
-setup: $(STAMP)
+setup: $(STAMP) $(KERNELS)
 
 # Re-install only when the project definition changes; the install is editable, so code edits need nothing.
 $(STAMP): pyproject.toml
@@ -19,6 +21,10 @@ $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	@touch $(STAMP)
+
+$(KERNELS): $(STAMP) $(wildcard sim_backend/mechanics/compiled_*.py)
+	$(PY) -m tandem.warm_cache
+	@touch $(KERNELS)
 
 # The main job: the L-shape assembly task end to end through the runtime (Zenoh, daemons, ptys) in the sim backend.
 demo: setup
@@ -45,3 +51,4 @@ bench: setup
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+	find . -path ./.git -prune -o -name '*.nb[ic]' -print -delete

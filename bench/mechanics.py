@@ -1,8 +1,10 @@
-"""Contact-solver throughput, batched against one problem at a time, and the wall time of a full `verify`.
+"""Contact-solver throughput and the wall time of a full `verify`, compiled against the numpy reference.
 
-Prints both solve rates (best of several runs each, measured in the same run) and their ratio on the same
-inputs, after asserting that the two paths give identical solution sets; then times `tandem verify` of all six
-primitives at 1000 samples (d = 1 m for translations, 0.5 m for rotations), as a user runs it.
+The product solves with the compiled solver (`compiled_solver`); the numpy solver (`contact_solver`) is its
+reference, measured here in the same run on the same inputs after asserting identical solution sets: one
+problem per call, batches (the compiled batch runs on numba's threads, one per core), the cold compile and the
+cached start, and `tandem verify` of all six primitives at 1000 samples (d = 1 m for translations, 0.5 m for
+rotations) as a user runs it, once as shipped and once with the reference solver patched in.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 
 from geometry.part import PartGeometry
@@ -86,39 +89,74 @@ def compiled_rates(problems: int = 2048, scalar_problems: int = 256, repeats: in
     }
 
 
-def compile_seconds() -> float:
-    """Wall time of the first compiled solve in a fresh interpreter with an empty numba cache (cold compile)."""
+def compiled_batch_rates(problems: int = 4096, repeats: int = 5) -> dict[str, float]:
+    """Step-solves per second of the compiled solver on one batch (numba threads), against numpy's batch."""
+    scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
+    part = PartGeometry.from_spec(scenario.part)
+    batch = stack_problems(random_problems(scenario, part, problems, seed=2025, velocity_error_m_s=0.01))
+    ref, got = solve_contacts(batch), solve_contacts_compiled(batch)
+    if not (np.array_equal(ref.distinct, got.distinct) and np.array_equal(ref.twist, got.twist)):
+        msg = "compiled and numpy batches found different solutions"
+        raise AssertionError(msg)
+    compiled = problems / _best_of(repeats, lambda: solve_contacts_compiled(batch))
+    numpy_batched = problems / _best_of(max(2, repeats // 2), lambda: solve_contacts(batch))
+    return {
+        "compiled_batched_solves_per_s": compiled,
+        "compiled_batched_ratio": compiled / numpy_batched,
+        "compiled_threads": float(numba.get_num_threads()),
+    }
+
+
+def compile_seconds() -> dict[str, float]:
+    """First solve (one problem, then a batch of 256) in a fresh interpreter: with an empty numba cache (the
+    cold compile a clean clone pays once) and again with the cache that run left (every later process)."""
     code = (
         "import time\n"
-        "from bench.mechanics import REPO, random_problems, load_scenario, PartGeometry\n"
+        "from bench.mechanics import REPO, random_problems, load_scenario, PartGeometry, stack_problems\n"
         "sc = load_scenario(REPO / 'scenarios' / 'l_shape.toml')\n"
-        "(p,) = random_problems(sc, PartGeometry.from_spec(sc.part), 1, seed=1, velocity_error_m_s=0.01)\n"
+        "ps = random_problems(sc, PartGeometry.from_spec(sc.part), 256, seed=1, velocity_error_m_s=0.01)\n"
         "t = time.perf_counter()\n"
         "from sim_backend.mechanics.compiled_solver import solve_contacts_compiled\n"
-        "solve_contacts_compiled(p)\n"
+        "solve_contacts_compiled(ps[0])\n"
+        "solve_contacts_compiled(stack_problems(ps))\n"
         "print(time.perf_counter() - t)\n"
     )
+    out = []
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        proc = subprocess.run(
-            [sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, check=True
-        )
-    return float(proc.stdout.strip().splitlines()[-1])
+        for _ in range(2):
+            proc = subprocess.run(
+                [sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, check=True
+            )
+            out.append(float(proc.stdout.strip().splitlines()[-1]))
+    return {"compile_s": out[0], "compiled_cached_start_s": out[1]}
 
 
-def verify_all_seconds(samples: int = 1000) -> float:
-    """Wall time of `tandem verify` on every primitive at `samples` samples, as a user runs it."""
+_REFERENCE = (
+    "import sys\n"
+    "from sim_backend.mechanics import stepper\n"
+    "from sim_backend.mechanics.contact_solver import solve_contacts\n"
+    "stepper.PRODUCTION_SOLVER = lambda p, s, w, g: solve_contacts(p, s, w, g)\n"
+    "from tandem.cli import main\n"
+    "sys.exit(main())\n"
+)
+
+
+def verify_all_seconds(samples: int = 1000, reference: bool = False) -> tuple[float, dict[str, Any]]:
+    """Wall time and JSON of `tandem verify` on every primitive at `samples` samples, as a user runs it.
+
+    With `reference`, the same command with the numpy solver patched in (what the product ran before).
+    """
+    args = ["verify", "--samples", str(samples), "--seed", "0", "--json"]
+    cmd = [sys.executable, "-c", _REFERENCE, *args] if reference else [sys.executable, "-m", "tandem.cli", *args]
     started = time.perf_counter()
-    proc = subprocess.run(
-        [sys.executable, "-m", "tandem.cli", "verify", "--samples", str(samples), "--seed", "0", "--json"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        check=True,
-    )
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=True)
     wall = time.perf_counter() - started
-    json.loads(proc.stdout.strip().splitlines()[-1])
-    return wall
+    return wall, json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _without_wall(figures: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in figures.items() if k != "wall_s"}
 
 
 def run() -> dict[str, Any]:
@@ -129,13 +167,28 @@ def run() -> dict[str, Any]:
         f"{figures['scalar_solves_per_s']:.0f}/s, ratio {figures['batched_ratio']:.1f}x (identical solution sets)"
     )
     figures.update(compiled_rates())
-    figures["compile_s"] = compile_seconds()
+    figures.update(compile_seconds())
     print(
         f"compiled solver: {figures['compiled_solves_per_s']:.0f}/s one problem per call, "
-        f"{figures['compiled_ratio']:.0f}x numpy's one-problem path; cold compile {figures['compile_s']:.1f} s"
+        f"{figures['compiled_ratio']:.0f}x numpy's one-problem path; cold compile {figures['compile_s']:.1f} s, "
+        f"cached start {figures['compiled_cached_start_s']:.2f} s"
     )
-    figures["verify_all_s"] = verify_all_seconds()
-    print(f"verify of all six primitives at 1000 samples: {figures['verify_all_s']:.1f} s")
+    figures.update(compiled_batch_rates())
+    print(
+        f"compiled solver, one batch on {figures['compiled_threads']:.0f} threads: "
+        f"{figures['compiled_batched_solves_per_s']:.0f} step-solves/s, "
+        f"{figures['compiled_batched_ratio']:.1f}x numpy's batch"
+    )
+    figures["verify_all_s"], ours = verify_all_seconds()
+    figures["verify_all_numpy_s"], theirs = verify_all_seconds(reference=True)
+    if _without_wall(ours) != _without_wall(theirs):
+        msg = "verify with the compiled solver and with the numpy reference gave different JSON"
+        raise AssertionError(msg)
+    figures["verify_all_ratio"] = figures["verify_all_numpy_s"] / figures["verify_all_s"]
+    print(
+        f"verify of all six primitives at 1000 samples: {figures['verify_all_s']:.1f} s "
+        f"(numpy reference {figures['verify_all_numpy_s']:.1f} s, {figures['verify_all_ratio']:.1f}x; same JSON)"
+    )
     return figures
 
 

@@ -136,7 +136,7 @@ def solve_state(
     settings: StepSettings,
     previous_twist: F64 | None = None,
     warm_start: F64 | None = None,
-    solve: SolveFn = PRODUCTION_SOLVER,
+    solve: SolveFn | None = None,
 ) -> ContactState:
     """All contact solutions at the current state, and the one to propagate.
 
@@ -148,8 +148,9 @@ def solve_state(
         settings: step settings.
         previous_twist: `(B, 3)` twist propagated at the previous step, or None on the first step.
         warm_start: `plane_twists` of the previous step's solutions, or None.
-        solve: the contact solver (the reference one in tests).
+        solve: the contact solver; `PRODUCTION_SOLVER` when None (tests and the bench pass the reference).
     """
+    solve = solve or PRODUCTION_SOLVER
     geometry, problem = _problem(pose, robot_centres, robot_velocities, part, settings)
     solutions = solve(problem, settings.solver, warm_start, ALL_GROUPS)
     chosen, twist = select_solution(
@@ -216,7 +217,7 @@ def solve_state_persistent(
     settings: StepSettings,
     previous: ContactState | None,
     robot_spins: F64 | None = None,
-    solve: SolveFn = PRODUCTION_SOLVER,
+    solve: SolveFn | None = None,
 ) -> ContactState:
     """One simulated world (B = 1): keep the previous mode group while it still solves the problem.
 
@@ -228,6 +229,7 @@ def solve_state_persistent(
     The robustness check, which needs every solution, uses `solve_state`.
     `robot_spins` `(1, 2)` [rad/s] adds each disk's surface speed ω r at its contact.
     """
+    solve = solve or PRODUCTION_SOLVER
     geometry, problem = _problem(pose, robot_centres, robot_velocities, part, settings, robot_spins)
     if not np.any(problem.active):
         sol = solve(problem, settings.solver, None, frozenset({ModeGroup.FREE}))
