@@ -27,10 +27,9 @@ from geometry.part import PartGeometry
 from geometry.polygon import cast_disk
 from geometry.se2 import transform_points
 from messages.scenario import Scenario
+from planner.phi_check import phi_violations
 from planner.primitives import PrimitiveGeometry
 from planner.uncertainty import UncertaintySamples
-from sim_backend.mechanics.contact_problem import ContactGeometry
-from sim_backend.mechanics.contact_solver import ContactSolutions
 from sim_backend.mechanics.stepper import ContactState, PartBatch, StepSettings, advance_pose, solve_state
 from sim_backend.mechanics.support_friction import support_loads
 
@@ -162,33 +161,6 @@ def step_times(duration_s: float, dt_s: float) -> F64:
     return h
 
 
-def _phi_violations(
-    sol: ContactSolutions, geo: ContactGeometry, prim: PrimitiveGeometry, limits: PhiLimits
-) -> tuple[NDArray[np.int64], F64]:
-    """Per sample: the first cause index (−1: none) and the worst-case contact force at this step."""
-    valid = sol.valid
-    any_valid = np.any(valid, axis=1)
-    ln_min = np.min(np.where(valid[..., None], sol.lambda_n_min, np.inf), axis=1) * limits.lambda_scale
-    force = np.max(np.where(valid[..., None], sol.force_max, 0.0), axis=(1, 2)) * limits.force_scale
-    v2 = sol.twist[..., 0] ** 2 + sol.twist[..., 1] ** 2
-    spin = limits.radius_of_gyration_m * sol.twist[..., 2] ** 2
-    too_fast = np.any(valid & ((v2 > limits.speed2_max) | (spin > limits.spin_limit)), axis=1)
-    clear = limits.vertex_clearance_m
-    off_edge = (geo.edge != prim.edges[None, :]) | (geo.arc < clear) | (geo.arc > prim.edge_lengths[None, :] - clear)
-    flags = np.stack(
-        (
-            ~any_valid,
-            np.any(off_edge, axis=1),
-            any_valid & np.any(ln_min < limits.lambda_min_N, axis=1),
-            force > limits.t_max_N,
-            too_fast,
-        ),
-        axis=1,
-    )
-    cause = np.where(np.any(flags, axis=1), np.argmax(flags, axis=1), -1)
-    return cause.astype(np.int64), force
-
-
 def simulate_primitive(
     scenario: Scenario,
     part: PartGeometry,
@@ -294,7 +266,7 @@ def simulate_primitive(
         state = solve_state(pose, centres, robot_vel, part_b, step_settings, previous, warm)
         if observer is not None:
             observer(StepTrace(k, t, alive.copy(), pose.copy(), centres.copy(), robot_vel.copy(), track.copy(), state))
-        step_cause, force = _phi_violations(state.solutions, state.geometry, prim, limits)
+        step_cause, force = phi_violations(state.solutions, state.geometry, prim.edges, prim.edge_lengths, limits)
         count = state.solutions.count()
         max_force[alive] = np.maximum(max_force[alive], force)
         multi[alive] += count > 1
