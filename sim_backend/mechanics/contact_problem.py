@@ -15,6 +15,7 @@ import numpy as np
 from geometry.linalg import F64, rot2
 from geometry.polygon import B8, I64, closest_boundary_points
 from geometry.se2 import transform_points
+from sim_backend.mechanics.compiled_problem import geometry_batch, problem_batch
 from sim_backend.mechanics.contact_solver import ContactProblem
 
 
@@ -40,7 +41,36 @@ class ContactGeometry:
 
 
 def contact_geometry(part_pose: F64, vertices_body: F64, robot_centres: F64, radius_m: float) -> ContactGeometry:
-    """Closest-point contact geometry of two robot disks against the part.
+    """Closest-point contact geometry of two robot disks against the part (compiled; bit-identical to
+    `contact_geometry_reference`).
+
+    Args:
+        part_pose: `(B, 3)` part poses (x, y, theta) [m, m, rad].
+        vertices_body: `(n, 2)` or `(B, n, 2)` part vertices [m; body frame, COM at origin].
+        robot_centres: `(B, 2, 2)` robot centres [m; world frame].
+        radius_m: robot radius [m].
+    """
+    pose = _full(part_pose, (len(part_pose), 3))
+    verts = np.ascontiguousarray(vertices_body, dtype=np.float64)
+    if verts.ndim == 2:
+        verts = verts[None]
+    B = pose.shape[0]
+    centres = _full(robot_centres, (B, *robot_centres.shape[1:]))
+    m = centres.shape[1]
+    gap = np.empty((B, m))
+    point = np.empty((B, m, 2))
+    normal = np.empty((B, m, 2))
+    edge = np.empty((B, m), dtype=np.int64)
+    arc = np.empty((B, m))
+    inside = np.empty((B, m), dtype=np.bool_)
+    geometry_batch(verts, pose, centres, radius_m, gap, point, normal, edge, arc, inside)
+    return ContactGeometry(gap=gap, point=point, normal=normal, edge=edge, arc=arc, centre_inside=inside)
+
+
+def contact_geometry_reference(
+    part_pose: F64, vertices_body: F64, robot_centres: F64, radius_m: float
+) -> ContactGeometry:
+    """`contact_geometry` in numpy: the definition the compiled kernel is tested against.
 
     Args:
         part_pose: `(B, 3)` part poses (x, y, theta) [m, m, rad].
@@ -74,7 +104,84 @@ def build_problem(
     robot_spins: F64 | None = None,
     robot_radius_m: float = 0.0,
 ) -> ContactProblem:
-    """Assemble the batched `ContactProblem`.
+    """Assemble the batched `ContactProblem` (compiled; bit-identical to `build_problem_reference`, whose
+    docstring describes the arguments)."""
+    B, m = geometry.gap.shape
+    pose = _full(part_pose, (B, 3))
+    vel = _full(robot_velocities, (B, m, 2))
+    sup = _full(supports_body, (B, *supports_body.shape[1:]))
+    spins = _NO_SPINS if robot_spins is None else _full(robot_spins, (B, m))
+    N = np.empty((B, m, 3))
+    T = np.empty((B, m, 3))
+    bn = np.empty((B, m))
+    bt = np.empty((B, m))
+    active = np.empty((B, m), dtype=np.bool_)
+    offsets = np.empty(sup.shape)
+    length = np.empty(B)
+    problem_batch(
+        pose,
+        _full(geometry.point, (B, m, 2)),
+        _full(geometry.normal, (B, m, 2)),
+        _full(geometry.gap, (B, m)),
+        vel,
+        sup,
+        spins,
+        robot_spins is not None,
+        robot_radius_m,
+        0.0 if dt_s is None else dt_s,
+        dt_s is not None,
+        contact_gap_m,
+        length_scale_m,
+        N,
+        T,
+        bn,
+        bt,
+        active,
+        offsets,
+        length,
+    )
+    return ContactProblem(
+        normal_rows=N,
+        tangent_rows=T,
+        normal_rhs=bn,
+        tangent_rhs=bt,
+        active=active,
+        support_offsets=offsets,
+        support_friction=support_friction_N,
+        mu_c=mu_c,
+        length_scale_m=length,
+        smoothing=smoothing,
+    )
+
+
+# The kernel's `spins` argument when there are none (never read): one typed signature either way.
+_NO_SPINS = np.zeros((1, 1))
+
+
+def _full(a: F64, shape: tuple[int, ...]) -> F64:
+    """`a` as a C-contiguous float64 array of `shape` (the kernels index every sample; numpy broadcasts)."""
+    out = np.ascontiguousarray(a, dtype=np.float64)
+    if out.shape != shape:
+        out = np.ascontiguousarray(np.broadcast_to(out, shape), dtype=np.float64)
+    return out
+
+
+def build_problem_reference(
+    part_pose: F64,
+    geometry: ContactGeometry,
+    robot_velocities: F64,
+    supports_body: F64,
+    support_friction_N: F64,
+    mu_c: F64,
+    *,
+    contact_gap_m: float,
+    smoothing: float,
+    length_scale_m: float,
+    dt_s: float | None,
+    robot_spins: F64 | None = None,
+    robot_radius_m: float = 0.0,
+) -> ContactProblem:
+    """`build_problem` in numpy: the definition the compiled kernel is tested against.
 
     Args:
         part_pose: `(B, 3)` part poses.
