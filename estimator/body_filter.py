@@ -6,14 +6,18 @@ reads a clock. Scalar `math` throughout, because this runs once per body per tra
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import math
-from collections import deque
+import operator
 from dataclasses import dataclass
 
 from geometry.se2 import wrap_angle
 from geometry.units import NS
 from messages.control import Event
+
+# 2π as wrap_angle forms it (2.0 * math.pi, exact), for the inlined unwrap.
+_TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True)
@@ -71,38 +75,80 @@ class BodyEstimate:
 
 
 class BodyFilter:
-    """Filter of one body's tracker samples."""
+    """Filter of one body's tracker samples.
+
+    The history is kept as four parallel lists (time, x, y, unwrapped θ) with a moving start index rather than a
+    deque of tuples: a window is then a slice found by bisection, and the sums over it run in C (`sum`, `map`),
+    in the same order as before. Bisection needs the times in order, which they are unless samples arrive out of
+    order around a re-acquisition; then (`_ordered` False) windows are found by a scan, as the deque was.
+    """
 
     def __init__(self, name: str, limits: FilterLimits) -> None:
         self.name = name
-        self.limits = limits
-        self._history: deque[tuple[int, float, float, float]] = deque()
+        self._limits = limits
+        self._source = f"estimator.{name}"
+        self._t: list[int] = []
+        self._x: list[float] = []
+        self._y: list[float] = []
+        self._th: list[float] = []
+        self._head = 0  # index of the oldest live sample
+        self._ordered = True
         self._rejected: list[tuple[int, float, float, float]] = []
         self.outliers = 0
+        # The gates' constant terms and the windows in ns, computed once as every call computed them.
+        self._max_speed = limits.max_speed_m_s
+        self._max_spin = limits.max_spin_rad_s
+        self._jump_slack = 2.0 * limits.position_noise_m
+        self._turn_slack = 2.0 * limits.angle_noise_rad
+        self._history_ns = int(limits.history_s * NS)
+        self._velocity_ns = int(limits.velocity_window_s * NS)
+
+    @property
+    def limits(self) -> FilterLimits:
+        """The gates and windows (fixed: the filter keeps terms derived from them)."""
+        return self._limits
 
     def update(self, t_ns: int, x_m: float, y_m: float, theta_rad: float) -> Event | None:
         """Take one sample; returns an `outlier` event when it is rejected."""
-        lim = self.limits
         if not (math.isfinite(x_m) and math.isfinite(y_m) and math.isfinite(theta_rad)):
             self.outliers += 1
-            return Event(t_ns, f"estimator.{self.name}", "outlier", "non-finite sample")
-        if not self._history:
-            self._history.append((t_ns, x_m, y_m, theta_rad))
+            return Event(t_ns, self._source, "outlier", "non-finite sample")
+        ts = self._t
+        if self._head == len(ts):
+            # The first sample is taken as it is, not trimmed (only later appends drop expired samples).
+            self._clear()
+            self._t.append(t_ns)
+            self._x.append(x_m)
+            self._y.append(y_m)
+            self._th.append(theta_rad)
             return None
-        t0, x0, y0, th0 = self._history[-1]
-        dt = (t_ns - t0) / NS
+        dt = (t_ns - ts[-1]) / NS
         if dt <= 0.0:
             self.outliers += 1
-            return Event(t_ns, f"estimator.{self.name}", "outlier", f"sample not newer than the last ({dt:+.4f} s)")
-        theta_u = th0 + wrap_angle(theta_rad - th0)
-        jump = math.hypot(x_m - x0, y_m - y0)
+            return Event(t_ns, self._source, "outlier", f"sample not newer than the last ({dt:+.4f} s)")
+        th0 = self._th[-1]
+        d = theta_rad - th0
+        theta_u = th0 + (d - _TWO_PI * math.floor((d + math.pi) / _TWO_PI))  # th0 + wrap_angle(d), inlined
+        jump = math.hypot(x_m - self._x[-1], y_m - self._y[-1])
         turn = abs(theta_u - th0)
-        if jump > lim.max_speed_m_s * dt + 2.0 * lim.position_noise_m or turn > (
-            lim.max_spin_rad_s * dt + 2.0 * lim.angle_noise_rad
-        ):
+        if jump > self._max_speed * dt + self._jump_slack or turn > (self._max_spin * dt + self._turn_slack):
             return self._reject(t_ns, x_m, y_m, theta_u, jump, turn, dt)
-        self._rejected.clear()
-        self._append(t_ns, x_m, y_m, theta_u)
+        if self._rejected:
+            self._rejected.clear()
+        # `_append`, inlined for the common case (t_ns is newer than the newest sample, so order holds).
+        ts.append(t_ns)
+        self._x.append(x_m)
+        self._y.append(y_m)
+        self._th.append(theta_u)
+        horizon = t_ns - self._history_ns
+        head = self._head
+        if ts[head] < horizon:
+            # In steady state one sample expires per sample taken; `_trim` drops any further ones and compacts.
+            head += 1
+            if head > 512 or head == len(ts) or ts[head] < horizon:
+                self._trim(head, horizon)
+            else:
+                self._head = head
         return None
 
     def _reject(self, t_ns: int, x: float, y: float, theta_u: float, jump: float, turn: float, dt: float) -> Event:
@@ -114,12 +160,12 @@ class BodyFilter:
         # re-acquired after occlusion): restart from them rather than reject forever.
         if len(self._rejected) >= lim.recover_after and self._consistent(self._rejected[-lim.recover_after :]):
             run = self._rejected[-lim.recover_after :]
-            self._history.clear()
+            self._clear()
             self._rejected.clear()
             for sample in run:
                 self._append(*sample)
-            return Event(t_ns, f"estimator.{self.name}", "reacquired", f"restarted after {len(run)} outliers")
-        return Event(t_ns, f"estimator.{self.name}", "outlier", detail)
+            return Event(t_ns, self._source, "reacquired", f"restarted after {len(run)} outliers")
+        return Event(t_ns, self._source, "outlier", detail)
 
     def _consistent(self, run: list[tuple[int, float, float, float]]) -> bool:
         lim = self.limits
@@ -131,37 +177,81 @@ class BodyFilter:
                 return False
         return True
 
+    def _clear(self) -> None:
+        self._t, self._x, self._y, self._th = [], [], [], []
+        self._head = 0
+        self._ordered = True
+
     def _append(self, t_ns: int, x: float, y: float, theta_u: float) -> None:
-        self._history.append((t_ns, x, y, theta_u))
-        horizon = t_ns - int(self.limits.history_s * NS)
-        while self._history and self._history[0][0] < horizon:
-            self._history.popleft()
+        ts = self._t
+        if self._head < len(ts) and t_ns < ts[-1]:
+            self._ordered = False
+        ts.append(t_ns)
+        self._x.append(x)
+        self._y.append(y)
+        self._th.append(theta_u)
+        self._trim(self._head, t_ns - self._history_ns)
+
+    def _trim(self, head: int, horizon: int) -> None:
+        # Drop samples older than the history from the front (only the front, as a deque's popleft did).
+        ts = self._t
+        n = len(ts)
+        while head < n and ts[head] < horizon:
+            head += 1
+        if head > 512 and 2 * head > n:
+            del ts[:head], self._x[:head], self._y[:head], self._th[:head]
+            head = 0
+        self._head = head
+
+    def _columns(self, i: int, j: int) -> tuple[list[int], list[float], list[float], list[float]]:
+        return self._t[i:j], self._x[i:j], self._y[i:j], self._th[i:j]
+
+    def _picked(self, keep: list[int]) -> tuple[list[int], list[float], list[float], list[float]]:
+        return (
+            [self._t[k] for k in keep],
+            [self._x[k] for k in keep],
+            [self._y[k] for k in keep],
+            [self._th[k] for k in keep],
+        )
 
     def _velocity(self, t_end: int) -> tuple[float, float, float]:
         """Least-squares slope of x, y, θ over the velocity window ending at `t_end`."""
-        start = t_end - int(self.limits.velocity_window_s * NS)
-        pts = [s for s in self._history if s[0] >= start]
-        if len(pts) < 2:
+        start = t_end - self._velocity_ns
+        ts_ns, head = self._t, self._head
+        if self._ordered:
+            tw, xw, yw, thw = self._columns(bisect.bisect_left(ts_ns, start, head), len(ts_ns))
+        else:
+            tw, xw, yw, thw = self._picked([k for k in range(head, len(ts_ns)) if ts_ns[k] >= start])
+        n = len(tw)
+        if n < 2:
             return 0.0, 0.0, 0.0
-        n = len(pts)
-        tm = sum(p[0] for p in pts) / n
-        ts = [(p[0] - tm) / NS for p in pts]
-        den = sum(t * t for t in ts)
+        tm = sum(tw) / n
+        ts = [(t - tm) / NS for t in tw]
+        # sum() adds left to right from 0 as the generator sums did; map(mul) forms the same products.
+        den = sum(map(operator.mul, ts, ts))
         if den <= 0.0:
             return 0.0, 0.0, 0.0
-        vx = sum(t * p[1] for t, p in zip(ts, pts, strict=True)) / den
-        vy = sum(t * p[2] for t, p in zip(ts, pts, strict=True)) / den
-        om = sum(t * p[3] for t, p in zip(ts, pts, strict=True)) / den
+        vx = sum(map(operator.mul, ts, xw)) / den
+        vy = sum(map(operator.mul, ts, yw)) / den
+        om = sum(map(operator.mul, ts, thw)) / den
         return vx, vy, om
 
     def estimate(self, t_ns: int) -> BodyEstimate | None:
         """The newest good sample with a fitted velocity; None before the first sample."""
-        if not self._history:
+        if self._head == len(self._t):
             return None
-        t0, x, y, th = self._history[-1]
+        t0, x, y, th = self._t[-1], self._x[-1], self._y[-1], self._th[-1]
         vx, vy, om = self._velocity(t0)
         age = (t_ns - t0) / NS
         return BodyEstimate(self.name, t0, x, y, th, vx, vy, om, age, age > self.limits.stale_after_s, 1)
+
+    def newest_pose(self, t_ns: int) -> tuple[float, float, float, bool] | None:
+        """(x, y, θ, stale) of `estimate(t_ns)` without the velocity fit (what a controller reads); None before
+        the first sample."""
+        if self._head == len(self._t):
+            return None
+        age = (t_ns - self._t[-1]) / NS
+        return self._x[-1], self._y[-1], self._th[-1], age > self.limits.stale_after_s
 
     def sense(self, t_ns: int, window_s: float) -> BodyEstimate | None:
         """The average pose over the last `window_s` of good samples (the paper senses, then acts).
@@ -169,19 +259,24 @@ class BodyFilter:
         Returns None when no good sample lies in the window.
         """
         start = t_ns - int(window_s * NS)
-        pts = [s for s in self._history if start < s[0] <= t_ns]
-        if not pts:
+        ts_ns, head = self._t, self._head
+        if self._ordered:
+            i = bisect.bisect_right(ts_ns, start, head)
+            tw, xw, yw, thw = self._columns(i, max(i, bisect.bisect_right(ts_ns, t_ns, head)))
+        else:
+            tw, xw, yw, thw = self._picked([k for k in range(head, len(ts_ns)) if start < ts_ns[k] <= t_ns])
+        if not tw:
             return None
-        n = len(pts)
-        t0 = pts[-1][0]
+        n = len(tw)
+        t0 = tw[-1]
         vx, vy, om = self._velocity(t0)
         age = (t_ns - t0) / NS
         return BodyEstimate(
             self.name,
             t0,
-            sum(p[1] for p in pts) / n,
-            sum(p[2] for p in pts) / n,
-            sum(p[3] for p in pts) / n,
+            sum(xw) / n,
+            sum(yw) / n,
+            sum(thw) / n,
             vx,
             vy,
             om,

@@ -31,12 +31,17 @@ class CellEstimator:
 
     def update(self, frame: TrackerFrame) -> list[Event]:
         """Feed one frame; returns the events it raised (outliers, re-acquisitions)."""
+        return self.update_samples(frame.t_ns, [(b.name, b.x_m, b.y_m, b.theta_rad) for b in frame.bodies])
+
+    def update_samples(self, t_ns: int, bodies: Iterable[tuple[str, float, float, float]]) -> list[Event]:
+        """`update` with the frame's bodies as (name, x, y, θ): the lockstep's path, which builds no frames."""
         events = []
-        for body in frame.bodies:
-            f = self.filters.get(body.name)
+        filters = self.filters
+        for name, x, y, th in bodies:
+            f = filters.get(name)
             if f is None:
                 continue
-            event = f.update(frame.t_ns, body.x_m, body.y_m, body.theta_rad)
+            event = f.update(t_ns, x, y, th)
             if event is not None:
                 events.append(event)
         return events
@@ -44,6 +49,10 @@ class CellEstimator:
     def estimate(self, name: str, t_ns: int) -> BodyEstimate | None:
         """Newest estimate of body `name` (None before its first sample)."""
         return self.filters[name].estimate(t_ns)
+
+    def newest_pose(self, name: str, t_ns: int) -> tuple[float, float, float, bool] | None:
+        """(x, y, θ, stale) of body `name`'s newest estimate, without its velocity (None before its first sample)."""
+        return self.filters[name].newest_pose(t_ns)
 
     def sense(self, name: str, t_ns: int, window_s: float) -> BodyEstimate | None:
         """Window-averaged pose of body `name`."""

@@ -67,25 +67,58 @@ class FollowerOutput:
 
 def follow(x_m: float, y_m: float, psi_rad: float, ref: Reference, gains: FollowerGains) -> FollowerOutput:
     """Wheel speeds that drive the robot at (x, y, ψ) onto `ref`."""
+    return FollowerOutput(
+        *follow_values(
+            x_m,
+            y_m,
+            psi_rad,
+            ref.x_m,
+            ref.y_m,
+            ref.vx_m_s,
+            ref.vy_m_s,
+            ref.facing_rad,
+            ref.facing_rate_rad_s,
+            ref.reverse,
+            ref.push,
+            gains,
+        )
+    )
+
+
+def follow_values(
+    x_m: float,
+    y_m: float,
+    psi_rad: float,
+    ref_x_m: float,
+    ref_y_m: float,
+    ref_vx_m_s: float,
+    ref_vy_m_s: float,
+    facing_rad: float,
+    facing_rate_rad_s: float,
+    reverse: bool,
+    push: bool,
+    gains: FollowerGains,
+) -> tuple[float, float, float, float, float, bool, bool]:
+    """`follow` on the reference's fields, returning the `FollowerOutput` fields as a tuple (the per-tick path)."""
     c, s = math.cos(psi_rad), math.sin(psi_rad)
     k = gains.gain_per_s
-    if ref.vx_m_s == 0.0 and ref.vy_m_s == 0.0 and not ref.push:
-        ex, ey = ref.x_m - x_m, ref.y_m - y_m
+    if ref_vx_m_s == 0.0 and ref_vy_m_s == 0.0 and not push:
+        ex, ey = ref_x_m - x_m, ref_y_m - y_m
         v = k * (c * ex + s * ey)
-        omega = ref.facing_rate_rad_s + k * wrap_angle(ref.facing_rad - psi_rad)
+        omega = facing_rate_rad_s + k * wrap_angle(facing_rad - psi_rad)
     else:
-        ell = -gains.offset_m if ref.reverse else gains.offset_m
+        ell = -gains.offset_m if reverse else gains.offset_m
         px, py = x_m + ell * c, y_m + ell * s
-        fc, fs = math.cos(ref.facing_rad), math.sin(ref.facing_rad)
-        pdx, pdy = ref.x_m + ell * fc, ref.y_m + ell * fs
+        fc, fs = math.cos(facing_rad), math.sin(facing_rad)
+        pdx, pdy = ref_x_m + ell * fc, ref_y_m + ell * fs
         ex, ey = pdx - px, pdy - py
         # Feedforward of the point: the centre's velocity plus ℓ times the turning of the reference facing.
-        ux = ref.vx_m_s - ell * ref.facing_rate_rad_s * fs + k * ex
-        uy = ref.vy_m_s + ell * ref.facing_rate_rad_s * fc + k * ey
+        ux = ref_vx_m_s - ell * facing_rate_rad_s * fs + k * ex
+        uy = ref_vy_m_s + ell * facing_rate_rad_s * fc + k * ey
         v = c * ux + s * uy
         omega = (-s * ux + c * uy) / ell
     speed_limited = False
-    if ref.push and abs(v) > gains.push_speed_max_m_s:
+    if push and abs(v) > gains.push_speed_max_m_s:
         scale = gains.push_speed_max_m_s / abs(v)
         v, omega = v * scale, omega * scale
         speed_limited = True
@@ -96,4 +129,4 @@ def follow(x_m: float, y_m: float, psi_rad: float, ref: Reference, gains: Follow
     if wheel_saturated:
         scale = gains.wheel_speed_max_m_s / peak
         left, right, v, omega = left * scale, right * scale, v * scale, omega * scale
-    return FollowerOutput(left, right, v, omega, math.hypot(ex, ey), speed_limited, wheel_saturated)
+    return left, right, v, omega, math.hypot(ex, ey), speed_limited, wheel_saturated

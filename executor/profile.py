@@ -41,16 +41,28 @@ class Trapezoid:
 
     def at(self, t_s: float) -> tuple[float, float]:
         """(distance travelled [m], speed [m/s]) at time t after the start, clamped to [0, duration]."""
-        peak, a = self.peak_m_s, self.accel_m_s2
-        total = self.duration_s
-        if t_s <= 0.0 or total <= 0.0:
-            return 0.0, 0.0
-        if t_s >= total:
-            return self.length_m, 0.0
-        ramp = self.ramp_s
-        if t_s < ramp:
-            return 0.5 * a * t_s * t_s, a * t_s
-        if t_s > total - ramp:
-            left = total - t_s
-            return self.length_m - 0.5 * a * left * left, a * left
-        return 0.5 * peak * ramp + peak * (t_s - ramp), peak
+        return trapezoid_at(self.length_m, self.speed_m_s, self.accel_m_s2, t_s)
+
+
+def trapezoid_at(length_m: float, speed_m_s: float, accel_m_s2: float, t_s: float) -> tuple[float, float]:
+    """`Trapezoid(length_m, speed_m_s, accel_m_s2).at(t_s)` without the object.
+
+    The properties' arithmetic, inlined: a schedule's reference evaluates this every control tick.
+    """
+    a = accel_m_s2
+    peak = min(speed_m_s, math.sqrt(a * length_m))
+    if peak <= 0.0:
+        return 0.0, 0.0  # duration 0
+    cruise = length_m - peak * peak / a
+    ramp = peak / a
+    total = 2.0 * ramp + max(cruise, 0.0) / peak
+    if t_s <= 0.0 or total <= 0.0:
+        return 0.0, 0.0
+    if t_s >= total:
+        return length_m, 0.0
+    if t_s < ramp:
+        return 0.5 * a * t_s * t_s, a * t_s
+    if t_s > total - ramp:
+        left = total - t_s
+        return length_m - 0.5 * a * left * left, a * left
+    return 0.5 * peak * ramp + peak * (t_s - ramp), peak

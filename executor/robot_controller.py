@@ -19,9 +19,9 @@ import math
 from dataclasses import dataclass
 
 from estimator.body_filter import BodyEstimate
-from executor.follower import FollowerGains, follow
+from executor.follower import FollowerGains, follow_values
 from executor.sequencer import push_speed_cap
-from executor.trajectory import reference
+from executor.trajectory import reference_values
 from geometry.units import NS
 from messages.control import Event, Schedule, WheelCommand
 from messages.runtime import BaseState
@@ -75,6 +75,9 @@ class RobotController:
         self._saturated = False
         self._stale = False
         self._last_reason = ""
+        # End time of the schedule it was computed for (a schedule is immutable; compared by identity).
+        self._end_of: Schedule | None = None
+        self._end_ns = 0
 
     def set_schedule(self, schedule: Schedule | None) -> None:
         """Follow `schedule` from now on (None: hold still). A new schedule clears a team stop."""
@@ -123,13 +126,24 @@ class RobotController:
 
     def tick(self, estimate: BodyEstimate | None, t_ns: int) -> ControlOutput:
         """The wheel command at `t_ns` from this robot's pose estimate."""
+        pose = None if estimate is None else (estimate.x_m, estimate.y_m, estimate.theta_rad, estimate.stale)
+        left, right, state, stop, events = self.tick_pose(pose, t_ns)
+        return ControlOutput(WheelCommand(self.robot, t_ns, left, right), state, stop, events)
+
+    def tick_pose(
+        self, pose: tuple[float, float, float, bool] | None, t_ns: int
+    ) -> tuple[float, float, BaseState, str, tuple[Event, ...]]:
+        """`tick` on the estimate's (x, y, θ, stale), returning (left, right, state, reason, events).
+
+        The lockstep's path: the same controller without the message objects (`tick` wraps this one).
+        """
         events: list[Event] = []
         if not self._partner_alive and self.active(t_ns) and not self._team_stop:
             self._team_stop = StopReason.PARTNER_LOST
         stop: str = self._latched or self._team_stop
         state = BaseState.STOPPED
         if not stop:
-            stop, state, left, right = self._follow(estimate, t_ns, events)
+            stop, state, left, right = self._follow(pose, t_ns, events)
         else:
             left = right = 0.0
         if stop and stop != self._last_reason:
@@ -137,35 +151,35 @@ class RobotController:
         if not stop and self._last_reason:
             events.append(Event(t_ns, self.source, "resume", f"cleared: {self._last_reason}"))
         self._last_reason = stop
-        return ControlOutput(WheelCommand(self.robot, t_ns, left, right), state, stop, tuple(events))
+        return left, right, state, stop, tuple(events)
 
-    def _follow(self, est: BodyEstimate | None, t_ns: int, events: list[Event]) -> tuple[str, BaseState, float, float]:
+    def _follow(
+        self, pose: tuple[float, float, float, bool] | None, t_ns: int, events: list[Event]
+    ) -> tuple[str, BaseState, float, float]:
         sched = self.schedule
         if sched is None:
             return StopReason.NONE, BaseState.IDLE, 0.0, 0.0
-        if t_ns > sched.t0_ns + round(sched.duration_s * NS) + self.hold_after_end_ns:
+        if sched is not self._end_of:
+            self._end_of, self._end_ns = sched, sched.t0_ns + round(sched.duration_s * NS)
+        if t_ns > self._end_ns + self.hold_after_end_ns:
             # Past its end a schedule is stale: the base rests (as lockstep does while the part is sensed).
             return StopReason.NONE, BaseState.IDLE, 0.0, 0.0
-        if est is None or est.stale:
+        if pose is None or pose[3]:
             if not self._stale:
                 events.append(Event(t_ns, self.source, "stale", "no fresh pose: base stopped"))
             self._stale = True
             return StopReason.STALE_TRACKING, BaseState.STOPPED, 0.0, 0.0
         self._stale = False
-        ref = reference(sched, t_ns)
-        out = follow(est.x_m, est.y_m, est.theta_rad, ref, self.gains)
-        self._limited = _edge(events, t_ns, self.source, out.speed_limited, self._limited, "speed_limit", "Eq. 8")
-        self._saturated = _edge(
-            events, t_ns, self.source, out.wheel_saturated, self._saturated, "wheel_saturation", "wheel limit"
+        rx, ry, rvx, rvy, facing, rate, reverse, _, push, _ = reference_values(sched, t_ns)
+        left, right, _, _, _, limited, saturated = follow_values(
+            pose[0], pose[1], pose[2], rx, ry, rvx, rvy, facing, rate, reverse, push, self.gains
         )
-        if not (math.isfinite(out.left_m_s) and math.isfinite(out.right_m_s)):
+        # Rising edges only: a limit that bites is reported once per episode, not once per tick.
+        if limited and not self._limited:
+            events.append(Event(t_ns, self.source, "speed_limit", "push speed capped by Eq. 8"))
+        if saturated and not self._saturated:
+            events.append(Event(t_ns, self.source, "wheel_saturation", "wheel limit"))
+        self._limited, self._saturated = limited, saturated
+        if not (math.isfinite(left) and math.isfinite(right)):
             return StopReason.NON_FINITE_COMMAND, BaseState.STOPPED, 0.0, 0.0
-        return StopReason.NONE, BaseState.FOLLOWING, out.left_m_s, out.right_m_s
-
-
-def _edge(events: list[Event], t_ns: int, source: str, now: bool, before: bool, kind: str, what: str) -> bool:
-    # Rising edges only: a limit that bites is reported once per episode, not once per tick.
-    if now and not before:
-        detail = "push speed capped by Eq. 8" if what == "Eq. 8" else what
-        events.append(Event(t_ns, source, kind, detail))
-    return now
+        return StopReason.NONE, BaseState.FOLLOWING, left, right

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from executor.profile import Trapezoid
+from executor.profile import Trapezoid, trapezoid_at
 from geometry.se2 import wrap_angle
 from geometry.units import NS
 from messages.control import Schedule, Segment, SegmentKind
@@ -65,31 +65,51 @@ def _facing(direction: float, reverse: bool) -> float:
     return direction + math.pi if reverse else direction
 
 
+RefValues = tuple[float, float, float, float, float, float, bool, int, bool, bool]
+"""The fields of a `Reference`, in order, as a plain tuple."""
+
+
 def reference(schedule: Schedule, t_ns: int) -> Reference:
     """The reference of `schedule` at time `t_ns` (holds the first point before it starts, the last after)."""
+    return Reference(*reference_values(schedule, t_ns))
+
+
+def reference_values(schedule: Schedule, t_ns: int) -> RefValues:
+    """`reference` as a tuple of its fields: the per-tick path, which builds no object."""
     tau = (t_ns - schedule.t0_ns) / NS
     segs = schedule.segments
-    if tau < segs[0].start_s:
-        first = segs[0]
+    first = segs[0]
+    if tau < first.start_s:
         x, y, d = segment_point(first, 0.0)
         facing = first.start_angle_rad if first.kind is SegmentKind.TURN else _facing(d, first.reverse)
-        return Reference(x, y, 0.0, 0.0, facing, 0.0, first.reverse, -1, False, False)
+        return (x, y, 0.0, 0.0, facing, 0.0, first.reverse, -1, False, False)
     for i, seg in enumerate(segs):
-        if tau <= seg.start_s + seg.duration_s:
-            local = tau - seg.start_s
-            if seg.kind is SegmentKind.HOLD:
-                return Reference(seg.x_m, seg.y_m, 0.0, 0.0, seg.heading_rad, 0.0, seg.reverse, i, seg.push, False)
-            if seg.kind is SegmentKind.TURN:
+        start = seg.start_s
+        if tau <= start + seg.duration_s:
+            local = tau - start
+            kind = seg.kind
+            if kind is SegmentKind.HOLD:
+                return (seg.x_m, seg.y_m, 0.0, 0.0, seg.heading_rad, 0.0, seg.reverse, i, seg.push, False)
+            if kind is SegmentKind.TURN:
                 sweep = wrap_angle(seg.heading_rad - seg.start_angle_rad)
                 rate = sweep / seg.duration_s if seg.duration_s > 0.0 else 0.0
                 facing = seg.start_angle_rad + rate * local
-                return Reference(seg.x_m, seg.y_m, 0.0, 0.0, facing, rate, seg.reverse, i, seg.push, False)
-            s_m, v = segment_profile(seg).at(local)
+                return (seg.x_m, seg.y_m, 0.0, 0.0, facing, rate, seg.reverse, i, seg.push, False)
+            s_m, v = trapezoid_at(seg.length_m, seg.speed_m_s, seg.accel_m_s2, local)
             x, y, d = segment_point(seg, s_m)
-            rate = seg.turn * v / seg.radius_m if seg.kind is SegmentKind.ARC else 0.0
-            return Reference(
-                x, y, v * math.cos(d), v * math.sin(d), _facing(d, seg.reverse), rate, seg.reverse, i, seg.push, False
+            rate = seg.turn * v / seg.radius_m if kind is SegmentKind.ARC else 0.0
+            return (
+                x,
+                y,
+                v * math.cos(d),
+                v * math.sin(d),
+                _facing(d, seg.reverse),
+                rate,
+                seg.reverse,
+                i,
+                seg.push,
+                False,
             )
     last = segs[-1]
     x, y, d = segment_end(last)
-    return Reference(x, y, 0.0, 0.0, _facing(d, last.reverse), 0.0, last.reverse, len(segs), False, True)
+    return (x, y, 0.0, 0.0, _facing(d, last.reverse), 0.0, last.reverse, len(segs), False, True)

@@ -12,7 +12,6 @@ import math
 
 import numpy as np
 
-from geometry.linalg import F64
 from messages.scenario import ErrorSpec, TrackerSpec
 from messages.tracker import BodyPose, TrackerFrame
 
@@ -39,35 +38,58 @@ class SimTracker:
         self._jitter_m = (1.0 - f) * errors.E_t_m
         self._jitter_rad = (1.0 - f) * errors.E_theta_rad
         self._seq = 0
-        self._draws = np.empty((0, 4))
-        self._used = 0
+        # A flat list of Python floats, four per body and frame (the rows of the drawn block, in order): indexing
+        # numpy rows and arithmetic on numpy scalars cost several times Python's, and a list of rows would be
+        # thousands of small lists for the garbage collector to walk. The values are the same doubles.
+        self._draws: list[float] = []
+        self._used = 0  # draws consumed (4 per body and frame)
 
     @property
     def biases(self) -> dict[str, tuple[float, float, float]]:
         """Per-body constant errors (δx [m], δy [m], δθ [rad])."""
         return dict(self._bias)
 
-    def _next(self) -> F64:
-        if self._used >= len(self._draws):
-            # Drawn in blocks: one generator call per block instead of four per body and frame.
-            self._draws = self._rng.random((self._BLOCK, 4))
-            self._used = 0
-        row: F64 = self._draws[self._used]
-        self._used += 1
-        return row
+    def _refill(self) -> list[float]:
+        # Drawn in blocks: one generator call per block instead of four per body and frame. random(4 B) draws
+        # the values random((B, 4)) does, in row order.
+        self._draws = self._rng.random(4 * self._BLOCK).tolist()
+        self._used = 0
+        return self._draws
+
+    def samples(self, truth: dict[str, tuple[float, float, float]]) -> list[tuple[str, float, float, float]]:
+        """The next frame's bodies as (name, x, y, θ), without building the frame (the lockstep's fast path).
+
+        Draws and counts exactly as `capture`, which is this wrapped in a `TrackerFrame`.
+        """
+        bodies = []
+        dropout = self.spec.dropout_probability
+        jitter_m, jitter_rad = self._jitter_m, self._jitter_rad
+        bias = self._bias
+        draws, used = self._draws, self._used
+        for name in self.names:
+            if used >= len(draws):
+                draws = self._refill()
+                used = 0
+            u0, u1, u2, u3 = draws[used : used + 4]
+            used += 4
+            if dropout > 0.0 and u3 < dropout:
+                continue
+            x, y, th = truth[name]
+            bx, by, bth = bias[name]
+            r = jitter_m * math.sqrt(u0)
+            a = 2.0 * math.pi * u1
+            jth = jitter_rad * (2.0 * u2 - 1.0)
+            bodies.append((name, x + bx + r * math.cos(a), y + by + r * math.sin(a), th + bth + jth))
+        self._used = used
+        self._seq += 1
+        return bodies
+
+    @property
+    def seq(self) -> int:
+        """Frames taken so far (the `seq` of the last one)."""
+        return self._seq
 
     def capture(self, t_ns: int, truth: dict[str, tuple[float, float, float]]) -> TrackerFrame:
         """A frame of the bodies in `truth` at time `t_ns`."""
-        bodies = []
-        for name in self.names:
-            u = self._next()
-            if self.spec.dropout_probability > 0.0 and u[3] < self.spec.dropout_probability:
-                continue
-            x, y, th = truth[name]
-            bx, by, bth = self._bias[name]
-            r = self._jitter_m * math.sqrt(u[0])
-            a = 2.0 * math.pi * u[1]
-            jth = self._jitter_rad * (2.0 * u[2] - 1.0)
-            bodies.append(BodyPose(name, x + bx + r * math.cos(a), y + by + r * math.sin(a), th + bth + jth))
-        self._seq += 1
-        return TrackerFrame(t_ns=t_ns, seq=self._seq, bodies=tuple(bodies))
+        bodies = tuple(BodyPose(*b) for b in self.samples(truth))
+        return TrackerFrame(t_ns=t_ns, seq=self._seq, bodies=bodies)

@@ -30,16 +30,6 @@ from sim_backend.mechanics.supports import random_support_sets
 from sim_backend.velocity_bias import VelocityBias
 
 
-def _advance(x: float, y: float, th: float, vx: float, vy: float, om: float, dt: float) -> tuple[float, float, float]:
-    """Exact motion under a constant body twist (velocity rotating with the body), scalar."""
-    a = om * dt
-    if abs(a) < 1e-9:
-        sa, ca = dt, 0.5 * a * dt
-    else:
-        sa, ca = math.sin(a) / om, (1.0 - math.cos(a)) / om
-    return x + sa * vx - ca * vy, y + ca * vx + sa * vy, th + a
-
-
 @dataclass
 class RobotState:
     """One simulated base.
@@ -135,6 +125,7 @@ class SimWorld:
         self.state: ContactState | None = None
         self.log = ContactLog()
         self.wheel_clips = 0
+        self._settings_for: dict[float, StepSettings] = {}
 
     @property
     def t_s(self) -> float:
@@ -161,35 +152,44 @@ class SimWorld:
 
         Returns None (part at rest) when neither robot can reach the part's circumscribed circle in this step.
         """
+        # Scalar code on Python floats: this runs once per control tick, and numpy's per-call cost on 2-element
+        # arrays was most of a step's cost outside the contact solver. The arithmetic is the same as before.
         b = self.scenario.base.wheel_base_m
-        before = [(r.left_m_s, r.right_m_s) for r in self.robots]
-        self._ramp(dt)
-        t = self.t_s
-        centres = np.empty((1, 2, 2))
-        vel = np.empty((1, 2, 2))
-        spins = np.empty((1, 2))
+        step = self.scenario.base.wheel_accel_max_m_s2 * dt
+        t = self.t_ns / NS
+        motion = self._motion
+        flat: list[float] = []  # centres, then velocities, then spins, as the arrays below lay them out
         for j, r in enumerate(self.robots):
-            left = 0.5 * (before[j][0] + r.left_m_s)
-            right = 0.5 * (before[j][1] + r.right_m_s)
+            left0, right0 = r.left_m_s, r.right_m_s
+            r.left_m_s = left1 = left0 + max(-step, min(step, r.cmd_left_m_s - left0))
+            r.right_m_s = right1 = right0 + max(-step, min(step, r.cmd_right_m_s - right0))
+            left = 0.5 * (left0 + left1)
+            right = 0.5 * (right0 + right1)
             v = 0.5 * (left + right)
             om = (right - left) / b
             ex, ey = self._bias[j].at(t)
-            self._motion[j] = (v, om, ex, ey)
-            centres[0, j] = (r.x_m, r.y_m)
+            motion[j] = (v, om, ex, ey)
             # Velocity of the disk centre in the world: the unicycle's plus the base's velocity error.
-            vel[0, j] = (v * math.cos(r.psi_rad) + ex, v * math.sin(r.psi_rad) + ey)
-            spins[0, j] = om
+            flat += (r.x_m, r.y_m, v * math.cos(r.psi_rad) + ex, v * math.sin(r.psi_rad) + ey, om)
         if self._far(dt):
             # Neither disk can reach the part within this step: it stays at rest, no contact problem to solve.
             self.state = None
             self._twist = (0.0, 0.0, 0.0)
             return None
-        settings = self._settings if dt == self._settings.dt_s else _with_dt(self._settings, dt)
-        pose = np.array([self.part_pose])
+        x0, y0, vx0, vy0, om0, x1, y1, vx1, vy1, om1 = flat
+        # From flat tuples and reshaped: half the cost of np.array on nested lists, the same float64 arrays.
+        centres = np.array((x0, y0, x1, y1)).reshape(_ROBOTS_2D)
+        vel = np.array((vx0, vy0, vx1, vy1)).reshape(_ROBOTS_2D)
+        spins = np.array((om0, om1)).reshape(_ROBOTS_1D)
+        settings = self._settings_for.get(dt)
+        if settings is None:
+            settings = self._settings if dt == self._settings.dt_s else _with_dt(self._settings, dt)
+            self._settings_for[dt] = settings
+        pose = np.array(self.part_pose).reshape(_POSE)
         state = solve_state_persistent(pose, centres, vel, self._batch, settings, self.state, robot_spins=spins)
         self.state = state
-        tw = state.twist[0]
-        self._twist = (float(tw[0]), float(tw[1]), float(tw[2]))
+        tw = state.twist.tolist()[0]
+        self._twist = (tw[0], tw[1], tw[2])
         self._log(state)
         return state
 
@@ -211,21 +211,44 @@ class SimWorld:
         if c < 0:
             log.no_solution_steps += 1
             return
-        modes = state.modes
-        if modes is not None and modes != (ContactMode.SEP, ContactMode.SEP):
-            key = f"{modes[0].label}/{modes[1].label}"
+        m = state.solutions.modes[c].tolist()
+        if m != _SEP_SEP:
+            key = _MODE_KEYS[m[0], m[1]]
             log.modes[key] = log.modes.get(key, 0) + 1
-        force = float(np.max(state.solutions.force_max[0, c]))
-        log.max_force_N = max(log.max_force_N, force if math.isfinite(force) else log.max_force_N)
+        f0, f1 = state.solutions.force_max[0, c].tolist()
+        # np.max of the pair: NaN if either is NaN; a non-finite largest force is not logged.
+        force = math.nan if (math.isnan(f0) or math.isnan(f1)) else max(f0, f1)
+        if math.isfinite(force):
+            log.max_force_N = max(log.max_force_N, force)
 
     def advance(self, dt: float) -> None:
-        """Move robots and part over `dt` with the velocities of the last `solve`."""
+        """Move robots and part over `dt` with the velocities of the last `solve`.
+
+        Each body moves exactly under a constant body twist (its velocity turning with it): by
+        (sin(ω dt)/ω) v + ((1 − cos(ω dt))/ω) J v, or dt v + (ω dt²/2) J v for |ω dt| < 1e-9.
+        """
+        # Written out for the robots and the part rather than one helper: this runs once per tracker frame.
         for j, r in enumerate(self.robots):
             v, om, ex, ey = self._motion[j]
+            psi = r.psi_rad
+            vx, vy = v * math.cos(psi), v * math.sin(psi)
             # The unicycle's velocity turns with its heading; the velocity error is a plain translation.
-            x, y, psi = _advance(r.x_m, r.y_m, r.psi_rad, v * math.cos(r.psi_rad), v * math.sin(r.psi_rad), om, dt)
-            r.x_m, r.y_m, r.psi_rad = x + ex * dt, y + ey * dt, psi
-        self.part_pose = _advance(*self.part_pose, *self._twist, dt)
+            a = om * dt
+            if abs(a) < 1e-9:
+                sa, ca = dt, 0.5 * a * dt
+            else:
+                sa, ca = math.sin(a) / om, (1.0 - math.cos(a)) / om
+            r.x_m = r.x_m + sa * vx - ca * vy + ex * dt
+            r.y_m = r.y_m + ca * vx + sa * vy + ey * dt
+            r.psi_rad = psi + a
+        x, y, th = self.part_pose
+        vx, vy, om = self._twist
+        a = om * dt
+        if abs(a) < 1e-9:
+            sa, ca = dt, 0.5 * a * dt
+        else:
+            sa, ca = math.sin(a) / om, (1.0 - math.cos(a)) / om
+        self.part_pose = (x + sa * vx - ca * vy, y + ca * vx + sa * vy, th + a)
         self.t_ns += round(dt * NS)
 
     def truth(self) -> dict[str, tuple[float, float, float]]:
@@ -257,6 +280,14 @@ class SimWorld:
             return math.inf, math.inf
         g = self.state.geometry.gap[0]
         return float(g[0]), float(g[1])
+
+
+_ROBOTS_2D = (1, 2, 2)
+_ROBOTS_1D = (1, 2)
+_POSE = (1, 3)
+# `ContactLog.modes` keys by mode pair, e.g. "stick/slp"; the sep/sep pair is not counted.
+_SEP_SEP = [int(ContactMode.SEP), int(ContactMode.SEP)]
+_MODE_KEYS = {(int(a), int(b)): f"{a.label}/{b.label}" for a in ContactMode for b in ContactMode}
 
 
 def _with_dt(settings: StepSettings, dt: float) -> StepSettings:

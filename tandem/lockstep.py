@@ -19,14 +19,13 @@ import numpy as np
 from estimator.cell_estimator import CellEstimator, filter_limits
 from executor.robot_controller import RobotController, follower_gains
 from executor.sequencer import plan_primitive
-from executor.trajectory import reference
+from executor.trajectory import reference_values
 from geometry.linalg import F64
 from geometry.part import PartGeometry
 from geometry.se2 import relative
 from geometry.units import NS
 from messages.control import Event, Schedule
 from messages.scenario import Scenario
-from messages.tracker import TrackerFrame
 from planner.bounds import Box
 from planner.primitives import PrimitiveGeometry, scenario_primitive
 from sim_backend.tracker import SimTracker
@@ -103,7 +102,10 @@ class Lockstep:
         # The daemon's controller, one per robot: lockstep drives the bases exactly as the runtime does.
         self.controllers = [RobotController(rid, self.gains) for rid in ROBOTS]
         self.events: list[Event] = []
-        self._pending: deque[tuple[int, TrackerFrame]] = deque()
+        # Frames held back for the tracker's latency: (delivery time, capture time, bodies as (name, x, y, θ)).
+        # Raw tuples rather than `TrackerFrame`s: nothing but the estimator reads them, and building the frame
+        # objects was a tenth of a tick.
+        self._pending: deque[tuple[int, int, list[tuple[str, float, float, float]]]] = deque()
         self._schedules: Sequence[Schedule] | None = None
         self.ticks: list[tuple[float, float, float]] = []
 
@@ -121,16 +123,25 @@ class Lockstep:
                 ctl.set_schedule(None if schedules is None else schedules[j])
             self._schedules = schedules
         for j, (rid, ctl) in enumerate(zip(ROBOTS, self.controllers, strict=True)):
-            out = ctl.tick(self.estimator.estimate(rid, t), t)
-            self.events.extend(out.events)
-            w.command(j, out.command.left_m_s, out.command.right_m_s)
-        w.solve(self.dt_sub * self.substeps)
+            # The controller reads the pose and its staleness only: no velocity fit, no message objects.
+            left, right, _, _, events = ctl.tick_pose(self.estimator.newest_pose(rid, t), t)
+            if events:
+                self.events.extend(events)
+            w.command(j, left, right)
+        dt_sub = self.dt_sub
+        w.solve(dt_sub * self.substeps)
         latency = round(self.scenario.tracker.latency_s * NS)
+        pending = self._pending
+        samples, update = self.tracker.samples, self.estimator.update_samples
         for _ in range(self.substeps):
-            w.advance(self.dt_sub)
-            self._pending.append((w.t_ns + latency, self.tracker.capture(w.t_ns, w.truth())))
-            while self._pending and self._pending[0][0] <= w.t_ns:
-                self.events.extend(self.estimator.update(self._pending.popleft()[1]))
+            w.advance(dt_sub)
+            now = w.t_ns
+            pending.append((now + latency, now, samples(w.truth())))
+            while pending and pending[0][0] <= now:
+                _, t_frame, bodies = pending.popleft()
+                raised = update(t_frame, bodies)
+                if raised:
+                    self.events.extend(raised)
         self.ticks.append(w.part_pose)
 
     def run_for(self, seconds: float, schedules: Sequence[Schedule] | None = None) -> None:
@@ -207,8 +218,9 @@ def run_trial(
         loop.tick(plan.schedules)
         if world.t_ns < push_from:
             continue
-        refs = [reference(plan.schedules[j], world.t_ns) for j in range(2)]
-        pushing = all(r.push for r in refs) and all(math.hypot(r.vx_m_s, r.vy_m_s) > 0.2 * cruise for r in refs)
+        refs = [reference_values(plan.schedules[j], world.t_ns) for j in range(2)]
+        # Fields 8, 2 and 3 of a reference: push, vx, vy.
+        pushing = all(r[8] for r in refs) and all(math.hypot(r[2], r[3]) > 0.2 * cruise for r in refs)
         if not pushing:
             continue
         ln = world.contact_normals()
