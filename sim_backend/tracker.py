@@ -15,6 +15,8 @@ import numpy as np
 from messages.scenario import ErrorSpec, TrackerSpec
 from messages.tracker import BodyPose, TrackerFrame
 
+_TWO_PI = 2.0 * math.pi  # the value `2.0 * math.pi * u` multiplies by first
+
 
 def _in_disk(rng: np.random.Generator, radius: float) -> tuple[float, float]:
     r = radius * math.sqrt(float(rng.random()))
@@ -77,7 +79,7 @@ class SimTracker:
             x, y, th = truth[name]
             bx, by, bth = bias[name]
             r = jitter_m * math.sqrt(u0)
-            a = 2.0 * math.pi * u1
+            a = _TWO_PI * u1
             jth = jitter_rad * (2.0 * u2 - 1.0)
             bodies.append((name, x + bx + r * math.cos(a), y + by + r * math.sin(a), th + bth + jth))
         self._used = used

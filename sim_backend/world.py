@@ -122,6 +122,8 @@ class SimWorld:
         self._twist: tuple[float, float, float] = (0.0, 0.0, 0.0)
         # Per robot over the current step: unicycle speed and spin, and the velocity error.
         self._motion: list[tuple[float, float, float, float]] = [(0.0, 0.0, 0.0, 0.0)] * 2
+        # `advance`'s coefficients for the current velocities and one dt; None when the velocities changed.
+        self._steps: _Steps | None = None
         self.state: ContactState | None = None
         self.log = ContactLog()
         self.wheel_clips = 0
@@ -158,6 +160,7 @@ class SimWorld:
         step = self.scenario.base.wheel_accel_max_m_s2 * dt
         t = self.t_ns / NS
         motion = self._motion
+        self._steps = None
         flat: list[float] = []  # centres, then velocities, then spins, as the arrays below lay them out
         for j, r in enumerate(self.robots):
             left0, right0 = r.left_m_s, r.right_m_s
@@ -177,15 +180,18 @@ class SimWorld:
             self._twist = (0.0, 0.0, 0.0)
             return None
         x0, y0, vx0, vy0, om0, x1, y1, vx1, vy1, om1 = flat
-        # From flat tuples and reshaped: half the cost of np.array on nested lists, the same float64 arrays.
-        centres = np.array((x0, y0, x1, y1)).reshape(_ROBOTS_2D)
-        vel = np.array((vx0, vy0, vx1, vy1)).reshape(_ROBOTS_2D)
-        spins = np.array((om0, om1)).reshape(_ROBOTS_1D)
+        px, py, pth = self.part_pose
+        # One array from a flat tuple and contiguous views of it: a third of the cost of four np.array calls on
+        # nested lists, the same float64 values.
+        buf = np.array((x0, y0, x1, y1, vx0, vy0, vx1, vy1, om0, om1, px, py, pth))
+        centres = buf[0:4].reshape(_ROBOTS_2D)
+        vel = buf[4:8].reshape(_ROBOTS_2D)
+        spins = buf[8:10].reshape(_ROBOTS_1D)
+        pose = buf[10:13].reshape(_POSE)
         settings = self._settings_for.get(dt)
         if settings is None:
             settings = self._settings if dt == self._settings.dt_s else _with_dt(self._settings, dt)
             self._settings_for[dt] = settings
-        pose = np.array(self.part_pose).reshape(_POSE)
         state = solve_state_persistent(pose, centres, vel, self._batch, settings, self.state, robot_spins=spins)
         self.state = state
         tw = state.twist.tolist()[0]
@@ -227,29 +233,33 @@ class SimWorld:
         Each body moves exactly under a constant body twist (its velocity turning with it): by
         (sin(ω dt)/ω) v + ((1 − cos(ω dt))/ω) J v, or dt v + (ω dt²/2) J v for |ω dt| < 1e-9.
         """
-        # Written out for the robots and the part rather than one helper: this runs once per tracker frame.
-        for j, r in enumerate(self.robots):
-            v, om, ex, ey = self._motion[j]
+        # Written out rather than one helper, and the step's coefficients kept while the velocities and dt stay
+        # (a control tick advances in several equal sub-steps): this runs once per tracker frame.
+        steps = self._steps
+        if steps is None or steps[0] != dt:
+            steps = self._steps = self._step_coefficients(dt)
+        _, robots, (vx, vy, a, sa, ca), dt_ns = steps
+        for r, (v, ar, sar, car, exdt, eydt) in zip(self.robots, robots, strict=True):
             psi = r.psi_rad
-            vx, vy = v * math.cos(psi), v * math.sin(psi)
             # The unicycle's velocity turns with its heading; the velocity error is a plain translation.
-            a = om * dt
-            if abs(a) < 1e-9:
-                sa, ca = dt, 0.5 * a * dt
-            else:
-                sa, ca = math.sin(a) / om, (1.0 - math.cos(a)) / om
-            r.x_m = r.x_m + sa * vx - ca * vy + ex * dt
-            r.y_m = r.y_m + ca * vx + sa * vy + ey * dt
-            r.psi_rad = psi + a
+            rvx, rvy = v * math.cos(psi), v * math.sin(psi)
+            r.x_m = r.x_m + sar * rvx - car * rvy + exdt
+            r.y_m = r.y_m + car * rvx + sar * rvy + eydt
+            r.psi_rad = psi + ar
         x, y, th = self.part_pose
+        self.part_pose = (x + sa * vx - ca * vy, y + ca * vx + sa * vy, th + a)
+        self.t_ns += dt_ns
+
+    def _step_coefficients(self, dt: float) -> _Steps:
+        robots = []
+        for v, om, ex, ey in self._motion:
+            a = om * dt
+            sa, ca = (dt, 0.5 * a * dt) if abs(a) < 1e-9 else (math.sin(a) / om, (1.0 - math.cos(a)) / om)
+            robots.append((v, a, sa, ca, ex * dt, ey * dt))
         vx, vy, om = self._twist
         a = om * dt
-        if abs(a) < 1e-9:
-            sa, ca = dt, 0.5 * a * dt
-        else:
-            sa, ca = math.sin(a) / om, (1.0 - math.cos(a)) / om
-        self.part_pose = (x + sa * vx - ca * vy, y + ca * vx + sa * vy, th + a)
-        self.t_ns += round(dt * NS)
+        sa, ca = (dt, 0.5 * a * dt) if abs(a) < 1e-9 else (math.sin(a) / om, (1.0 - math.cos(a)) / om)
+        return dt, robots, (vx, vy, a, sa, ca), round(dt * NS)
 
     def truth(self) -> dict[str, tuple[float, float, float]]:
         """True poses of `part`, `r1`, `r2`."""
@@ -281,6 +291,11 @@ class SimWorld:
         g = self.state.geometry.gap[0]
         return float(g[0]), float(g[1])
 
+
+_Steps = tuple[
+    float, list[tuple[float, float, float, float, float, float]], tuple[float, float, float, float, float], int
+]
+"""dt; per robot (v, ω dt, sin(ω dt)/ω, (1 − cos(ω dt))/ω, e_x dt, e_y dt); the part's (v_x, v_y, ω dt, …); dt [ns]."""
 
 _ROBOTS_2D = (1, 2, 2)
 _ROBOTS_1D = (1, 2)

@@ -214,14 +214,15 @@ def run_trial(
     held = True
     min_normal = math.inf
     cruise = float(np.min(prim.speeds))
+    s1, s2 = plan.schedules[0], plan.schedules[1]
     while world.t_ns < end + round(0.3 * NS):
         loop.tick(plan.schedules)
         if world.t_ns < push_from:
             continue
-        refs = [reference_values(plan.schedules[j], world.t_ns) for j in range(2)]
         # Fields 8, 2 and 3 of a reference: push, vx, vy.
-        pushing = all(r[8] for r in refs) and all(math.hypot(r[2], r[3]) > 0.2 * cruise for r in refs)
-        if not pushing:
+        r1, r2 = reference_values(s1, world.t_ns), reference_values(s2, world.t_ns)
+        at_speed = math.hypot(r1[2], r1[3]) > 0.2 * cruise and math.hypot(r2[2], r2[3]) > 0.2 * cruise
+        if not (r1[8] and r2[8] and at_speed):
             continue
         ln = world.contact_normals()
         both |= min(ln) > 0.0

@@ -120,9 +120,10 @@ def build_problem(
     length = np.empty(B)
     problem_batch(
         pose,
-        _full(geometry.point, (B, m, 2)),
-        _full(geometry.normal, (B, m, 2)),
-        _full(geometry.gap, (B, m)),
+        # A ContactGeometry's arrays are float64 of one (B, m) layout by construction; numba takes any strides.
+        geometry.point,
+        geometry.normal,
+        geometry.gap,
         vel,
         sup,
         spins,
