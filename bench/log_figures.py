@@ -4,8 +4,11 @@ Recorder: the bus messages of a real recorded sim run (tracker frames, commands,
 events …, in their order and with their log times) go through `Recorder.record` (type lookup, JSON Schema
 channels, plus the Foxglove protobuf poses, transforms and logs it derives) and through a bare
 `mcap.Writer.add_message` with one channel per key, both with the recorder's compression (zstd) and chunk size;
-best of seven each, interleaved. Replay: a real sim run of the tiny task is recorded, then re-executed; speed =
-recorded cell-clock seconds per wall second of `check`.
+`recorder_ratio` is ours over the bare writer's msg/s. `recorder_overhead_ratio` keeps the recorder's own
+cost in view now that its writes are cheaper than the stock ones: the time of its writer alone (`FastWriter`)
+writing exactly what the recorder wrote (its schemas, channels and every message, the derived viz ones included,
+in its order) over the recorder's time, 1 = no overhead. Best of seven each, interleaved. Replay: a real sim run
+of the tiny task is recorded, then re-executed; speed = recorded cell-clock seconds per wall second of `check`.
 """
 
 from __future__ import annotations
@@ -16,8 +19,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from logs.mcap_fast_writer import FastWriter
 from logs.recorder import CHUNK_SIZE, COMPRESSION, Recorder
 from logs.replay import check, load_run
 
@@ -26,6 +31,9 @@ TINY = REPO / "tests" / "data" / "tiny_task.toml"
 
 
 Recorded = list[tuple[str, int, bytes]]
+# What a recorder wrote: schemas (name, encoding, data) and channels (topic, message encoding, schema id) in id
+# order, then its messages (channel id, log time, data, publish time) in file order.
+Written = tuple[list[tuple[str, str, bytes]], list[tuple[str, str, int]], list[tuple[int, int, bytes, int]]]
 
 
 def _bare(path: Path, messages: Recorded) -> float:
@@ -46,6 +54,36 @@ def _bare(path: Path, messages: Recorded) -> float:
     return time.perf_counter() - started
 
 
+def _written(path: Path) -> Written:
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        schemas = [(s.name, s.encoding, s.data) for _, s in sorted(summary.schemas.items())]
+        channels = [(c.topic, c.message_encoding, c.schema_id) for _, c in sorted(summary.channels.items())]
+        messages = [
+            (m.channel_id, m.log_time, m.data, m.publish_time) for _, _, m in reader.iter_messages(log_time_order=False)
+        ]
+    return schemas, channels, messages
+
+
+def _writer_alone(path: Path, written: Written) -> float:
+    schemas, channels, messages = written
+    started = time.perf_counter()
+    with path.open("wb") as f:
+        w = FastWriter(f, compression=COMPRESSION, chunk_size=CHUNK_SIZE)
+        w.start()
+        for name, encoding, data in schemas:  # ids 1, 2 … in this order, as in the recorder's file
+            w.register_schema(name, encoding, data)
+        for topic, encoding, sid in channels:
+            w.register_channel(topic, encoding, sid)
+        add = w.add_message
+        for cid, t, data, pub in messages:
+            add(cid, t, data, pub)
+        w.finish()  # type: ignore[no-untyped-call]
+    return time.perf_counter() - started
+
+
 def _recorder(path: Path, messages: Recorded) -> float:
     started = time.perf_counter()
     rec = Recorder(path, {"bench": True})
@@ -56,14 +94,28 @@ def _recorder(path: Path, messages: Recorded) -> float:
 
 
 def recorder_ratio(messages: Recorded) -> dict[str, float]:
-    """Messages/s of both writers on the same messages, and ours over the bare one."""
-    bare = ours = math.inf
+    """Messages/s of the recorder and the bare writer on the same bus messages, ours over the bare one; and the
+    recorder against its writer alone on what the recorder wrote (`recorder_overhead_ratio`, 1 = no overhead)."""
+    bare = ours = alone = math.inf
+    written: Written | None = None
     with tempfile.TemporaryDirectory() as d:
         for k in range(7):  # best of seven: this machine's host takes its CPUs away for up to 100 ms at a time
             bare = min(bare, _bare(Path(d) / f"bare{k}.mcap", messages))
             ours = min(ours, _recorder(Path(d) / f"ours{k}.mcap", messages))
+            if written is None:
+                written = _written(Path(d) / f"ours{k}.mcap")
+            alone = min(alone, _writer_alone(Path(d) / f"alone{k}.mcap", written))
+    assert written is not None
     n = len(messages)
-    return {"recorder_msgs_per_s": n / ours, "bare_writer_msgs_per_s": n / bare, "recorder_ratio": bare / ours}
+    return {
+        "recorder_msgs_per_s": n / ours,
+        "bare_writer_msgs_per_s": n / bare,
+        "recorder_ratio": bare / ours,
+        "recorder_bus_msgs": float(n),
+        "recorder_written_msgs": float(len(written[2])),
+        "fast_writer_msgs_per_s": len(written[2]) / alone,
+        "recorder_overhead_ratio": alone / ours,
+    }
 
 
 def recorded_run(path: Path) -> None:
@@ -115,11 +167,15 @@ def run() -> dict[str, Any]:
     out["recorder_ratio"] = round(r["recorder_ratio"], 3)
     out["recorder_msgs_per_s"] = round(r["recorder_msgs_per_s"])
     out["bare_writer_msgs_per_s"] = round(r["bare_writer_msgs_per_s"])
+    out["recorder_overhead_ratio"] = round(r["recorder_overhead_ratio"], 3)
+    out["fast_writer_msgs_per_s"] = round(r["fast_writer_msgs_per_s"])
     out["replay_speed_x"] = round(s["replay_speed_x"], 1)
     print(
-        f"logs: recorder {out['recorder_msgs_per_s']} msg/s vs bare mcap writer {out['bare_writer_msgs_per_s']} msg/s "
-        f"(ratio {out['recorder_ratio']}); replay --check {out['replay_speed_x']}x real time "
-        f"over {int(s['replay_ticks'])} ticks"
+        f"logs: on {int(r['recorder_bus_msgs'])} bus messages, recorder {out['recorder_msgs_per_s']} msg/s vs bare "
+        f"mcap writer {out['bare_writer_msgs_per_s']} msg/s (ratio {out['recorder_ratio']}); on the "
+        f"{int(r['recorder_written_msgs'])} messages the recorder wrote, its writer alone "
+        f"{out['fast_writer_msgs_per_s']} msg/s (overhead ratio {out['recorder_overhead_ratio']}); "
+        f"replay --check {out['replay_speed_x']}x real time over {int(s['replay_ticks'])} ticks"
     )
     return out
 

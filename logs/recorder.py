@@ -10,9 +10,10 @@ Channels:
 Log time is the recorder's wall clock when the sample arrived (ns since the UNIX epoch); publish time is the
 sample's Zenoh timestamp when it has one, else the log time. Samples arrive on Zenoh's threads and are queued;
 one writer thread drains the queue every 5 ms and closes the chunk (zstd) at least every `flush_period_s`, so
-a killed run loses at most about that much. The run manifest (version, git revision, resolved scenario, seeds,
-planner settings) is MCAP metadata `manifest`, written first; the plan is recorded as the `Plan` message on its
-key.
+a killed run loses at most about that much. The file is mcap's stock writer's, written through
+`logs.mcap_fast_writer.FastWriter` (a lean `add_message`, the stock one where that is not verified). The run
+manifest (version, git revision, resolved scenario, seeds, planner settings) is MCAP metadata `manifest`, written
+first; the plan is recorded as the `Plan` message on its key.
 """
 
 from __future__ import annotations
@@ -31,10 +32,11 @@ from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf.message import Message as ProtoMessage
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from logs import foxglove
+from logs.mcap_fast_writer import FastWriter
 from messages.codec import MessageError, from_dict, json_schema
 from messages.control import Event
 from messages.keys import CellKeys
@@ -125,7 +127,8 @@ class Recorder:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self._file: IO[bytes] = path.open("xb")
-        self._writer = Writer(self._file, compression=COMPRESSION, chunk_size=CHUNK_SIZE)
+        # The stock writer's file, written through a lean add_message (the stock one was most of our time).
+        self._writer = FastWriter(self._file, compression=COMPRESSION, chunk_size=CHUNK_SIZE)
         self._writer.start(profile=PROFILE, library="tandem")
         self._writer.add_metadata("manifest", {k: json.dumps(v, sort_keys=True) for k, v in manifest.items()})
         self._writer.flush()  # type: ignore[no-untyped-call]

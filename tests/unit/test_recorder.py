@@ -6,6 +6,7 @@ import math
 from collections import Counter
 from pathlib import Path
 
+import pytest
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
@@ -13,8 +14,11 @@ from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from mcap.reader import make_reader
+from mcap.writer import Writer
 
+from logs import recorder
 from logs.foxglove import WORLD, BodyViz, stamp
+from logs.mcap_fast_writer import FastWriter
 from logs.recorder import BATCH, Recorder
 from messages.codec import encode
 from messages.control import Event
@@ -132,3 +136,27 @@ def test_every_message_lands_on_its_types_channel_across_batches_and_flushes(tmp
     assert rec.counts["/viz/part/pose"] == rec.counts["/viz/tf"] == frames
     assert rec.counts["/viz/log"] == len(sent) - frames
     assert rec.undecodable == 0
+
+
+def test_the_recorder_writes_what_the_stock_mcap_writer_would(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The same input through the recorder with its fast writer and with mcap's stock one: the same file, byte for
+    # byte (no timed flushes, so chunk boundaries depend on sizes only).
+    def run(path: Path) -> Recorder:
+        rec = Recorder(path, {"test": True}, flush_period_s=1e6, viz_every=2)
+        for k in range(2 * BATCH + 3):
+            frame = TrackerFrame(k * 10_000_000, k, (BodyPose("part", 0.01 * k, 1.0, 0.5), BodyPose("r1", 2.0, 3.0, 0)))
+            rec.record("tandem/t/tracker/frame", encode(frame), log_ns=1_000 + k // 3)  # log time ties
+            if k % 50 == 0:
+                rec.record("tandem/t/events", encode(Event(k, "test", "tick", "x" * k)), log_ns=1_000 + k // 3)
+        rec.record("tandem/t/raw", b"", log_ns=5_000)
+        rec.close()
+        return rec
+
+    fast = run(tmp_path / "fast.mcap")
+    assert isinstance(fast._writer, FastWriter)
+    assert fast._writer.fast, fast._writer.fallback_reason
+    monkeypatch.setattr(recorder, "FastWriter", Writer)
+    stock = run(tmp_path / "stock.mcap")
+    assert type(stock._writer) is Writer
+    assert (tmp_path / "fast.mcap").read_bytes() == (tmp_path / "stock.mcap").read_bytes()
+    assert fast.counts == stock.counts
