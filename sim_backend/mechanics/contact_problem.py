@@ -55,6 +55,9 @@ def contact_geometry(part_pose: F64, vertices_body: F64, robot_centres: F64, rad
     if verts.ndim == 2:
         verts = verts[None]
     B = pose.shape[0]
+    if verts.shape[0] not in (1, B):  # the kernel reads polygon 0 or polygon b: nothing else may reach it
+        msg = f"vertices_body of shape {verts.shape} do not broadcast against {B} poses"
+        raise ValueError(msg)
     centres = _full(robot_centres, (B, *robot_centres.shape[1:]))
     m = centres.shape[1]
     gap = np.empty((B, m))

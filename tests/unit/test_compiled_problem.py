@@ -196,3 +196,11 @@ def test_numba_cos_and_sin_are_numpys() -> None:
     _numba_cos_sin(x, c, s)
     _same_bits(c, np.cos(x), "cos")
     _same_bits(s, np.sin(x), "sin")
+
+
+def test_polygons_that_do_not_broadcast_are_refused(part: PartGeometry) -> None:
+    verts = np.stack([part.vertices] * 2)
+    with pytest.raises(ValueError, match="broadcast"):
+        contact_geometry(np.zeros((3, 3)), verts, np.zeros((3, 2, 2)), RADIUS)
+    with pytest.raises(ValueError, match="broadcast"):
+        contact_geometry_reference(np.zeros((3, 3)), verts, np.zeros((3, 2, 2)), RADIUS)
