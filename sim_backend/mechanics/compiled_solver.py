@@ -1432,8 +1432,8 @@ def solve_contacts_compiled(
     has_warm = warm_start is not None
     warm = np.ascontiguousarray(warm_start, dtype=np.float64) if warm_start is not None else plane
     f64 = np.ascontiguousarray
-    threads = numba.get_num_threads()
-    parallel = B >= PARALLEL_MIN_BATCH and threads > 1 and _pool_usable() and _POOL.acquire(blocking=False)
+    threads = numba.get_num_threads() if B >= PARALLEL_MIN_BATCH else 1  # a single world asks nothing
+    parallel = threads > 1 and _pool_usable() and _POOL.acquire(blocking=False)
     solve: Callable[..., None] = _solve_batch
     extra: tuple[int, ...] = ()
     if parallel:

@@ -209,6 +209,27 @@ _CASCADE = (
 )
 
 
+_AT_REST: dict[tuple[SolveFn, SolverSettings], ContactSolutions] = {}
+
+
+def _at_rest(problem: ContactProblem, settings: SolverSettings, solve: SolveFn) -> ContactSolutions:
+    """The free group's solution of a problem with no active contact: the part at rest, whatever the rest of
+    the problem says (both separations are admissible, every force is zero, no warm start to hand back).
+
+    Most steps of a simulated world have the robots near but not touching the part; solved once per solver.
+    """
+    key = (solve, settings)
+    sol = _AT_REST.get(key)
+    if sol is None:
+        sol = solve(problem, settings, None, frozenset({ModeGroup.FREE}))
+        for name in sol.__dict__:
+            value = getattr(sol, name)
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False  # shared by every such step: nobody may change it
+        _AT_REST[key] = sol
+    return sol
+
+
 def solve_state_persistent(
     pose: F64,
     robot_centres: F64,
@@ -231,8 +252,8 @@ def solve_state_persistent(
     """
     solve = solve or PRODUCTION_SOLVER
     geometry, problem = _problem(pose, robot_centres, robot_velocities, part, settings, robot_spins)
-    if not np.any(problem.active):
-        sol = solve(problem, settings.solver, None, frozenset({ModeGroup.FREE}))
+    if not (problem.active[0, 0] or problem.active[0, 1]):
+        sol = _at_rest(problem, settings.solver, solve)
         free = np.full(1, sol.modes.shape[0] - 1, dtype=np.int64)  # the sep/sep slot is the last in any layout
         return ContactState(geometry, sol, free, np.zeros((1, 3)), complete=False)
     prev_twist = None if previous is None else previous.twist
