@@ -83,3 +83,49 @@ class WorkspaceChecker:
 def angle_steps(span_rad: float, radius_m: float, step_m: float) -> int:
     """Number of intermediate angles so that no footprint point moves more than `step_m` between checks."""
     return max(1, math.ceil(abs(span_rad) * radius_m / step_m))
+
+
+class ClearanceWatch:
+    """Per-step obstacle checks of the true bodies of a simulated cell, exact but rarely recomputed.
+
+    A body whose reference point has moved less than its clearance (distance to the nearest obstacle or wall at
+    the last full check, minus its own radius) since that check cannot touch anything: the full shapely test
+    runs only when a body has used up its room, and then sets a new one. The answers are those of
+    `WorkspaceChecker.footprint_free` and `disks_free` at every step (a 1 nm margin keeps shapely's rounding on
+    the safe side).
+    """
+
+    _MARGIN_M = 1e-9
+
+    def __init__(self, checker: WorkspaceChecker, footprint: Footprint, robot_radius_m: float) -> None:
+        """`footprint`: the part's bare outline; `robot_radius_m`: the robots' disk radius."""
+        self.checker = checker
+        self.footprint = footprint
+        self.radius = robot_radius_m
+        self._part: tuple[float, float, float] | None = None  # (x, y, room) at the last full check
+        self._robots: list[tuple[float, float, float] | None] = []
+
+    @staticmethod
+    def _inside(mark: tuple[float, float, float] | None, x: float, y: float) -> bool:
+        return mark is not None and math.hypot(x - mark[0], y - mark[1]) < mark[2]
+
+    def check(
+        self, part_pose: tuple[float, float, float], centres: list[tuple[float, float]]
+    ) -> tuple[bool, list[bool]]:
+        """(part clear, each robot clear) at this step."""
+        px, py = part_pose[0], part_pose[1]
+        part_ok = True
+        if not self._inside(self._part, px, py):
+            part_ok = bool(self.checker.footprint_free(self.footprint, np.array([part_pose]))[0])
+            room = float(self.checker.clearance(np.array([[px, py]]))[0]) - self.footprint.radius_m
+            self._part = (px, py, room - self._MARGIN_M) if part_ok else None
+        if len(self._robots) != len(centres):
+            self._robots = [None] * len(centres)
+        stale = [j for j, (x, y) in enumerate(centres) if not self._inside(self._robots[j], x, y)]
+        if stale:
+            d = self.checker.clearance(np.array([centres[j] for j in stale]))
+            for j, dj in zip(stale, d, strict=True):
+                ok = bool(dj >= self.radius)
+                x, y = centres[j]
+                self._robots[j] = (x, y, float(dj) - self.radius - self._MARGIN_M) if ok else None
+        return part_ok, [mark is not None for mark in self._robots]

@@ -9,13 +9,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import numpy as np
-
 from geometry.part import PartGeometry
 from geometry.se2 import Pose
 from geometry.units import NS
 from messages.control import Event, Schedule
-from planner.workspace import Footprint, WorkspaceChecker
+from planner.workspace import ClearanceWatch, Footprint, WorkspaceChecker
 from tandem.lockstep import ROBOTS, Lockstep
 from tandem.task_loop import SENSE_MARGIN_S
 
@@ -32,6 +30,7 @@ class LockstepCell:
         self.checker = checker
         self._bare = Footprint(part.vertices, part.circumradius_m)
         self._radius = loop.scenario.robot.radius_m
+        self._watch = ClearanceWatch(checker, self._bare, self._radius)
         self.trajectory: list[Pose] = []
         self.touched = False
 
@@ -40,10 +39,8 @@ class LockstepCell:
         self.loop.tick(schedules)
         self.trajectory.append(world.part_pose)
         if not self.touched:
-            centres = np.array([[rb.x_m, rb.y_m] for rb in world.robots])
-            part_ok = bool(self.checker.footprint_free(self._bare, np.array([world.part_pose]))[0])
-            robots_ok = bool(np.all(self.checker.disks_free(centres, self._radius)))
-            self.touched = not (part_ok and robots_ok)
+            part_ok, robots_ok = self._watch.check(world.part_pose, [(rb.x_m, rb.y_m) for rb in world.robots])
+            self.touched = not (part_ok and all(robots_ok))
 
     def now_ns(self) -> int:
         """The world's clock [ns]."""

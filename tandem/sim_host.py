@@ -24,7 +24,7 @@ from messages.keys import CellKeys
 from messages.runtime import ContactForces
 from messages.scenario import Scenario
 from messages.tracker import TrackerFrame
-from planner.workspace import Footprint, WorkspaceChecker
+from planner.workspace import ClearanceWatch, Footprint, WorkspaceChecker
 from sim_backend.create2_emulator import Create2Emulator
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
@@ -67,6 +67,7 @@ class SimHost:
         part = PartGeometry.from_spec(scenario.part)
         self.checker = WorkspaceChecker(scenario.workspace)
         self._bare = Footprint(part.vertices, part.circumradius_m)
+        self._watch = ClearanceWatch(self.checker, self._bare, scenario.robot.radius_m)
         world_rng, tracker_rng, park_rng = (
             np.random.default_rng(s) for s in np.random.SeedSequence([seed, 0, 7]).spawn(3)
         )
@@ -126,7 +127,6 @@ class SimHost:
     def _run(self) -> None:
         wall0 = time.monotonic()
         latency = round(self.scenario.tracker.latency_s * NS)
-        r = self.scenario.robot.radius_m
         while not self._stop.is_set():
             with self._lock:
                 w = self.world
@@ -141,16 +141,15 @@ class SimHost:
                     while self._pending and self._pending[0][0] <= w.t_ns:
                         frames.append(self._pending.popleft()[1])
                 if not self.touched:
-                    centres = np.array([[rb.x_m, rb.y_m] for rb in w.robots])
-                    part_ok = bool(self.checker.footprint_free(self._bare, np.array([w.part_pose]))[0])
-                    robots_ok = self.checker.disks_free(centres, r)
-                    self.touched = not (part_ok and bool(np.all(robots_ok)))
+                    centres = [(rb.x_m, rb.y_m) for rb in w.robots]
+                    part_ok, robots_ok = self._watch.check(w.part_pose, centres)
+                    self.touched = not (part_ok and all(robots_ok))
                     if self.touched:
                         who = ["part"] if not part_ok else []
                         who += [rid for rid, ok in zip(ROBOTS, robots_ok, strict=True) if not ok]
                         where = {
                             "part": w.part_pose,
-                            **{rid: tuple(c) for rid, c in zip(ROBOTS, centres.tolist(), strict=True)},
+                            **{rid: tuple(c) for rid, c in zip(ROBOTS, centres, strict=True)},
                         }
                         self.contact = f"{', '.join(who)} at t = {w.t_s:.2f} s: " + "; ".join(
                             f"{b} ({', '.join(f'{v:.3f}' for v in where[b][:2])})" for b in who
