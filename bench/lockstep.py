@@ -8,37 +8,55 @@ second.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
 from pathlib import Path
 from typing import Any
 
+from bench.reference import numpy_mechanics
 from tandem.lockstep import run_trial
 from tandem.scenario_file import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def sim_speed(repeats: int = 5) -> dict[str, float]:
-    """Simulated over wall time of one +X rollout at d = 1 m, and the trial's simulated duration."""
+def sim_speed(repeats: int = 5, reference: bool = False) -> dict[str, float]:
+    """Simulated over wall time of one +X rollout at d = 1 m, and the trial's simulated duration.
+
+    With `reference`, on the numpy reference mechanics (`bench.reference`); the trial must come out the same.
+    """
     scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
     best = math.inf
     sim_s = 0.0
-    for _ in range(repeats):
-        started = time.perf_counter()
-        result = run_trial(scenario, "x+", 1.0, seed=0, trial=0, box=None)
-        best = min(best, time.perf_counter() - started)
-        sim_s = result.sim_time_s
-    return {"sim_speed_x": sim_s / best, "lockstep_trial_sim_s": sim_s}
+    final = None
+    with numpy_mechanics() if reference else contextlib.nullcontext():
+        for _ in range(repeats):
+            started = time.perf_counter()
+            result = run_trial(scenario, "x+", 1.0, seed=0, trial=0, box=None)
+            best = min(best, time.perf_counter() - started)
+            sim_s = result.sim_time_s
+            final = result.to_json()
+    if reference:
+        return {"sim_speed_numpy_mechanics_x": sim_s / best, "_final": final}  # type: ignore[dict-item]
+    return {"sim_speed_x": sim_s / best, "lockstep_trial_sim_s": sim_s, "_final": final}  # type: ignore[dict-item]
 
 
 def run() -> dict[str, Any]:
     """All figures of this benchmark."""
-    figures: dict[str, Any] = dict(sim_speed())
+    ours = sim_speed()
+    theirs = sim_speed(repeats=2, reference=True)
+    if ours.pop("_final") != theirs.pop("_final"):
+        msg = "the lockstep trial differs between the compiled and the numpy reference mechanics"
+        raise AssertionError(msg)
+    figures: dict[str, Any] = {**ours, **theirs}
+    figures["sim_speed_ratio"] = figures["sim_speed_x"] / figures["sim_speed_numpy_mechanics_x"]
     print(
         f"lockstep: one +X push of 1 m ({figures['lockstep_trial_sim_s']:.1f} s simulated) at "
-        f"{figures['sim_speed_x']:.0f}x real time through the full stack"
+        f"{figures['sim_speed_x']:.0f}x real time through the full stack "
+        f"({figures['sim_speed_numpy_mechanics_x']:.0f}x on the numpy mechanics: {figures['sim_speed_ratio']:.1f}x; "
+        "same trial)"
     )
     return figures
 

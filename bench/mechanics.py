@@ -4,7 +4,7 @@ The product solves with the compiled solver (`compiled_solver`); the numpy solve
 reference, measured here in the same run on the same inputs after asserting identical solution sets: one
 problem per call, batches (the compiled batch runs on numba's threads, one per core), the cold compile and the
 cached start, and `tandem verify` of all six primitives at 1000 samples (d = 1 m for translations, 0.5 m for
-rotations) as a user runs it, once as shipped and once with the reference solver patched in.
+rotations) as a user runs it, once as shipped and once on the numpy reference mechanics (`bench.reference`).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from typing import Any
 import numba
 import numpy as np
 
+from bench.reference import PATCH_CODE
 from geometry.part import PartGeometry
 from planner.contact_samples import random_problems, stack_problems
 from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
@@ -132,23 +133,13 @@ def compile_seconds() -> dict[str, float]:
     return {"compile_s": out[0], "compiled_cached_start_s": out[1]}
 
 
-_REFERENCE = (
-    "import sys\n"
-    "from sim_backend.mechanics import stepper\n"
-    "from sim_backend.mechanics.contact_solver import solve_contacts\n"
-    "stepper.PRODUCTION_SOLVER = lambda p, s, w, g: solve_contacts(p, s, w, g)\n"
-    "from tandem.cli import main\n"
-    "sys.exit(main())\n"
-)
-
-
 def verify_all_seconds(samples: int = 1000, reference: bool = False) -> tuple[float, dict[str, Any]]:
     """Wall time and JSON of `tandem verify` on every primitive at `samples` samples, as a user runs it.
 
-    With `reference`, the same command with the numpy solver patched in (what the product ran before).
+    With `reference`, the same command on the numpy reference mechanics (`bench.reference`).
     """
     args = ["verify", "--samples", str(samples), "--seed", "0", "--json"]
-    cmd = [sys.executable, "-c", _REFERENCE, *args] if reference else [sys.executable, "-m", "tandem.cli", *args]
+    cmd = [sys.executable, "-c", PATCH_CODE, *args] if reference else [sys.executable, "-m", "tandem.cli", *args]
     started = time.perf_counter()
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=True)
     wall = time.perf_counter() - started
