@@ -91,10 +91,10 @@ def runs(n: int = 2, reference: bool = False) -> dict[str, float]:
 def trials_command(n: int = 20) -> dict[str, float]:
     """`tandem trials scenarios/assembly.toml --n N --jobs 2` as a user runs it: runs per minute of its wall time
     (start-up, the path and rotation envelopes prepared in each process, both cores)."""
+    args = ["trials", str(ASSEMBLY), "--n", str(n), "--seed", "0", "--jobs", "2", "--json"]
     started = time.perf_counter()
     proc = subprocess.run(
-        [sys.executable, "-m", "tandem.cli", "trials", str(ASSEMBLY), "--n", str(n), "--seed", "0", "--jobs", "2"]
-        + ["--json"],
+        [sys.executable, "-m", "tandem.cli", *args],
         cwd=REPO,
         capture_output=True,
         text=True,
