@@ -175,7 +175,9 @@ def test_a_subset_of_mode_groups_matches_the_numpy_subset_solve(
         assert _max_rel_difference(a, _compact(c, a)) <= RTOL
 
 
-def test_a_closed_loop_world_steps_bit_identically_with_either_solver(scenario: Scenario) -> None:
+def test_a_closed_loop_world_steps_bit_identically_with_either_solver(
+    scenario: Scenario, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The lockstep world (persistent mode groups, B = 1) under the reference solver and the compiled one.
 
     Every step's solve inputs, propagated twist and mode pair are identical: a closed loop amplifies any
@@ -189,23 +191,19 @@ def test_a_closed_loop_world_steps_bit_identically_with_either_solver(scenario: 
         return solve_contacts(p, s, w, g)
 
     runs = []
-    original = world_module.solve_state_persistent
-    try:
-        for solve in (reference, stepper.PRODUCTION_SOLVER):
-            steps: list[tuple[F64, F64, object]] = []
+    for solve in (reference, stepper.PRODUCTION_SOLVER):
+        steps: list[tuple[F64, F64, object]] = []
 
-            def recorded(
-                *args: Any, solve: stepper.SolveFn = solve, steps: list[tuple[F64, F64, object]] = steps, **kw: Any
-            ) -> stepper.ContactState:
-                state = stepper.solve_state_persistent(*args, **kw, solve=solve)
-                steps.append((args[1].copy(), state.twist.copy(), state.modes))
-                return state
+        def recorded(
+            *args: Any, solve: stepper.SolveFn = solve, steps: list[tuple[F64, F64, object]] = steps, **kw: Any
+        ) -> stepper.ContactState:
+            state = stepper.solve_state_persistent(*args, **{**kw, "solve": solve})
+            steps.append((args[1].copy(), state.twist.copy(), state.modes))
+            return state
 
-            world_module.solve_state_persistent = recorded  # type: ignore[assignment]
-            result = run_trial(scenario, "theta+", 0.3, seed=5, trial=2, box=None)
-            runs.append((steps, result.final))
-    finally:
-        world_module.solve_state_persistent = original
+        monkeypatch.setattr(world_module, "solve_state_persistent", recorded)
+        result = run_trial(scenario, "theta+", 0.3, seed=5, trial=2, box=None)
+        runs.append((steps, result.final))
     (a, fa), (c, fc) = runs
     assert len(a) == len(c) > 100
     assert sum(1 for s in a if s[2] is not None and s[2] != (ContactMode.SEP, ContactMode.SEP)) > 50
