@@ -131,12 +131,16 @@ def test_every_solution_satisfies_the_complementarity_system(
 
 @pytest.mark.slow
 def test_an_independent_multistart_solver_finds_no_missed_solution(scenario: Scenario, part: PartGeometry) -> None:
-    """Every solution the Fischer–Burmeister oracle converges to is one the enumerator reports."""
+    """Every solution the Fischer–Burmeister oracle converges to is one the enumerator reports (the compiled
+    solver the product runs, and the numpy reference)."""
     problems = random_problems(scenario, part, 24, seed=21, velocity_error_m_s=0.05)
     missed = []
     found = 0
     for i, p in enumerate(problems):
-        mine = [np.array(s.twist) for s in solve_contacts(p).solutions(0)]
+        mine = [np.array(s.twist) for s in solve_contacts_compiled(p).solutions(0)]
+        reference = [np.array(s.twist) for s in solve_contacts(p).solutions(0)]
+        assert len(mine) == len(reference)
+        assert all(np.array_equal(a, b) for a, b in zip(mine, reference, strict=True))
         scale = np.array([1.0, 1.0, float(p.length_scale_m[0])])
         oracle = oracle_solve(
             OracleProblem.from_arrays(p, 0),
