@@ -10,10 +10,10 @@ rewritten path by path on plain float64 scalars, with the arithmetic in the same
 agree to the last bit where numpy's own order is known:
 
 - `np.sum` over 3 elements adds left to right, ((a0 + a1) + a2).
-- `np.einsum("...i,...i->...")` (`dot`) over a contiguous 3-axis runs numpy's SIMD kernel; on an AVX-512
-  machine its horizontal sum is ((t0 + t2) + t1) (4 terms: (t0 + t2) + (t1 + t3)). `_dot3`/`_dot4` follow
-  that. On an AVX2-only machine numpy adds ((t0 + t1) + t2) instead and results differ in the last bits
-  (well inside the documented 1e-12 relative).
+- `np.einsum("...i,...i->...")` (`dot`) over a contiguous 3-axis adds ((t0 + t2) + t1) (two SIMD lanes, then
+  the lanes; 4 terms: (t0 + t2) + (t1 + t3)). `_dot3`/`_dot4` follow that. Measured the same with numpy's
+  AVX-512 and AVX2 dispatch disabled (`NPY_DISABLE_CPU_FEATURES="X86_V4 X86_V3"`, numpy 2.4), so machines
+  without AVX-512 get the same bits; the tests of this module pass in both settings.
 - The 4-term Gram sums of k = 4 (`einsum("bki,bkj->bij")`) add left to right; the 3-operand einsum of the
   pivot test forms (c Q) u and adds over (support, component) in that order.
 - Transcendental values that numpy computes with its own SIMD routines (tan of the scan grid's angles, the

@@ -274,3 +274,27 @@ def test_batches_on_threads_are_safe_from_other_threads_and_forked_processes(
     with concurrent.futures.ProcessPoolExecutor(2, mp_context=ctx) as procs:
         for got in procs.map(_solve_twists, [batch] * 4, timeout=120):
             assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("disabled", ["", "X86_V4", "X86_V4 X86_V3"], ids=["native", "no-avx512", "no-avx2"])
+def test_numpys_dot_order_is_the_kernels_whatever_simd_numpy_dispatches(disabled: str) -> None:
+    """The kernels add numpy's 3-term dot as ((t0 + t2) + t1); numpy must do so without AVX-512 or AVX2 too
+    (a machine without them would otherwise get other bits than the numpy reference)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "a = np.array([[1e16, 1.0, -1e16], [1.0, 1e16, -1e16], [1e16, -1e16, 1.0]] * 3)\n"
+        "print(np.einsum('...i,...i->...', a, np.ones_like(a))[:3].tolist())\n"
+    )
+    env = {**os.environ, "NPY_DISABLE_CPU_FEATURES": disabled}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    from sim_backend.mechanics.compiled_solver import _dot3
+
+    want = [_dot3(*row, 1.0, 1.0, 1.0) for row in ([1e16, 1.0, -1e16], [1.0, 1e16, -1e16], [1e16, -1e16, 1.0])]
+    assert got == want
+    assert want == [1.0, 0.0, 0.0]  # left to right would give [0, 0, 1]: the order is visible in these sums
