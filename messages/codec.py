@@ -62,9 +62,22 @@ def _fields(cls: type) -> tuple[dataclasses.Field[Any], ...]:
     return dataclasses.fields(cls)
 
 
+# JSON's own scalars pass through unchanged; tested by exact type so enums (str or int subclasses) still convert.
+_PLAIN_TYPES = frozenset({str, int, float, bool, type(None)})
+
+
+@functools.cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
 def _to_plain(value: Any) -> Any:
+    # Hot path (every published message, 100 tracker frames a sim second): scalars first, then dataclasses by
+    # their cached field names; `dataclasses.fields()` per call cost most of an encode. Same output as before.
+    if type(value) in _PLAIN_TYPES:
+        return value
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _to_plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        return {name: _to_plain(getattr(value, name)) for name in _field_names(type(value))}
     if isinstance(value, enum.Enum):
         return value.value
     if isinstance(value, tuple | list):
@@ -229,13 +242,132 @@ def from_dict(cls: type[M], raw: Any) -> M:
         raise _fail(cls, "type", f"expected {cls.__name__!r}, got {raw.get('type')!r}")
     if raw.get("version") != cls.VERSION:
         raise _fail(cls, "version", f"expected {cls.VERSION}, got {raw.get('version')!r}")
+    fast = _fast_build(cls, raw, _ENVELOPE)
+    if fast is not _SLOW:
+        done: M = fast
+        return done
     built: M = _build(cls, "", cls, raw)
     return built
+
+
+# -- the fast path of decoding ---------------------------------------------------------------------------------
+# Each subscriber decodes 100 tracker frames a sim second; the checked walk above (paths formatted for every
+# field, hints looked up per value) cost a daemon a third of its CPU. `_fast_build` accepts only what that walk
+# accepts, with the same values, and hands anything else (every malformed message included) back to it by
+# returning `_SLOW`, so the errors, their paths and the accept/reject decisions are exactly the walk's.
+
+_SLOW: Any = object()
+_ENVELOPE = frozenset({"type", "version"})
+_NO_ENVELOPE: frozenset[str] = frozenset()
+# Field kinds of a plan: exact JSON scalar types, an enum, a nested dataclass, a variable tuple of dataclasses.
+_K_STR, _K_INT, _K_FLOAT, _K_BOOL, _K_ENUM, _K_CLASS, _K_CLASSES = range(7)
+_SCALAR_KINDS = {str: _K_STR, int: _K_INT, float: _K_FLOAT, bool: _K_BOOL}
+_Plan = tuple[frozenset[str], tuple[tuple[str, int, Any, bool], ...]]
+
+
+def _kind(hint: Any) -> tuple[int, Any] | None:
+    if hint in _SCALAR_KINDS:
+        return _SCALAR_KINDS[hint], None
+    if isinstance(hint, type) and issubclass(hint, enum.Enum):
+        return _K_ENUM, hint
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+        return _K_CLASS, hint
+    if get_origin(hint) is tuple:
+        args = get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis and isinstance(args[0], type) and dataclasses.is_dataclass(args[0]):
+            return _K_CLASSES, args[0]
+    return None
+
+
+@functools.cache
+def _plan(cls: type) -> _Plan | None:
+    """(field names, [(name, kind, class, required)]) of `cls`, or None when a field needs the checked walk."""
+    hints = _hints(cls)
+    steps = []
+    for f in _fields(cls):
+        kind = _kind(hints[f.name])
+        if kind is None:
+            return None
+        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        steps.append((f.name, kind[0], kind[1], required))
+    return frozenset(f.name for f in _fields(cls)), tuple(steps)
+
+
+def _fast_build(cls: type, raw: Any, envelope: frozenset[str]) -> Any:  # noqa: PLR0911 (one bail-out per check)
+    """`cls` from `raw` when it is plainly valid (exact types, finite floats), else `_SLOW`."""
+    if type(raw) is not dict:
+        return _SLOW
+    plan = _plan(cls)
+    if plan is None:
+        return _SLOW
+    names, steps = plan
+    for key in raw:
+        if key not in names and key not in envelope:
+            return _SLOW
+    values: dict[str, Any] = {}
+    for name, kind, sub, required in steps:
+        if name not in raw:
+            if required:
+                return _SLOW
+            continue
+        v = raw[name]
+        t = type(v)
+        if kind == _K_FLOAT:
+            # An int in a float field (and its float() overflow) is left to the walk, which casts and checks it.
+            if t is not float or not math.isfinite(v):
+                return _SLOW
+        elif kind == _K_STR:
+            if t is not str:
+                return _SLOW
+        elif kind == _K_INT:
+            if t is not int:
+                return _SLOW
+        elif kind == _K_BOOL:
+            if t is not bool:
+                return _SLOW
+        elif kind == _K_ENUM:
+            if t is not str and t is not int:
+                return _SLOW
+            try:
+                v = sub(v)
+            except Exception:  # whatever the enum refuses, the walk reports
+                return _SLOW
+        elif kind == _K_CLASS:
+            v = _fast_build(sub, v, _NO_ENVELOPE)
+            if v is _SLOW:
+                return _SLOW
+        else:  # _K_CLASSES
+            if t is not list:
+                return _SLOW
+            items = []
+            for item in v:
+                built = _fast_build(sub, item, _NO_ENVELOPE)
+                if built is _SLOW:
+                    return _SLOW
+                items.append(built)
+            v = tuple(items)
+        values[name] = v
+    try:
+        return cls(**values)
+    except (TypeError, ValueError):  # a __post_init__ refusal: the walk raises it as a MessageError
+        return _SLOW
 
 
 def _reject_constant(name: str) -> float:
     msg = f"non-finite number {name}"
     raise ValueError(msg)
+
+
+# One decoder for every message: `json.loads(..., parse_constant=...)` built a new JSONDecoder per call.
+_JSON = json.JSONDecoder(parse_constant=_reject_constant)
+
+
+def _loads(data: bytes | str) -> Any:
+    # What `json.loads` does, minus its per-call set-up, for the bus's case: UTF-8 bytes of an object (a `{` not
+    # followed by a NUL, so `json.detect_encoding` would say UTF-8). Anything else takes `json.loads` itself.
+    if type(data) is bytes and data[:1] == b"{" and (len(data) < 2 or data[1] != 0):
+        return _JSON.decode(data.decode("utf-8", "surrogatepass"))
+    return json.loads(data, parse_constant=_reject_constant)
 
 
 def decode(cls: type[M], data: bytes | str) -> M:
@@ -245,7 +377,7 @@ def decode(cls: type[M], data: bytes | str) -> M:
         MessageError: malformed JSON, wrong type or version, or a bad field.
     """
     try:
-        raw = json.loads(data, parse_constant=_reject_constant)
+        raw = _loads(data)
     except (ValueError, UnicodeDecodeError) as err:
         raise _fail(cls, "", f"not valid JSON ({err})") from None
     return from_dict(cls, raw)

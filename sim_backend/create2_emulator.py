@@ -124,6 +124,7 @@ class Create2Emulator:
         # State below is written by the emulator thread under `_cond` and read by callers under it.
         self._rx = bytearray()
         self._received: list[tuple[int, bytes]] = []
+        self.drives = 0  # Drive Direct commands received (the sim host's per-period tally reads it)
         self._received_ns: list[int] = []
         self._mode = OIMode.OFF
         self._speeds_mm_s = (0, 0)  # (left, right)
@@ -315,6 +316,8 @@ class Create2Emulator:
         now = self._clock()
         with self._cond:
             self._received.append((op, data))
+            if op == _DRIVE_DIRECT:
+                self.drives += 1
             self._received_ns.append(time.monotonic_ns())
             self._cond.notify_all()
             old_speeds = self._speeds_mm_s

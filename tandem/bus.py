@@ -124,13 +124,38 @@ class Bus:
         decoder = Decoder(cls)
         self.decoders.append(decoder)
 
-        def on_sample(sample: zenoh.Sample) -> None:
-            self._deliver(sample, decoder, callback, key)
+        # A key without wildcards is the key of every sample it matches: no per-sample `str(sample.key_expr)`
+        # (tracker frames come at 100 a sim second).
+        exact = key if not any(c in key for c in "*$") else None
 
-        self._declared.append(self.session.declare_subscriber(key, on_sample))
+        def on_sample(sample: zenoh.Sample) -> None:
+            self._deliver(sample, decoder, callback, key, exact)
+
+        self._declared.append(self.session.declare_subscriber(key, self._handler(on_sample)))
         return decoder
 
-    def _deliver(self, sample: zenoh.Sample, decoder: Decoder, callback: Callable[[str, Any], None], key: str) -> None:
+    def _handler(self, callback: Callable[[zenoh.Sample], None]) -> Any:
+        """`callback` as a subscriber's handler: run on the Zenoh thread that received the sample.
+
+        Zenoh-python's default hands every sample to a Python thread of its own (`indirect=True`): a thread wake-up
+        and a context switch per message, most of a process's CPU at 100 tracker frames a sim second per
+        subscriber (py-spy: the handler threads' native time was 30 % of a daemon's and 60 % of the router's
+        samples). The callbacks here only decode, take their owner's lock briefly and publish with DROP, which
+        never waits for a network thread. With BLOCK publishers (replay) a publish from a network thread could
+        wait on itself, so those sessions keep the default.
+        """
+        if self.config.block or self.config.mode != "client":
+            return callback
+        return zenoh.handlers.Callback(callback, indirect=False)
+
+    def _deliver(
+        self,
+        sample: zenoh.Sample,
+        decoder: Decoder,
+        callback: Callable[[str, Any], None],
+        key: str,
+        exact: str | None = None,
+    ) -> None:
         """Decode `sample` and hand it to `callback`; on a Zenoh thread, so nothing may escape."""
         if self.closed:
             return
@@ -138,13 +163,13 @@ class Bus:
         if message is None:
             return
         try:
-            callback(str(sample.key_expr), message)
+            callback(str(sample.key_expr) if exact is None else exact, message)
         except Exception:  # a handler's bug must not kill Zenoh's callback thread silently
             _log.exception("handler for %s failed", key)
 
     def subscribe_raw(self, key: str, callback: Callable[[zenoh.Sample], None]) -> None:
         """Call `callback(sample)` for every sample on `key` (the recorder's view)."""
-        self._declared.append(self.session.declare_subscriber(key, callback))
+        self._declared.append(self.session.declare_subscriber(key, self._handler(callback)))
 
     def serve(self, key: str, answer: Callable[[], Versioned]) -> None:
         """Answer every query on `key` with `answer()` (a queryable, for the life of the session).

@@ -85,6 +85,10 @@ class Coordinator:
         self.estimator = CellEstimator(BODIES, filter_limits(scenario))
         self._cond = threading.Condition()
         self._t_ns = -1
+        # A frame wakes the waiting task loop only once the cell clock reaches what it waits for: a wake-up per
+        # frame (100 a sim second) cost the coordinator's process most of a core at high --speed. The waits time
+        # out every 50 ms regardless, so the tracker timeout is checked as before; faults notify at once.
+        self._wake_ns = 0
         self._last_frame_wall = wall()
         self._alive: dict[str, bool] = dict.fromkeys(ROBOTS, False)
         self._fault = ""
@@ -119,7 +123,8 @@ class Coordinator:
             self.estimator.update(frame)
             self._t_ns = max(self._t_ns, frame.t_ns)
             self._last_frame_wall = self.wall()
-            self._cond.notify_all()
+            if self._t_ns >= self._wake_ns:
+                self._cond.notify_all()
 
     def _on_estop(self, estop: EStop) -> None:
         if estop.source != "coordinator":
@@ -189,9 +194,13 @@ class Coordinator:
     def wait_until(self, t_ns: int) -> int:
         """Block until the cell clock reaches `t_ns`; returns the cell time then."""
         with self._cond:
-            while self._t_ns < t_ns:
-                self._check()
-                self._cond.wait(0.05)
+            self._wake_ns = t_ns
+            try:
+                while self._t_ns < t_ns:
+                    self._check()
+                    self._cond.wait(0.05)
+            finally:
+                self._wake_ns = 0  # wait_for_cell, and any other waiter, hears every frame again
             self._check()
             return self._t_ns
 

@@ -16,11 +16,10 @@ Every state change is an `Event` on `tandem/<cell>/events`; the status goes out 
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from drivers.base import DifferentialBase, LinkState
@@ -108,6 +107,7 @@ class RobotDaemon:
         # Zenoh's own threads, which deliver our callbacks (seen: a daemon frozen until SIGKILL).
         self._outbox: list[tuple[str, Versioned]] = []
         self._depth = 0
+        self._locker = _Locked(self)
         self._next_seq: int | None = None
         self._cell_t_ns = 0
         self._last_frame_wall: int | None = None
@@ -123,17 +123,11 @@ class RobotDaemon:
         self._watchdog: threading.Thread | None = None
         self._last_status_wall = 0
 
-    @contextlib.contextmanager
-    def _locked(self) -> Iterator[None]:
-        with self._lock:
-            self._depth += 1
-            try:
-                yield
-            finally:
-                self._depth -= 1
-            if self._depth:
-                return
-            out, self._outbox = self._outbox, []
+    def _locked(self) -> _Locked:
+        """The daemon's lock; leaving its outermost hold publishes what was queued under it."""
+        return self._locker
+
+    def _flush_outbox(self, out: list[tuple[str, Versioned]]) -> None:
         for key, message in out:
             self.bus.publish(key, message)
 
@@ -191,9 +185,13 @@ class RobotDaemon:
         """A tracker frame: update the estimate, and tick when the control period has come."""
         with self._locked():
             received = self._last_frame_wall = self.clock()
-            self._events(self.estimator.update(frame))
+            # Only this robot's body has a filter here (the others were skipped by name): feed just that one.
+            robot = self.robot
+            mine = [(b.name, b.x_m, b.y_m, b.theta_rad) for b in frame.bodies if b.name == robot]
+            if mine:
+                self._events(self.estimator.update_samples(frame.t_ns, mine))
             self._cell_t_ns = max(self._cell_t_ns, frame.t_ns)
-            if self._tracking_lost and frame.get(self.robot) is not None:
+            if self._tracking_lost and mine:
                 self._tracking_lost = False
                 self._event("tracking", "tracker frames resumed")
             # The first frame ticks; a source that restarted its count starts over.
@@ -409,3 +407,32 @@ class RobotDaemon:
         for e in events:
             _log.info("%s %s: %s", e.source, e.kind, e.detail)
             self._outbox.append((self.keys.events, e))
+
+
+class _Locked:
+    """`with daemon._locked():` as a plain object (the generator context manager it replaces cost ~4 µs a frame).
+
+    Re-entrant (the daemon's RLock); the outermost exit takes the outbox and publishes it after releasing the lock:
+    publishing from under it could deadlock with Zenoh's own threads.
+    """
+
+    __slots__ = ("_d",)
+
+    def __init__(self, daemon: RobotDaemon) -> None:
+        self._d = daemon
+
+    def __enter__(self) -> None:
+        d = self._d
+        d._lock.acquire()
+        d._depth += 1
+
+    def __exit__(self, *exc: object) -> None:
+        d = self._d
+        d._depth -= 1
+        if d._depth:
+            d._lock.release()
+            return
+        out, d._outbox = d._outbox, []
+        d._lock.release()
+        if out:
+            d._flush_outbox(out)

@@ -11,9 +11,10 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import sys
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +34,9 @@ from tandem.lockstep import BODIES, ROBOTS
 from tandem.task_model import park_robots
 
 _log = logging.getLogger(__name__)
+
+# The GIL switch interval of a process that hosts the sim cell [s] (see `SimHost.start`).
+SWITCH_INTERVAL_S = 0.0002
 
 
 @dataclass(frozen=True)
@@ -90,6 +94,7 @@ class SimHost:
         self.touched = False
         self.contact = ""
         self.overruns = 0
+        self.drives_per_period: list[Counter[int]] = [Counter(), Counter()]
         # False silences the tracker while the world goes on: what a tracker failure looks like.
         self.tracker_enabled = True
 
@@ -108,6 +113,11 @@ class SimHost:
 
     def start(self) -> None:
         """Start stepping the world."""
+        # The emulators' threads hand the daemons' wheel commands to the world; with CPython's default 5 ms GIL
+        # switch interval they waited up to 5 ms of wall (100 ms of sim time at --speed 20) behind the stepping
+        # thread, and commands reached the world in bursts (py-spy and the per-period tally: 0 commands in 40 %
+        # of the control periods, then dozens at once). A shorter interval bounds that wait in this process.
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         self._thread = threading.Thread(target=self._run, name="sim-world", daemon=True)
         self._thread.start()
 
@@ -118,6 +128,8 @@ class SimHost:
             self._thread.join(timeout=5.0)
         for emu in self.emulators:
             emu.close()
+        for rid, tally in zip(ROBOTS, self.drives_per_period, strict=True):
+            _log.info("%s: control periods by drive commands received in them: %s", rid, dict(sorted(tally.items())))
 
     def truth(self) -> SimTruth:
         """The true state now."""
@@ -127,9 +139,17 @@ class SimHost:
     def _run(self) -> None:
         wall0 = time.monotonic()
         latency = round(self.scenario.tracker.latency_s * NS)
+        lagging = False
+        seen = [0, 0]
         while not self._stop.is_set():
             with self._lock:
                 w = self.world
+                for j, emu in enumerate(self.emulators):
+                    # Drive Directs that came in during the last period: 1 when each tick's command reached the
+                    # world in time, 0 then 2 when one missed the period it was meant for (latency × speed).
+                    drives = emu.drives
+                    self.drives_per_period[j][drives - seen[j]] += 1
+                    seen[j] = drives
                 w.solve(self.dt_sub * self.substeps)
                 frames = []
                 for _ in range(self.substeps):
@@ -157,14 +177,21 @@ class SimHost:
                         _log.warning("obstacle contact: %s", self.contact)
                 t_s = w.t_s
                 forces = ContactForces(w.t_ns, w.contact_normals(), w.contact_tangentials())
-            # Frames go out spread over the control period, as a real tracker's would.
-            for k, frame in enumerate(frames):
-                due = wall0 + (t_s - (len(frames) - 1 - k) * self.dt_sub) / self.speed
-                delay = due - time.monotonic()
-                if delay > 0.0 and self._stop.wait(delay):
-                    return
-                if self.tracker_enabled:
+            # The period's frames go out at once, then the next period waits for its time on the paced clock. The
+            # world takes wheel commands only between periods, so a daemon has the whole period (2 ms of wall at
+            # --speed 20) to answer whichever frame it ticks on. Spreading the frames over the period, as a real
+            # tracker would, left the answer to the period's last frames a fraction of that: at --speed 20 the
+            # commands missed their period in 30-40 % of them and reached the world in bursts (tallied per period
+            # from the emulators), and the task failed. It also cost a sleep per frame (100 a sim second).
+            if self.tracker_enabled:
+                for frame in frames:
                     self.bus.publish(self.keys.tracker_frame, frame)
             self.bus.publish(self.keys.sim_contacts, forces)
-            if time.monotonic() - (wall0 + t_s / self.speed) > 0.1:
+            lag = time.monotonic() - (wall0 + t_s / self.speed)
+            if lag > 0.1:
                 self.overruns += 1
+                if not lagging:  # once per episode: when and how far, not one line per control period
+                    _log.warning("world %.2f s behind its paced clock at t = %.2f s", lag, t_s)
+            lagging = lag > 0.1
+            if lag < 0.0 and self._stop.wait(-lag):
+                return
