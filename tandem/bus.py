@@ -38,6 +38,9 @@ class BusConfig:
         lease_ms: link lease [ms]: how soon a silent (frozen) peer is declared gone.
         block: publishers wait instead of dropping under congestion (replay: nothing lost; never the control
             path, where a slow subscriber would hold up commands).
+        direct_callbacks: run subscriber callbacks on Zenoh's receiving thread instead of zenoh-python's hand-off
+            thread (see `Bus._handler`). Off: with it on for the daemons and the sim cell, the assembly task
+            failed at --speed 20 in 5 runs of 5 (3 of 3 succeeded with it off), for reasons not yet understood.
     """
 
     mode: str = "client"
@@ -45,6 +48,7 @@ class BusConfig:
     connect: tuple[str, ...] = ()
     lease_ms: int = 3000
     block: bool = False
+    direct_callbacks: bool = False
 
     def zenoh_config(self) -> zenoh.Config:
         """The Zenoh configuration."""
@@ -140,11 +144,10 @@ class Bus:
         Zenoh-python's default hands every sample to a Python thread of its own (`indirect=True`): a thread wake-up
         and a context switch per message, most of a process's CPU at 100 tracker frames a sim second per
         subscriber (py-spy: the handler threads' native time was 30 % of a daemon's and 60 % of the router's
-        samples). The callbacks here only decode, take their owner's lock briefly and publish with DROP, which
-        never waits for a network thread. With BLOCK publishers (replay) a publish from a network thread could
-        wait on itself, so those sessions keep the default.
+        samples). Only with `BusConfig.direct_callbacks` (off by default; see there), and never with BLOCK
+        publishers (replay), where a publish from a network thread could wait on itself.
         """
-        if self.config.block or self.config.mode != "client":
+        if self.config.block or not self.config.direct_callbacks:
             return callback
         return zenoh.handlers.Callback(callback, indirect=False)
 

@@ -30,7 +30,7 @@ from sim_backend.create2_emulator import Create2Emulator
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
 from tandem.bus import Bus
-from tandem.lockstep import BODIES, ROBOTS
+from tandem.lockstep import BODIES, ROBOTS, run_trial
 from tandem.task_model import park_robots
 
 _log = logging.getLogger(__name__)
@@ -88,6 +88,12 @@ class SimHost:
             Create2Emulator(on_wheels=functools.partial(self._command, j), wheel_travel=functools.partial(self._odo, j))
             for j in range(2)
         ]
+        # Load the contact kernels now, not at the first contact: numba's cached code took 0.3-0.8 s of wall to
+        # load on its first call, the world fell that far behind its clock in the first push (always at the
+        # same sim time, t = 38.84 s of the assembly task) and caught up in a burst of periods the daemons could
+        # not answer in time, and at --speed 20 the first push failed. One short closed-loop trial touches the
+        # same kernels (0.07 s once loaded); it has its own world and generators, so this one is unchanged.
+        run_trial(scenario, "x+", 0.02, seed=0, trial=0, box=None)
         self._pending: deque[tuple[int, TrackerFrame]] = deque()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -114,9 +120,9 @@ class SimHost:
     def start(self) -> None:
         """Start stepping the world."""
         # The emulators' threads hand the daemons' wheel commands to the world; with CPython's default 5 ms GIL
-        # switch interval they waited up to 5 ms of wall (100 ms of sim time at --speed 20) behind the stepping
-        # thread, and commands reached the world in bursts (py-spy and the per-period tally: 0 commands in 40 %
-        # of the control periods, then dozens at once). A shorter interval bounds that wait in this process.
+        # switch interval one may wait up to 5 ms of wall (100 ms of sim time at --speed 20) behind the stepping
+        # thread. A shorter interval bounds that wait in this process. (It did not by itself remove the bursts of
+        # late commands seen at --speed 20: their main cause was the kernel load that `__init__` now does first.)
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         self._thread = threading.Thread(target=self._run, name="sim-world", daemon=True)
         self._thread.start()
@@ -179,10 +185,9 @@ class SimHost:
                 forces = ContactForces(w.t_ns, w.contact_normals(), w.contact_tangentials())
             # The period's frames go out at once, then the next period waits for its time on the paced clock. The
             # world takes wheel commands only between periods, so a daemon has the whole period (2 ms of wall at
-            # --speed 20) to answer whichever frame it ticks on. Spreading the frames over the period, as a real
-            # tracker would, left the answer to the period's last frames a fraction of that: at --speed 20 the
-            # commands missed their period in 30-40 % of them and reached the world in bursts (tallied per period
-            # from the emulators), and the task failed. It also cost a sleep per frame (100 a sim second).
+            # --speed 20) to answer whichever frame it ticks on; spreading the frames over the period, as a real
+            # tracker would, left the answer to the period's last frames a fraction of that. It also cost a sleep
+            # per frame (100 a sim second). Only the wall instant a frame leaves changes, not its content or stamp.
             if self.tracker_enabled:
                 for frame in frames:
                     self.bus.publish(self.keys.tracker_frame, frame)

@@ -57,6 +57,7 @@ class RunSummary:
         sim_overruns: control periods the simulated world fell more than 0.1 s behind its clock.
         contact: who touched an obstacle first, when and where ("" without contact).
         daemons: exit status of each daemon process.
+        deadman_stops: zero commands each daemon's driver sent because no command came in time (last status).
         control_loop: each daemon's own loop timing (frame received → command written) from its last status.
         events: every event of the cell by kind (filled in by `tandem run`'s tally; empty without one).
     """
@@ -74,6 +75,7 @@ class RunSummary:
     sim_overruns: int = 0
     contact: str = ""
     daemons: dict[str, int | None] = field(default_factory=dict)
+    deadman_stops: dict[str, int] = field(default_factory=dict)
     control_loop: dict[str, dict[str, float]] = field(default_factory=dict)
     events: dict[str, int] = field(default_factory=dict)
 
@@ -92,6 +94,7 @@ class RunSummary:
             "sim_overruns": self.sim_overruns,
             "contact": self.contact or None,
             "daemons": self.daemons,
+            "deadman_stops": self.deadman_stops,
             "control_loop": self.control_loop,
             "events": self.events,
         }
@@ -329,5 +332,6 @@ def summarize(
         obstacle_contact=touched,
         model_violations=result.model_violations,
         daemons=codes,
+        deadman_stops={rid: st.deadman_stops for rid, st in sorted(statuses.items())},
         control_loop=loop_report(statuses, 1e3 / scenario.control.rate_hz),
     )
