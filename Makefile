@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.tandem-installed
 # numba caches the compiled mechanics next to their sources; compile them once here, not in every test worker.
 KERNELS := $(VENV)/.tandem-kernels
-DEMO_SPEED ?= 6
+DEMO_SPEED ?= 20
 # pytest-xdist workers for the test targets (the machines have 2 cores); PYTEST_WORKERS=0 runs in one process.
 # loadgroup keeps each xdist_group on one worker: the tests of the one recorded run share it (tests/conftest.py).
 PYTEST_WORKERS ?= 2
