@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.stats import beta
+from scipy.special import betaincinv
 
 from geometry.linalg import F64
 from messages.scenario import BoundsForm, Scenario
@@ -36,7 +36,9 @@ def failure_upper_95(failures: int, samples: int) -> float:
         return 1.0
     if failures >= samples:
         return 1.0
-    return float(beta.ppf(0.95, failures + 1, samples - failures))
+    # beta.ppf(0.95, f + 1, N − f), without importing scipy.stats (0.7 s of every command's start): the same
+    # function, bit for bit (checked for every f < N of N up to 10 000).
+    return float(betaincinv(failures + 1, samples - failures, 0.95))
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ which `map_items` checks before submitting anything.
 from __future__ import annotations
 
 import asyncio
+import functools
 import socket
 import uuid
 from collections.abc import Callable, Sequence
@@ -68,7 +69,7 @@ def map_items(
             done(i)
         return out
     results: dict[int, R] = {}
-    with ProcessPoolExecutor(max_workers=min(jobs, len(items))) as pool:
+    with ProcessPoolExecutor(max_workers=min(jobs, len(items)), initializer=_one_thread) as pool:
         futures: dict[Future[R], int] = {pool.submit(fn, item): i for i, item in enumerate(items)}
         try:
             for f in as_completed(futures):
@@ -79,6 +80,19 @@ def map_items(
                 f.cancel()
             raise
     return [results[i] for i in range(len(items))]
+
+
+def _one_thread() -> None:
+    # A worker process shares the cores with the others: the compiled solver's own threads would only contend.
+    from sim_backend.mechanics.compiled_solver import use_one_thread
+
+    use_one_thread()
+
+
+def _on_one_thread(fn: Callable[[T], R], item: T) -> R:
+    """`fn(item)` on a Dask worker, whose processes share the machine's cores like local ones."""
+    _one_thread()
+    return fn(item)
 
 
 def _map_dask(
@@ -108,7 +122,7 @@ def _map_dask(
         # Explicit keys, unique to this run: tasks of other runs on the same scheduler never alias these.
         run = uuid.uuid4().hex[:12]
         keys = [f"tandem-{label}-{run}-{i}" for i in range(len(items))]
-        futures: list[Any] = client.map(fn, list(items), key=keys)
+        futures: list[Any] = client.map(functools.partial(_on_one_thread, fn), list(items), key=keys)
         index = {f.key: i for i, f in enumerate(futures)}
         results: dict[int, R] = {}
         try:

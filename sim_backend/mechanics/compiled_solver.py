@@ -1382,6 +1382,19 @@ _POOL = threading.Lock()
 _POOL_PID: list[int] = []
 
 
+_ONE_THREAD: list[bool] = []
+
+
+def use_one_thread() -> None:
+    """Solve every batch of this process on the calling thread.
+
+    For processes that share the cores with as many others (the workers of `tandem.work_pool`): there numba's
+    threads only contend with the other processes (measured: `verify` of all six primitives at 1000 samples
+    7.4–8.4 s with one thread per worker process, 8.5–10.0 s with two).
+    """
+    _ONE_THREAD.append(True)
+
+
 def _pool_usable() -> bool:
     if not _POOL_PID:
         _POOL_PID.append(os.getpid())
@@ -1432,7 +1445,7 @@ def solve_contacts_compiled(
     has_warm = warm_start is not None
     warm = np.ascontiguousarray(warm_start, dtype=np.float64) if warm_start is not None else plane
     f64 = np.ascontiguousarray
-    threads = numba.get_num_threads() if B >= PARALLEL_MIN_BATCH else 1  # a single world asks nothing
+    threads = numba.get_num_threads() if B >= PARALLEL_MIN_BATCH and not _ONE_THREAD else 1
     parallel = threads > 1 and _pool_usable() and _POOL.acquire(blocking=False)
     solve: Callable[..., None] = _solve_batch
     extra: tuple[int, ...] = ()

@@ -21,7 +21,6 @@ from tandem.cli_common import (
     scenario_path,
 )
 from tandem.loop_stats import loop_line
-from tandem.rerun_live import RerunTap
 from tandem.run_log import default_log_path, open_recorder
 from tandem.run_status import EventTally, StatusLine
 from tandem.scenario_file import load_scenario
@@ -83,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
     tally = EventTally()
     taps: list[Any] = [tally]
     if args.rerun is not None:
+        from tandem.rerun_live import RerunTap  # rerun-sdk costs 0.3 s to import: only when asked for
+
         taps.append(RerunTap(args.rerun, scenario))
     # With -v the log is the display; a status line would be torn by the log lines between its updates.
     status = StatusLine(enabled=not (verbose or args.json))
