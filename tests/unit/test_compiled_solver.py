@@ -295,6 +295,8 @@ def test_numpys_dot_order_is_the_kernels_whatever_simd_numpy_dispatches(disabled
     got = json.loads(out.stdout.strip().splitlines()[-1])
     from sim_backend.mechanics.compiled_solver import _dot3
 
-    want = [_dot3(*row, 1.0, 1.0, 1.0) for row in ([1e16, 1.0, -1e16], [1.0, 1e16, -1e16], [1e16, -1e16, 1.0])]
+    want = [
+        _dot3(r[0], r[1], r[2], 1.0, 1.0, 1.0) for r in ([1e16, 1.0, -1e16], [1.0, 1e16, -1e16], [1e16, -1e16, 1.0])
+    ]
     assert got == want
     assert want == [1.0, 0.0, 0.0]  # left to right would give [0, 0, 1]: the order is visible in these sums
