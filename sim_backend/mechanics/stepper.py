@@ -173,7 +173,18 @@ def _problem(
     robot_spins: F64 | None = None,
 ) -> tuple[ContactGeometry, ContactProblem]:
     geometry = contact_geometry(pose, part.vertices_body, robot_centres, settings.robot_radius_m)
-    problem = build_problem(
+    return geometry, _assemble(pose, geometry, robot_velocities, part, settings, robot_spins)
+
+
+def _assemble(
+    pose: F64,
+    geometry: ContactGeometry,
+    robot_velocities: F64,
+    part: PartBatch,
+    settings: StepSettings,
+    robot_spins: F64 | None,
+) -> ContactProblem:
+    return build_problem(
         pose,
         geometry,
         robot_velocities,
@@ -187,7 +198,6 @@ def _problem(
         robot_spins=robot_spins,
         robot_radius_m=settings.robot_radius_m,
     )
-    return geometry, problem
 
 
 # The closed-form groups switch among each other as a contact flips between sticking and sliding: persist them
@@ -209,25 +219,30 @@ _CASCADE = (
 )
 
 
-_AT_REST: dict[tuple[SolveFn, SolverSettings], ContactSolutions] = {}
+_AT_REST: dict[tuple[SolveFn, SolverSettings], tuple[ContactSolutions, NDArray[np.int64], F64]] = {}
 
 
-def _at_rest(problem: ContactProblem, settings: SolverSettings, solve: SolveFn) -> ContactSolutions:
-    """The free group's solution of a problem with no active contact: the part at rest, whatever the rest of
-    the problem says (both separations are admissible, every force is zero, no warm start to hand back).
+def _at_rest(
+    problem: Callable[[], ContactProblem], settings: SolverSettings, solve: SolveFn
+) -> tuple[ContactSolutions, NDArray[np.int64], F64]:
+    """The free group's solution of a problem with no active contact, its slot and the zero twist: the part at
+    rest, whatever the rest of the problem says (both separations are admissible, every force is zero, no warm
+    start to hand back).
 
-    Most steps of a simulated world have the robots near but not touching the part; solved once per solver.
+    Most steps of a simulated world have the robots near but not touching the part; solved once per solver
+    (`problem` builds the first such problem), shared read-only.
     """
     key = (solve, settings)
-    sol = _AT_REST.get(key)
-    if sol is None:
-        sol = solve(problem, settings, None, frozenset({ModeGroup.FREE}))
-        for name in sol.__dict__:
-            value = getattr(sol, name)
+    rest = _AT_REST.get(key)
+    if rest is None:
+        sol = solve(problem(), settings, None, frozenset({ModeGroup.FREE}))
+        free = np.full(1, sol.modes.shape[0] - 1, dtype=np.int64)  # the sep/sep slot is the last in any layout
+        rest = (sol, free, np.zeros((1, 3)))
+        for value in (*(getattr(sol, name) for name in sol.__dict__), free, rest[2]):
             if isinstance(value, np.ndarray):
                 value.flags.writeable = False  # shared by every such step: nobody may change it
-        _AT_REST[key] = sol
-    return sol
+        _AT_REST[key] = rest
+    return rest
 
 
 def solve_state_persistent(
@@ -251,11 +266,16 @@ def solve_state_persistent(
     `robot_spins` `(1, 2)` [rad/s] adds each disk's surface speed ω r at its contact.
     """
     solve = solve or PRODUCTION_SOLVER
-    geometry, problem = _problem(pose, robot_centres, robot_velocities, part, settings, robot_spins)
-    if not (problem.active[0, 0] or problem.active[0, 1]):
-        sol = _at_rest(problem, settings.solver, solve)
-        free = np.full(1, sol.modes.shape[0] - 1, dtype=np.int64)  # the sep/sep slot is the last in any layout
-        return ContactState(geometry, sol, free, np.zeros((1, 3)), complete=False)
+    geometry = contact_geometry(pose, part.vertices_body, robot_centres, settings.robot_radius_m)
+    gap = geometry.gap
+    if not (gap[0, 0] < settings.contact_gap_m or gap[0, 1] < settings.contact_gap_m):
+        # No contact is active (build_problem's `active`, from the geometry alone): the part rests, and the
+        # problem need not be assembled unless the at-rest solution is not cached yet.
+        sol, free, still = _at_rest(
+            lambda: _assemble(pose, geometry, robot_velocities, part, settings, robot_spins), settings.solver, solve
+        )
+        return ContactState(geometry, sol, free, still, complete=False)
+    problem = _assemble(pose, geometry, robot_velocities, part, settings, robot_spins)
     prev_twist = None if previous is None else previous.twist
     warm = None if previous is None else previous.solutions.plane_twists
     modes = None if previous is None else previous.modes
