@@ -30,8 +30,9 @@ from sim_backend.create2_emulator import Create2Emulator
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
 from tandem.bus import Bus
-from tandem.lockstep import BODIES, ROBOTS, run_trial
+from tandem.lockstep import BODIES, ROBOTS
 from tandem.task_model import park_robots
+from tandem.warm_cache import load_world_kernels
 
 _log = logging.getLogger(__name__)
 
@@ -91,9 +92,9 @@ class SimHost:
         # Load the contact kernels now, not at the first contact: numba's cached code took 0.3-0.8 s of wall to
         # load on its first call, the world fell that far behind its clock in the first push (always at the
         # same sim time, t = 38.84 s of the assembly task) and caught up in a burst of periods the daemons could
-        # not answer in time, and at --speed 20 the first push failed. One short closed-loop trial touches the
-        # same kernels (0.07 s once loaded); it has its own world and generators, so this one is unchanged.
-        run_trial(scenario, "x+", 0.02, seed=0, trial=0, box=None)
+        # not answer in time, and at --speed 20 the first push failed. Loading them (0.07 s once loaded) runs a
+        # world of its own with its own generators, so this one is unchanged.
+        load_world_kernels(scenario)
         self._pending: deque[tuple[int, TrackerFrame]] = deque()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None

@@ -12,19 +12,27 @@ import sys
 import time
 from pathlib import Path
 
+from messages.scenario import Scenario
+
 REPO = Path(__file__).resolve().parents[1]
+
+
+def load_world_kernels(scenario: Scenario) -> None:
+    """Compile or load the kernels one simulated world calls (a short closed-loop push in a world of its own)."""
+    from tandem.lockstep import run_trial
+
+    run_trial(scenario, "x+", 0.02, seed=0, trial=0, box=None)
 
 
 def main() -> int:
     """Compile (or load) every kernel; prints how long that took."""
     started = time.perf_counter()
     from planner.robustness import verify_primitive
-    from tandem.lockstep import run_trial
     from tandem.scenario_file import load_scenario
 
     scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
     verify_primitive(scenario, "x+", 128, seed=0, distance_m=0.02)  # a batch: the threaded kernels
-    run_trial(scenario, "x+", 0.02, seed=0, trial=0, box=None)  # one world: the single-problem kernels
+    load_world_kernels(scenario)  # one world: the single-problem kernels
     print(f"numba kernels compiled or loaded from the cache in {time.perf_counter() - started:.1f} s")
     return 0
 

@@ -1390,9 +1390,10 @@ def use_one_thread() -> None:
 
     For processes that share the cores with as many others (the workers of `tandem.work_pool`): there numba's
     threads only contend with the other processes (measured: `verify` of all six primitives at 1000 samples
-    7.4–8.4 s with one thread per worker process, 8.5–10.0 s with two).
+    7.4–8.4 s with one thread per worker process, 8.5–10.0 s with two). Idempotent.
     """
-    _ONE_THREAD.append(True)
+    if not _ONE_THREAD:
+        _ONE_THREAD.append(True)
 
 
 def _pool_usable() -> bool:
@@ -1427,7 +1428,8 @@ def solve_contacts_compiled(
     layout (the other groups' slots are never valid) where numpy's solver returns just the solved groups'
     slots, in the same order: the solutions, which slot of them is lowest, and their merging (only among the
     solved groups) are the same.
-    Problems are solved one after another by compiled scalar code (`settings.chunk` plays no part).
+    Each problem is solved by compiled scalar code (`settings.chunk` plays no part); a batch of at least
+    `PARALLEL_MIN_BATCH` problems is split over numba's threads unless `use_one_thread` was called.
     """
     B = problem.batch
     modes = _modes(settings.max_roots_per_mode)
