@@ -148,6 +148,11 @@ class Coordinator:
                 # The robot obeyed someone's e-stop, whose own message may reach us after this status: the e-stop
                 # ("e-stop from <source>: <reason>") is the cause, whichever path brought it first.
                 self._set_fault(status.reason)
+            elif StopReason.of(status.reason) is StopReason.PARTNER_LOST:
+                # The robot stopped because its partner's liveliness token went: the partner's loss is the cause,
+                # whether its token or this status reaches us first.
+                partner = next(r for r in ROBOTS if r != status.robot)
+                self._set_fault(f"robot {partner} lost")
             else:
                 self._set_fault(f"robot {status.robot} stopped: {status.reason}")
 

@@ -20,7 +20,9 @@ from geometry.se2 import Pose, wrap_angle
 from geometry.units import NS
 from messages.control import Schedule
 from messages.keys import CellKeys
+from messages.runtime import BaseState, BaseStatus
 from messages.scenario import Scenario
+from messages.stop_reason import StopReason
 from messages.tracker import BodyPose, TrackerFrame
 from tandem.bus import client, router
 from tandem.coordinator import Coordinator
@@ -140,3 +142,43 @@ def test_the_coordinator_on_the_bus_makes_the_lockstep_decisions_from_the_same_p
     assert not diverged, f"decisions {diverged} differ: {bus[diverged[0]]} vs {lockstep.decisions[diverged[0]]}"
     assert result.outcome == "goal"
     assert len(result.primitives) == len(lockstep.primitives)
+
+
+@pytest.mark.timeout(120)
+def test_a_robot_stopped_for_its_lost_partner_aborts_the_task_as_the_partner_lost(
+    tiny: tuple[Scenario, TaskModel],
+) -> None:
+    # r2 reports the stop its own partner watch made; r1's liveliness token never goes. The cause recorded is r1's
+    # loss either way, so the outcome of a killed daemon does not depend on which of the two news arrives first.
+    scenario, model = tiny
+    lockstep = run_task(scenario, model, seed=0, run=0)
+    keys = CellKeys("partner")
+    script = ScriptedTracker(lockstep.decisions)
+    with router() as hub:
+        robots = client(hub.locators())
+
+        def on_schedule(key: str, sch: Schedule) -> None:
+            if sch.robot == "r2":
+                zero = dict.fromkeys(("left_mm", "right_mm", "loop_p50_ms", "loop_p99_ms", "loop_max_ms"), 0.0)
+                counts = dict.fromkeys(("frames", "checksum_errors", "deadman_stops", "reconnects", "loop_ticks"), 0)
+                reason = StopReason.PARTNER_LOST.value
+                status = BaseStatus(
+                    "r2", script.t_ns, BaseState.STOPPED, reason, sch.primitive, **zero, **counts, loop_late=0
+                )
+                robots.publish(keys.robot("r2", "status"), status)
+
+        feeder = threading.Thread(target=script.run, args=(lambda f: robots.publish(keys.tracker_frame, f),))
+        try:
+            coordinator = Coordinator(scenario, model, hub, keys)
+            coordinator.start()
+            for rid in ("r1", "r2"):
+                robots.declare_token(keys.robot(rid, "alive"))
+            robots.subscribe(keys.robot("r2", "schedule"), Schedule, on_schedule)
+            feeder.start()
+            result = coordinator.run()
+        finally:
+            script.stop.set()
+            if feeder.is_alive():
+                feeder.join(timeout=5.0)
+            robots.close()
+    assert result.outcome == "aborted: robot r1 lost", result.outcome
