@@ -159,11 +159,23 @@ def test_a_robot_stopped_for_its_lost_partner_aborts_the_task_as_the_partner_los
 
         def on_schedule(key: str, sch: Schedule) -> None:
             if sch.robot == "r2":
-                zero = dict.fromkeys(("left_mm", "right_mm", "loop_p50_ms", "loop_p99_ms", "loop_max_ms"), 0.0)
-                counts = dict.fromkeys(("frames", "checksum_errors", "deadman_stops", "reconnects", "loop_ticks"), 0)
-                reason = StopReason.PARTNER_LOST.value
                 status = BaseStatus(
-                    "r2", script.t_ns, BaseState.STOPPED, reason, sch.primitive, **zero, **counts, loop_late=0
+                    robot="r2",
+                    t_ns=script.t_ns,
+                    state=BaseState.STOPPED,
+                    reason=StopReason.PARTNER_LOST.value,
+                    primitive=sch.primitive,
+                    left_mm=0.0,
+                    right_mm=0.0,
+                    frames=0,
+                    checksum_errors=0,
+                    deadman_stops=0,
+                    reconnects=0,
+                    loop_ticks=0,
+                    loop_p50_ms=0.0,
+                    loop_p99_ms=0.0,
+                    loop_max_ms=0.0,
+                    loop_late=0,
                 )
                 robots.publish(keys.robot("r2", "status"), status)
 
