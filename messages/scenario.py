@@ -139,9 +139,10 @@ class PhiSpec:
     Attributes:
         lambda_min_N: Eq. 10 as a margin: each normal force must stay at least this [N].
         t_max_N: Eq. 9: contact force magnitude limit [N], checked at the worst-case (largest) μ_s.
-        eq8_form: `printed`: v² ≤ c·E_t·g·μ_s and ρ_g·ω² ≤ c·E_θ·g·μ_s as in the paper;
-            `energy`: the kinetic-energy form v² ≤ 2c·E_t·g·μ_s (and likewise for ω). Checked at the
-            smallest μ_s.
+        eq8_form: `energy` (the default): the kinetic-energy form ½ m v² ≤ c·μ_s·m·g·E_t, i.e.
+            v² ≤ 2c·E_t·g·μ_s (and ρ_g·ω² ≤ 2c·E_θ·g·μ_s), the condition the paper's text derives and its
+            10 ± 1 cm/s satisfies; `printed`: v² ≤ c·E_t·g·μ_s and ρ_g·ω² ≤ c·E_θ·g·μ_s as Eq. 8 is printed.
+            Checked at the smallest μ_s.
         eq8_factor: the factor c ("≪" would be a c well below 1).
         vertex_clearance_m: each contact must stay on its nominal edge at least this far from both ends.
 
@@ -151,7 +152,7 @@ class PhiSpec:
 
     lambda_min_N: float
     t_max_N: float
-    eq8_form: Eq8Form = field(default="printed", kw_only=True)
+    eq8_form: Eq8Form = field(default="energy", kw_only=True)
     eq8_factor: float = field(default=1.0, kw_only=True)
     vertex_clearance_m: float
 

@@ -65,7 +65,7 @@ def test_shipped_scenario_has_the_papers_numbers() -> None:
         ('name = "y+"', 'name = "x+"', "primitives[1].name", "a unique name"),
         ('kind = "rotation"', 'kind = "translation"', "primitives[4].kind", "'rotation'"),
         ("E_theta_deg = 5.0", "E_theta_deg = [5.0]", "errors.E_theta_deg", "a number in [0, 45]"),
-        ('eq8_form = "printed"', 'eq8_form = "strict"', "phi.eq8_form", "one of 'printed', 'energy'"),
+        ('eq8_form = "energy"', 'eq8_form = "strict"', "phi.eq8_form", "one of 'printed', 'energy'"),
     ],
 )
 def test_bad_values_are_reported_with_file_line_and_field(
