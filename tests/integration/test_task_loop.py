@@ -9,10 +9,11 @@ that decided on its own, or a loop that differed between the cells, would make t
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import pytest
 
@@ -24,11 +25,11 @@ from messages.runtime import BaseState, BaseStatus
 from messages.scenario import Scenario
 from messages.stop_reason import StopReason
 from messages.tracker import BodyPose, TrackerFrame
-from tandem.bus import client, router
+from tandem.bus import Bus, client, router
 from tandem.coordinator import Coordinator
 from tandem.scenario_file import load_scenario
 from tandem.task import run_task
-from tandem.task_loop import Decision
+from tandem.task_loop import Decision, LoopResult
 from tandem.task_model import TaskModel, prepare_task
 from tests.integration.conftest import TINY
 
@@ -107,6 +108,35 @@ def _same(a: Decision, b: Decision) -> bool:
     return poses and same_push and math.isclose(a.distance_m, b.distance_m, rel_tol=1e-9, abs_tol=1e-12)
 
 
+def _run_coordinator(
+    scenario: Scenario,
+    model: TaskModel,
+    keys: CellKeys,
+    script: ScriptedTracker,
+    on_schedule: Callable[[Bus, str, Schedule], None],
+) -> LoopResult:
+    """Run a coordinator on a loopback router against `script`'s frames and two live robot tokens.
+
+    `on_schedule(robots, key, schedule)` sees every robot's schedule on the robots' own session.
+    """
+    with router() as hub:
+        robots = client(hub.locators())
+        feeder = threading.Thread(target=script.run, args=(lambda f: robots.publish(keys.tracker_frame, f),))
+        try:
+            coordinator = Coordinator(scenario, model, hub, keys)
+            coordinator.start()
+            for rid in ("r1", "r2"):
+                robots.declare_token(keys.robot(rid, "alive"))
+                robots.subscribe(keys.robot(rid, "schedule"), Schedule, functools.partial(on_schedule, robots))
+            feeder.start()
+            return coordinator.run()
+        finally:
+            script.stop.set()
+            if feeder.is_alive():
+                feeder.join(timeout=5.0)
+            robots.close()
+
+
 @pytest.mark.timeout(240)
 def test_the_coordinator_on_the_bus_makes_the_lockstep_decisions_from_the_same_poses(
     tiny: tuple[Scenario, TaskModel],
@@ -117,24 +147,8 @@ def test_the_coordinator_on_the_bus_makes_the_lockstep_decisions_from_the_same_p
     assert len(lockstep.decisions) >= 2, "a task of one decision would not test the loop"
     assert lockstep.decisions[-1].choice == "done"
 
-    keys = CellKeys("loop")
     script = ScriptedTracker(lockstep.decisions)
-    with router() as hub:
-        robots = client(hub.locators())
-        feeder = threading.Thread(target=script.run, args=(lambda f: robots.publish(keys.tracker_frame, f),))
-        try:
-            coordinator = Coordinator(scenario, model, hub, keys)
-            coordinator.start()
-            for rid in ("r1", "r2"):
-                robots.declare_token(keys.robot(rid, "alive"))
-                robots.subscribe(keys.robot(rid, "schedule"), Schedule, script.on_schedule)
-            feeder.start()
-            result = coordinator.run()
-        finally:
-            script.stop.set()
-            if feeder.is_alive():
-                feeder.join(timeout=5.0)
-            robots.close()
+    result = _run_coordinator(scenario, model, CellKeys("loop"), script, lambda _bus, k, s: script.on_schedule(k, s))
 
     bus = result.decisions
     assert [d.choice for d in bus] == [d.choice for d in lockstep.decisions]
@@ -154,43 +168,28 @@ def test_a_robot_stopped_for_its_lost_partner_aborts_the_task_as_the_partner_los
     lockstep = run_task(scenario, model, seed=0, run=0)
     keys = CellKeys("partner")
     script = ScriptedTracker(lockstep.decisions)
-    with router() as hub:
-        robots = client(hub.locators())
 
-        def on_schedule(key: str, sch: Schedule) -> None:
-            if sch.robot == "r2":
-                status = BaseStatus(
-                    robot="r2",
-                    t_ns=script.t_ns,
-                    state=BaseState.STOPPED,
-                    reason=StopReason.PARTNER_LOST.value,
-                    primitive=sch.primitive,
-                    left_mm=0.0,
-                    right_mm=0.0,
-                    frames=0,
-                    checksum_errors=0,
-                    deadman_stops=0,
-                    reconnects=0,
-                    loop_ticks=0,
-                    loop_p50_ms=0.0,
-                    loop_p99_ms=0.0,
-                    loop_max_ms=0.0,
-                    loop_late=0,
-                )
-                robots.publish(keys.robot("r2", "status"), status)
+    def on_schedule(robots: Bus, _key: str, sch: Schedule) -> None:
+        if sch.robot == "r2":
+            status = BaseStatus(
+                robot="r2",
+                t_ns=script.t_ns,
+                state=BaseState.STOPPED,
+                reason=StopReason.PARTNER_LOST.value,
+                primitive=sch.primitive,
+                left_mm=0.0,
+                right_mm=0.0,
+                frames=0,
+                checksum_errors=0,
+                deadman_stops=0,
+                reconnects=0,
+                loop_ticks=0,
+                loop_p50_ms=0.0,
+                loop_p99_ms=0.0,
+                loop_max_ms=0.0,
+                loop_late=0,
+            )
+            robots.publish(keys.robot("r2", "status"), status)
 
-        feeder = threading.Thread(target=script.run, args=(lambda f: robots.publish(keys.tracker_frame, f),))
-        try:
-            coordinator = Coordinator(scenario, model, hub, keys)
-            coordinator.start()
-            for rid in ("r1", "r2"):
-                robots.declare_token(keys.robot(rid, "alive"))
-            robots.subscribe(keys.robot("r2", "schedule"), Schedule, on_schedule)
-            feeder.start()
-            result = coordinator.run()
-        finally:
-            script.stop.set()
-            if feeder.is_alive():
-                feeder.join(timeout=5.0)
-            robots.close()
+    result = _run_coordinator(scenario, model, keys, script, on_schedule)
     assert result.outcome == "aborted: robot r1 lost", result.outcome
