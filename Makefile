@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	@touch $(STAMP)
 
-$(KERNELS): $(STAMP) $(wildcard sim_backend/mechanics/compiled_*.py)
+$(KERNELS): $(STAMP) $(wildcard sim_backend/mechanics/compiled_*.py) planner/phi_check.py
 	$(PY) -m tandem.warm_cache
 	@touch $(KERNELS)
 

@@ -13,22 +13,17 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
 
 from planner import phi_check, rollout
 from sim_backend.mechanics import contact_problem, stepper
 from sim_backend.mechanics.contact_solver import solve_contacts
 
 
-def _numpy_solver(p: Any, s: Any, w: Any, g: Any) -> Any:
-    return solve_contacts(p, s, w, g)
-
-
 @contextmanager
 def numpy_mechanics() -> Iterator[None]:
     """Within the block, the product's mechanics runs the numpy reference implementations."""
     saved = [
-        (stepper, "PRODUCTION_SOLVER", _numpy_solver),
+        (stepper, "PRODUCTION_SOLVER", solve_contacts),
         (stepper, "contact_geometry", contact_problem.contact_geometry_reference),
         (stepper, "build_problem", contact_problem.build_problem_reference),
         (rollout, "phi_violations", phi_check.phi_violations_reference),

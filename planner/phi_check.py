@@ -11,15 +11,15 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from geometry.linalg import F64
+from sim_backend.mechanics.compiled_kernel import kernel
 from sim_backend.mechanics.contact_problem import ContactGeometry
 from sim_backend.mechanics.contact_solver import ContactSolutions
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def _phi(
     valid: Any,
     ln_min: F64,

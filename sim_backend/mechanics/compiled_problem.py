@@ -18,30 +18,21 @@ the last bit (tests/unit/test_compiled_problem.py compares bytes):
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any, TypeVar, cast
+from typing import Any
 
 import numpy as np
-from numba import njit
 
 from geometry.linalg import F64
-
-_JIT: dict[str, Any] = {"cache": True, "error_model": "numpy", "fastmath": False}
-_F = TypeVar("_F", bound=Callable[..., Any])
+from sim_backend.mechanics.compiled_kernel import kernel
 
 
-def _kernel(fn: _F) -> _F:
-    """`numba.njit` with the module's options (nopython, cached, numpy's error model), typed for mypy."""
-    return cast(_F, njit(**_JIT)(fn))
-
-
-@_kernel
+@kernel
 def _dot2(a0: float, a1: float, b0: float, b1: float) -> float:
     # einsum's accumulator starts at +0.0: the sum of two −0.0 products is +0.0 there, as here.
     return (0.0 + a0 * b0) + a1 * b1
 
 
-@_kernel
+@kernel
 def _clip01(x: float) -> float:
     # np.clip: NaN and −0.0 pass through unchanged.
     if x < 0.0:
@@ -51,7 +42,7 @@ def _clip01(x: float) -> float:
     return x
 
 
-@_kernel
+@kernel
 def geometry_batch(
     vertices_body: F64,
     pose: F64,
@@ -139,7 +130,7 @@ def geometry_batch(
                 gap[b, j] = dist - radius
 
 
-@_kernel
+@kernel
 def problem_batch(
     pose: F64,
     point: F64,

@@ -3,7 +3,8 @@
 `solve_contacts_compiled` returns the same `ContactSolutions` as `contact_solver.solve_contacts` (all 16 mode
 pairs, merged by twist, with the same `truncated` flag and plane minimisers), but each problem is solved by
 scalar code compiled once (nopython, `cache=True`) instead of by numpy on batch arrays, so a single problem
-costs microseconds rather than numpy's per-call overhead. Not yet used by the product.
+costs microseconds rather than numpy's per-call overhead. It is the product's solver (`stepper.PRODUCTION_SOLVER`);
+the numpy one is the reference the tests compare it with.
 
 Translation. Every kernel is the numpy code of `contact_solver` / `support_friction` / `geometry.linalg`
 rewritten path by path on plain float64 scalars, with the arithmetic in the same order so that the results
@@ -30,14 +31,13 @@ import functools
 import math
 import os
 import threading
-from collections.abc import Callable
-from typing import Any, TypeVar, cast
+from typing import Any
 
 import numba
 import numpy as np
-from numba import njit
 
 from geometry.linalg import F64
+from sim_backend.mechanics.compiled_kernel import kernel, parallel_kernel
 from sim_backend.mechanics.contact_solver import (
     _K1,
     _K2,
@@ -51,24 +51,11 @@ from sim_backend.mechanics.contact_solver import (
     ContactSolutions,
     ModeGroup,
     SolverSettings,
+    scan_tangents,
 )
 from sim_backend.mechanics.support_friction import REST_SPEED_M_S
 
 _REST2 = REST_SPEED_M_S**2
-_JIT: dict[str, Any] = {"cache": True, "error_model": "numpy", "fastmath": False}
-_F = TypeVar("_F", bound=Callable[..., Any])
-
-
-def _kernel(fn: _F) -> _F:
-    """`numba.njit` with the module's options (nopython, cached, numpy's error model), typed for mypy."""
-    return cast(_F, njit(**_JIT)(fn))
-
-
-def _parallel_kernel(fn: _F) -> _F:
-    """`_kernel` whose `numba.prange` loops run on numba's thread pool."""
-    return cast(_F, njit(parallel=True, **_JIT)(fn))
-
-
 # Mode groups as bits, in slot order (contact_solver.ModeGroup).
 G_K4, G_K3, G_K2, G_K1, G_K0 = 1, 2, 4, 8, 16
 _GROUP_BITS = {
@@ -95,29 +82,29 @@ _LADDER_ARR = np.ascontiguousarray(_LADDER, dtype=np.float64)
 # Scalar building blocks (geometry.linalg, support_friction).
 
 
-@_kernel
+@kernel
 def _dot3(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float) -> float:
     return (a0 * b0 + a2 * b2) + a1 * b1
 
 
-@_kernel
+@kernel
 def _dotv(a: F64, b: F64) -> float:
     return float((a[0] * b[0] + a[2] * b[2]) + a[1] * b[1])
 
 
-@_kernel
+@kernel
 def _normv(a: F64) -> float:
     return math.sqrt(_dotv(a, a))
 
 
-@_kernel
+@kernel
 def _cross(a: F64, b: F64, out: F64) -> None:
     out[0] = a[1] * b[2] - a[2] * b[1]
     out[1] = a[2] * b[0] - a[0] * b[2]
     out[2] = a[0] * b[1] - a[1] * b[0]
 
 
-@_kernel
+@kernel
 def _nmax(a: float, b: float) -> float:
     """np.maximum: NaN propagates."""
     if math.isnan(a):
@@ -127,7 +114,7 @@ def _nmax(a: float, b: float) -> float:
     return a if a >= b else b
 
 
-@_kernel
+@kernel
 def _nmin(a: float, b: float) -> float:
     if math.isnan(a):
         return a
@@ -136,7 +123,7 @@ def _nmin(a: float, b: float) -> float:
     return a if a <= b else b
 
 
-@_kernel
+@kernel
 def _solve3_rows(r0: F64, r1: F64, r2: F64, rhs: F64, x: F64) -> float:
     # Cofactors as scalars (`_cross` of the rows), not arrays: this runs several times per problem.
     c00, c01, c02 = r1[1] * r2[2] - r1[2] * r2[1], r1[2] * r2[0] - r1[0] * r2[2], r1[0] * r2[1] - r1[1] * r2[0]
@@ -150,7 +137,7 @@ def _solve3_rows(r0: F64, r1: F64, r2: F64, rhs: F64, x: F64) -> float:
     return float(det)
 
 
-@_kernel
+@kernel
 def _solve3_cols(g0: F64, g1: F64, g2: F64, rhs: F64, x: F64) -> float:
     cx, cy, cz = g1[1] * g2[2] - g1[2] * g2[1], g1[2] * g2[0] - g1[0] * g2[2], g1[0] * g2[1] - g1[1] * g2[0]
     det = _dot3(g0[0], g0[1], g0[2], cx, cy, cz)
@@ -164,7 +151,7 @@ def _solve3_cols(g0: F64, g1: F64, g2: F64, rhs: F64, x: F64) -> float:
     return float(det)
 
 
-@_kernel
+@kernel
 def _friction_wrench(xi: F64, a: F64, fw: F64, eps: float, length: float, out: F64) -> None:
     vx, vy, om = xi[0], xi[1], xi[2]
     ss = (vx * vx + vy * vy) + (length * om) * (length * om)
@@ -195,7 +182,7 @@ def _friction_wrench(xi: F64, a: F64, fw: F64, eps: float, length: float, out: F
 # k = 3.
 
 
-@_kernel
+@kernel
 def _solve_k3(
     N: F64,
     T: F64,
@@ -263,7 +250,7 @@ def _solve_k3(
 # k = 2: the line h(α) (a `_Line` as a (5, 3) array: e, f, q0, q1, q2).
 
 
-@_kernel
+@kernel
 def _h(alpha: float, ln: F64) -> float:
     h = 0.0
     for i in range(3):
@@ -272,7 +259,7 @@ def _h(alpha: float, ln: F64) -> float:
     return h
 
 
-@_kernel
+@kernel
 def _h_dh(alpha: float, ln: F64) -> tuple[float, float]:
     h = 0.0
     dh = 0.0
@@ -287,7 +274,7 @@ def _h_dh(alpha: float, ln: F64) -> tuple[float, float]:
     return h, dh
 
 
-@_kernel
+@kernel
 def _h_grid(grid: F64, ln: F64, out: F64) -> None:
     """`_h` at every grid point, with the line's coefficients held in registers (the scan's hot loop)."""
     e0, e1, e2 = ln[0, 0], ln[0, 1], ln[0, 2]
@@ -303,7 +290,7 @@ def _h_grid(grid: F64, ln: F64, out: F64) -> None:
         out[m] = h
 
 
-@_kernel
+@kernel
 def _merge3(runs: F64, P: int, out: F64) -> None:
     """Merge three sorted runs of length P (no NaN) into `out`, ascending."""
     i0, i1, i2 = 0, P, 2 * P
@@ -325,7 +312,7 @@ def _merge3(runs: F64, P: int, out: F64) -> None:
             i2 += 1
 
 
-@_kernel
+@kernel
 def _golden(lo: float, hi: float, sgn: float, ln: F64) -> float:
     inv_phi = _INV_PHI
     c = hi - inv_phi * (hi - lo)
@@ -351,7 +338,7 @@ def _golden(lo: float, hi: float, sgn: float, ln: F64) -> float:
     return 0.5 * (lo + hi)
 
 
-@_kernel
+@kernel
 def _refine(lo: float, hi: float, hlo: float, ln: F64) -> float:
     for _ in range(6):
         mid = 0.5 * (lo + hi)
@@ -379,7 +366,7 @@ def _refine(lo: float, hi: float, hlo: float, ln: F64) -> float:
     return best
 
 
-@_kernel
+@kernel
 def _solve_k2(
     N: F64,
     T: F64,
@@ -604,7 +591,7 @@ def _solve_k2(
 # k = 1: the plane minimisation (p0 `(3, 2)`, Q `(3, 2, 2)`, β a 2-vector).
 
 
-@_kernel
+@kernel
 def _sum_of_norms(b0: float, b1: float, p0: F64, Q: F64, fw: F64, r0: float, e2: float) -> float:
     base = r0 + e2 * (b0 * b0 + b1 * b1)
     total = 0.0
@@ -615,7 +602,7 @@ def _sum_of_norms(b0: float, b1: float, p0: F64, Q: F64, fw: F64, r0: float, e2:
     return total
 
 
-@_kernel
+@kernel
 def _newton_pieces(b0: float, b1: float, p0: F64, Q: F64, fw: F64, r0: float, e2: float) -> tuple[float, ...]:
     f = g0 = g1 = h00 = h01 = h11 = 0.0
     for i in range(3):
@@ -646,7 +633,7 @@ def _newton_pieces(b0: float, b1: float, p0: F64, Q: F64, fw: F64, r0: float, e2
     return f, g0, g1, h00, h01, h11
 
 
-@_kernel
+@kernel
 def _minimise(
     b0: float, b1: float, p0: F64, Q: F64, fw: F64, r0: float, e2: float, ladder: F64
 ) -> tuple[float, float, bool]:
@@ -691,7 +678,7 @@ def _minimise(
     return b0, b1, False
 
 
-@_kernel
+@kernel
 def _solve_k1(
     N: F64,
     T: F64,
@@ -891,7 +878,7 @@ def _solve_k1(
 # k = 4 and k = 0.
 
 
-@_kernel
+@kernel
 def _solve_k4(
     N: F64,
     T: F64,
@@ -1033,7 +1020,7 @@ def _solve_k4(
 # One problem, then a batch.
 
 
-@_kernel
+@kernel
 def _solve_one(
     N: F64,
     T: F64,
@@ -1154,7 +1141,7 @@ def _solve_one(
     return bool(trunc or unconv)
 
 
-@_kernel
+@kernel
 def _solve_range(
     lo: int,
     hi: int,
@@ -1228,78 +1215,7 @@ def _solve_range(
         )
 
 
-@_kernel
-def _solve_batch(
-    N: F64,
-    T: F64,
-    bn: F64,
-    bt: F64,
-    active: Any,
-    a: F64,
-    fw: F64,
-    mu: F64,
-    length: F64,
-    eps: float,
-    tan_beta: F64,
-    dirs: F64,
-    ladder: F64,
-    warm: F64,
-    has_warm: bool,
-    max_roots: int,
-    tf: float,
-    tv: float,
-    rtol: float,
-    merge_tol: float,
-    valid: Any,
-    distinct: Any,
-    twist: F64,
-    lam_n: F64,
-    lam_t: F64,
-    ln_min: F64,
-    ln_max: F64,
-    force_max: F64,
-    plane: F64,
-    truncated: Any,
-    groups: int,
-) -> None:
-    _solve_range(
-        0,
-        N.shape[0],
-        N,
-        T,
-        bn,
-        bt,
-        active,
-        a,
-        fw,
-        mu,
-        length,
-        eps,
-        tan_beta,
-        dirs,
-        ladder,
-        warm,
-        has_warm,
-        max_roots,
-        tf,
-        tv,
-        rtol,
-        merge_tol,
-        valid,
-        distinct,
-        twist,
-        lam_n,
-        lam_t,
-        ln_min,
-        ln_max,
-        force_max,
-        plane,
-        truncated,
-        groups,
-    )
-
-
-@_parallel_kernel
+@parallel_kernel
 def _solve_batch_parallel(
     N: F64,
     T: F64,
@@ -1410,12 +1326,6 @@ def _modes(max_roots: int) -> np.ndarray[Any, np.dtype[np.int8]]:
     return np.array(pairs, dtype=np.int8)
 
 
-@functools.cache
-def _tan_beta(per_support: int) -> F64:
-    beta = (np.arange(per_support) + 0.5) / per_support * np.pi - 0.5 * np.pi
-    return np.ascontiguousarray(np.tan(beta))
-
-
 def solve_contacts_compiled(
     problem: ContactProblem,
     settings: SolverSettings = DEFAULT_SETTINGS,
@@ -1449,12 +1359,8 @@ def solve_contacts_compiled(
     f64 = np.ascontiguousarray
     threads = numba.get_num_threads() if B >= PARALLEL_MIN_BATCH and not _ONE_THREAD else 1
     parallel = threads > 1 and _pool_usable() and _POOL.acquire(blocking=False)
-    solve: Callable[..., None] = _solve_batch
-    extra: tuple[int, ...] = ()
-    if parallel:
-        solve, extra = _solve_batch_parallel, (min(B, 8 * threads),)
     try:
-        solve(
+        args = (
             f64(problem.normal_rows, dtype=np.float64),
             f64(problem.tangent_rows, dtype=np.float64),
             f64(problem.normal_rhs, dtype=np.float64),
@@ -1465,7 +1371,7 @@ def solve_contacts_compiled(
             f64(problem.mu_c, dtype=np.float64),
             f64(problem.length_scale_m, dtype=np.float64),
             float(problem.smoothing),
-            _tan_beta(settings.scan_points_per_support),
+            scan_tangents(settings.scan_points_per_support),
             _DIRS,
             _LADDER_ARR,
             warm,
@@ -1486,8 +1392,11 @@ def solve_contacts_compiled(
             plane,
             truncated,
             group_bits(groups),
-            *extra,
         )
+        if parallel:
+            _solve_batch_parallel(*args, min(B, 8 * threads))
+        else:
+            _solve_range(0, B, *args)
     finally:
         if parallel:
             _POOL.release()
@@ -1506,7 +1415,7 @@ def solve_contacts_compiled(
     )
 
 
-@_kernel
+@kernel
 def _closest(twist: F64, distinct: Any, previous: F64, length: float, slot: Any, out: F64) -> None:
     for b in range(twist.shape[0]):
         best = -1

@@ -33,6 +33,7 @@ Everything is batched over a leading sample axis B; a single problem is a batch 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from enum import IntEnum, StrEnum
 from typing import cast
@@ -377,9 +378,15 @@ def _scan_grid(ln: _Line, per_support: int) -> F64:
     centre = np.where(ln.q2 > 0.0, -ln.q1 / q2, 0.0)
     width = np.where(ln.q2 > 0.0, np.sqrt(np.maximum(ln.q0 * q2 - ln.q1 * ln.q1, 0.0)) / q2, 1.0)
     width = np.maximum(width, 1e-15 * (1.0 + np.abs(centre)))
-    beta = (np.arange(per_support) + 0.5) / per_support * np.pi - 0.5 * np.pi
-    grid = centre[..., None] + width[..., None] * np.tan(beta)
+    grid = centre[..., None] + width[..., None] * scan_tangents(per_support)
     return np.sort(grid.reshape((*grid.shape[:-2], -1)), axis=-1)
+
+
+@functools.cache
+def scan_tangents(per_support: int) -> F64:
+    """tan β on the scan's uniform β grid of `per_support` points in (−π/2, π/2), shared by both solvers."""
+    beta = (np.arange(per_support) + 0.5) / per_support * np.pi - 0.5 * np.pi
+    return np.tan(beta)
 
 
 def _golden_extremum(lo: F64, hi: F64, sgn: F64, ln: _Line, iterations: int = 30) -> F64:

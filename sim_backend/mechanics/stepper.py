@@ -38,13 +38,7 @@ SolveFn = Callable[[ContactProblem, SolverSettings, F64 | None, frozenset[ModeGr
 """A contact solver: (problem, settings, warm start, groups) → solutions."""
 
 
-def _compiled(
-    problem: ContactProblem, settings: SolverSettings, warm: F64 | None, groups: frozenset[ModeGroup]
-) -> ContactSolutions:
-    return solve_contacts_compiled(problem, settings, warm, groups)
-
-
-PRODUCTION_SOLVER: SolveFn = _compiled
+PRODUCTION_SOLVER: SolveFn = solve_contacts_compiled
 """The product's solver: the compiled one. `contact_solver.solve_contacts` is the reference tests compare it to."""
 
 
