@@ -143,12 +143,6 @@ class SimWorld:
         r.cmd_left_m_s = max(-lim, min(lim, left_m_s))
         r.cmd_right_m_s = max(-lim, min(lim, right_m_s))
 
-    def _ramp(self, dt: float) -> None:
-        step = self.scenario.base.wheel_accel_max_m_s2 * dt
-        for r in self.robots:
-            r.left_m_s += max(-step, min(step, r.cmd_left_m_s - r.left_m_s))
-            r.right_m_s += max(-step, min(step, r.cmd_right_m_s - r.right_m_s))
-
     def solve(self, dt: float) -> ContactState | None:
         """Ramp the wheels over `dt` and solve the contact problem for the step's average robot velocities.
 
@@ -253,13 +247,10 @@ class SimWorld:
     def _step_coefficients(self, dt: float) -> _Steps:
         robots = []
         for v, om, ex, ey in self._motion:
-            a = om * dt
-            sa, ca = (dt, 0.5 * a * dt) if abs(a) < 1e-9 else (math.sin(a) / om, (1.0 - math.cos(a)) / om)
+            a, sa, ca = _arc(om, dt)
             robots.append((v, a, sa, ca, ex * dt, ey * dt))
         vx, vy, om = self._twist
-        a = om * dt
-        sa, ca = (dt, 0.5 * a * dt) if abs(a) < 1e-9 else (math.sin(a) / om, (1.0 - math.cos(a)) / om)
-        return dt, robots, (vx, vy, a, sa, ca), round(dt * NS)
+        return dt, robots, (vx, vy, *_arc(om, dt)), round(dt * NS)
 
     def truth(self) -> dict[str, tuple[float, float, float]]:
         """True poses of `part`, `r1`, `r2`."""
@@ -290,6 +281,14 @@ class SimWorld:
             return math.inf, math.inf
         g = self.state.geometry.gap[0]
         return float(g[0]), float(g[1])
+
+
+def _arc(om: float, dt: float) -> tuple[float, float, float]:
+    """(ω dt, sin(ω dt)/ω, (1 − cos(ω dt))/ω) of a constant body twist, the series below |ω dt| = 1e-9."""
+    a = om * dt
+    if abs(a) < 1e-9:
+        return a, dt, 0.5 * a * dt
+    return a, math.sin(a) / om, (1.0 - math.cos(a)) / om
 
 
 _Steps = tuple[

@@ -38,9 +38,6 @@ class BusConfig:
         lease_ms: link lease [ms]: how soon a silent (frozen) peer is declared gone.
         block: publishers wait instead of dropping under congestion (replay: nothing lost; never the control
             path, where a slow subscriber would hold up commands).
-        direct_callbacks: run subscriber callbacks on Zenoh's receiving thread instead of zenoh-python's hand-off
-            thread (see `Bus._handler`). Off: with it on for the daemons and the sim cell, the assembly task
-            failed at --speed 20 in 5 runs of 5 (3 of 3 succeeded with it off), for reasons not yet understood.
     """
 
     mode: str = "client"
@@ -48,7 +45,6 @@ class BusConfig:
     connect: tuple[str, ...] = ()
     lease_ms: int = 3000
     block: bool = False
-    direct_callbacks: bool = False
 
     def zenoh_config(self) -> zenoh.Config:
         """The Zenoh configuration."""
@@ -135,21 +131,8 @@ class Bus:
         def on_sample(sample: zenoh.Sample) -> None:
             self._deliver(sample, decoder, callback, key, exact)
 
-        self._declared.append(self.session.declare_subscriber(key, self._handler(on_sample)))
+        self._declared.append(self.session.declare_subscriber(key, on_sample))
         return decoder
-
-    def _handler(self, callback: Callable[[zenoh.Sample], None]) -> Any:
-        """`callback` as a subscriber's handler: run on the Zenoh thread that received the sample.
-
-        Zenoh-python's default hands every sample to a Python thread of its own (`indirect=True`): a thread wake-up
-        and a context switch per message, most of a process's CPU at 100 tracker frames a sim second per
-        subscriber (py-spy: the handler threads' native time was 30 % of a daemon's and 60 % of the router's
-        samples). Only with `BusConfig.direct_callbacks` (off by default; see there), and never with BLOCK
-        publishers (replay), where a publish from a network thread could wait on itself.
-        """
-        if self.config.block or not self.config.direct_callbacks:
-            return callback
-        return zenoh.handlers.Callback(callback, indirect=False)
 
     def _deliver(
         self,
@@ -172,7 +155,7 @@ class Bus:
 
     def subscribe_raw(self, key: str, callback: Callable[[zenoh.Sample], None]) -> None:
         """Call `callback(sample)` for every sample on `key` (the recorder's view)."""
-        self._declared.append(self.session.declare_subscriber(key, self._handler(callback)))
+        self._declared.append(self.session.declare_subscriber(key, callback))
 
     def serve(self, key: str, answer: Callable[[], Versioned]) -> None:
         """Answer every query on `key` with `answer()` (a queryable, for the life of the session).
