@@ -23,39 +23,38 @@ class Trapezoid:
     @property
     def peak_m_s(self) -> float:
         """Highest speed reached: v, or sqrt(a L) for a short path (a triangle)."""
-        return min(self.speed_m_s, math.sqrt(self.accel_m_s2 * self.length_m))
+        return _shape(self.length_m, self.speed_m_s, self.accel_m_s2)[0]
 
     @property
     def ramp_s(self) -> float:
         """Duration of the acceleration phase [s]."""
-        return self.peak_m_s / self.accel_m_s2
+        return _shape(self.length_m, self.speed_m_s, self.accel_m_s2)[1]
 
     @property
     def duration_s(self) -> float:
         """Total duration [s]."""
-        peak = self.peak_m_s
-        if peak <= 0.0:
-            return 0.0
-        cruise = self.length_m - peak * peak / self.accel_m_s2
-        return 2.0 * self.ramp_s + max(cruise, 0.0) / peak
+        return _shape(self.length_m, self.speed_m_s, self.accel_m_s2)[2]
 
     def at(self, t_s: float) -> tuple[float, float]:
         """(distance travelled [m], speed [m/s]) at time t after the start, clamped to [0, duration]."""
         return trapezoid_at(self.length_m, self.speed_m_s, self.accel_m_s2, t_s)
 
 
-def trapezoid_at(length_m: float, speed_m_s: float, accel_m_s2: float, t_s: float) -> tuple[float, float]:
-    """`Trapezoid(length_m, speed_m_s, accel_m_s2).at(t_s)` without the object.
-
-    The properties' arithmetic, inlined: a schedule's reference evaluates this every control tick.
-    """
-    a = accel_m_s2
-    peak = min(speed_m_s, math.sqrt(a * length_m))
+def _shape(length_m: float, speed_m_s: float, accel_m_s2: float) -> tuple[float, float, float]:
+    """(peak speed [m/s], ramp duration [s], total duration [s]) of a rest-to-rest trapezoid."""
+    peak = min(speed_m_s, math.sqrt(accel_m_s2 * length_m))
+    ramp = peak / accel_m_s2
     if peak <= 0.0:
-        return 0.0, 0.0  # duration 0
-    cruise = length_m - peak * peak / a
-    ramp = peak / a
-    total = 2.0 * ramp + max(cruise, 0.0) / peak
+        return peak, ramp, 0.0
+    cruise = length_m - peak * peak / accel_m_s2
+    return peak, ramp, 2.0 * ramp + max(cruise, 0.0) / peak
+
+
+def trapezoid_at(length_m: float, speed_m_s: float, accel_m_s2: float, t_s: float) -> tuple[float, float]:
+    """`Trapezoid(length_m, speed_m_s, accel_m_s2).at(t_s)` without the object (a schedule's reference evaluates
+    this every control tick)."""
+    a = accel_m_s2
+    peak, ramp, total = _shape(length_m, speed_m_s, a)
     if t_s <= 0.0 or total <= 0.0:
         return 0.0, 0.0
     if t_s >= total:

@@ -25,7 +25,7 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import IO, Any, Protocol
+from typing import IO, Any, Protocol, TypeVar
 
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Log_pb2 import Log
@@ -37,7 +37,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 
 from logs import foxglove
 from logs.mcap_fast_writer import FastWriter
-from messages.codec import MessageError, from_dict, json_schema
+from messages.codec import MessageError, Versioned, from_dict, json_schema
 from messages.control import Event
 from messages.keys import CellKeys
 from messages.registry import MESSAGE_TYPES
@@ -63,6 +63,7 @@ POLL_S = 0.005  # the writer's sleep when it has drained everything [s]
 BATCH = 512  # messages the writer drains between two looks at the clock (≈ 2 ms of writing)
 CHUNK_SIZE = 4 * 1024 * 1024  # a chunk is closed at this size [B] or every `flush_period_s`, whichever is first
 COMPRESSION = CompressionType.ZSTD  # of every chunk
+_M = TypeVar("_M", bound=Versioned)
 PROFILE = ""  # our own JSON channels plus Foxglove's protobuf ones: no single MCAP profile fits
 
 
@@ -292,21 +293,22 @@ class Recorder:
             channel.count += 1
         self._viz("/viz/tf", FrameTransforms, transforms, log_ns)
 
-    def _event_viz(self, log_ns: int, payload: bytes) -> None:
+    def _decoded(self, cls: type[_M], payload: bytes) -> _M | None:
+        """`payload` as a `cls`, or None (counted as undecodable)."""
         try:
-            event = from_dict(Event, json.loads(payload))
+            return from_dict(cls, json.loads(payload))
         except (MessageError, ValueError):
             self.undecodable += 1
-            return
-        self._viz("/viz/log", Log, foxglove.log(event).SerializeToString(), log_ns)
+            return None
+
+    def _event_viz(self, log_ns: int, payload: bytes) -> None:
+        event = self._decoded(Event, payload)
+        if event is not None:
+            self._viz("/viz/log", Log, foxglove.log(event).SerializeToString(), log_ns)
 
     def _plan_viz(self, log_ns: int, payload: bytes) -> None:
-        try:
-            plan = from_dict(Plan, json.loads(payload))
-        except (MessageError, ValueError):
-            self.undecodable += 1
-            return
-        if self._scene is not None:
+        plan = self._decoded(Plan, payload)
+        if plan is not None and self._scene is not None:
             self._viz("/viz/scene", SceneUpdate, self._scene(plan).SerializeToString(), log_ns)
 
     def _viz_channel(self, topic: str, cls: type[ProtoMessage]) -> _Channel:

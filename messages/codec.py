@@ -68,7 +68,7 @@ _PLAIN_TYPES = frozenset({str, int, float, bool, type(None)})
 
 @functools.cache
 def _field_names(cls: type) -> tuple[str, ...]:
-    return tuple(f.name for f in dataclasses.fields(cls))
+    return tuple(f.name for f in _fields(cls))
 
 
 def _to_plain(value: Any) -> Any:
@@ -290,7 +290,7 @@ def _plan(cls: type) -> _Plan | None:
             return None
         required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
         steps.append((f.name, kind[0], kind[1], required))
-    return frozenset(f.name for f in _fields(cls)), tuple(steps)
+    return frozenset(_field_names(cls)), tuple(steps)
 
 
 def _fast_build(cls: type, raw: Any, envelope: frozenset[str]) -> Any:  # noqa: PLR0911 (one bail-out per check)

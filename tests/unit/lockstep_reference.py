@@ -264,15 +264,24 @@ def follow_original(x_m: float, y_m: float, psi_rad: float, ref: Reference, gain
     return FollowerOutput(left, right, v, omega, math.hypot(ex, ey), speed_limited, wheel_saturated)
 
 
+def trapezoid_shape_original(self: Trapezoid) -> tuple[float, float, float]:
+    """(peak_m_s, ramp_s, duration_s) as `Trapezoid`'s properties computed them, before `profile._shape`."""
+    peak = min(self.speed_m_s, math.sqrt(self.accel_m_s2 * self.length_m))
+    ramp = peak / self.accel_m_s2
+    if peak <= 0.0:
+        return peak, ramp, 0.0
+    cruise = self.length_m - peak * peak / self.accel_m_s2
+    return peak, ramp, 2.0 * ramp + max(cruise, 0.0) / peak
+
+
 def trapezoid_at_original(self: Trapezoid, t_s: float) -> tuple[float, float]:
     """`Trapezoid.at` with its properties, before `profile.trapezoid_at`."""
-    peak, a = self.peak_m_s, self.accel_m_s2
-    total = self.duration_s
+    peak, ramp, total = trapezoid_shape_original(self)
+    a = self.accel_m_s2
     if t_s <= 0.0 or total <= 0.0:
         return 0.0, 0.0
     if t_s >= total:
         return self.length_m, 0.0
-    ramp = self.ramp_s
     if t_s < ramp:
         return 0.5 * a * t_s * t_s, a * t_s
     if t_s > total - ramp:

@@ -33,6 +33,7 @@ from tests.unit.lockstep_reference import (
     follow_original,
     reference_original,
     trapezoid_at_original,
+    trapezoid_shape_original,
 )
 
 
@@ -251,6 +252,7 @@ def test_trapezoid_at_reproduces_the_properties() -> None:
         cases.append((length, speed, accel))
     for length, speed, accel in cases:
         p = Trapezoid(length, speed, accel)
+        assert _bits((p.peak_m_s, p.ramp_s, p.duration_s)) == _bits(trapezoid_shape_original(p))
         ts = [0.0, -0.0, -1.0, p.ramp_s if p.peak_m_s > 0 else 0.0, p.duration_s, p.duration_s - p.ramp_s]
         ts += rng.uniform(-0.5, p.duration_s + 0.5, 50).tolist()
         for t in ts:
