@@ -116,41 +116,73 @@ def _observed_box(poses: F64) -> Box | None:
     return Box(x=(float(lo[0]), float(hi[0])), y=(float(lo[1]), float(hi[1])), theta=(float(lo[2]), float(hi[2])))
 
 
-def verify_primitive(
+SAMPLES_PER_ITEM = 250
+"""Samples of one work item of a parallel `verify`: a primitive's samples are split in ranges of this many so
+that the processes (or cluster workers) share the work evenly, whatever the mix of cheap and dear primitives. A
+fixed size, not one derived from the number of processes: the items, and so the output, do not depend on it."""
+
+
+def sample_ranges(samples: int, per_item: int = SAMPLES_PER_ITEM) -> list[tuple[int, int]]:
+    """[lo, hi) ranges of `per_item` samples (the last one shorter) covering `samples`."""
+    return [(lo, min(lo + per_item, samples)) for lo in range(0, samples, per_item)]
+
+
+def _checked(scenario: Scenario, primitive: str, samples: int, distance_m: float | None) -> float:
+    if samples < 1:
+        msg = f"samples must be at least 1, got {samples}"
+        raise ValueError(msg)
+    _, prim = scenario_primitive(scenario, primitive)
+    d = prim.distance_m if distance_m is None else distance_m
+    if not d > 0.0:
+        msg = f"distance must be > 0 m, got {d}"
+        raise ValueError(msg)
+    return d
+
+
+def rollout_range(
     scenario: Scenario,
     primitive: str,
     samples: int,
     seed: int,
     distance_m: float | None = None,
-    form: BoundsForm | None = None,
+    lo: int = 0,
+    hi: int | None = None,
     progress: ProgressFn | None = None,
-) -> Verification:
-    """Monte Carlo robustness check of one primitive.
+) -> RolloutResult:
+    """The rollout of samples [lo, hi) of the `samples` that `verify_primitive` draws for (seed, primitive).
 
-    Args:
-        scenario: the cell.
-        primitive: primitive name.
-        samples: number of samples N (≥ 1).
-        seed: RNG seed; with the name it fixes every draw.
-        distance_m: robot travel d; the primitive's default when None.
-        form: bound form to compare against; the scenario's when None.
-        progress: called as progress(step, steps).
+    All `samples` are drawn (the draws are cheap next to a rollout) and the range is taken from them, so the
+    ranges of `sample_ranges`, joined with `RolloutResult.concatenate`, are the rollout of all the samples.
 
     Raises:
         KeyError: unknown primitive.
-        ValueError: samples < 1 or a non-positive distance.
+        ValueError: samples < 1, a non-positive distance or an empty or out-of-range [lo, hi).
     """
-    if samples < 1:
-        msg = f"samples must be at least 1, got {samples}"
+    d = _checked(scenario, primitive, samples, distance_m)
+    hi = samples if hi is None else hi
+    if not 0 <= lo < hi <= samples:
+        msg = f"sample range [{lo}, {hi}) is empty or outside the {samples} samples"
         raise ValueError(msg)
     part, prim = scenario_primitive(scenario, primitive)
-    d = prim.distance_m if distance_m is None else distance_m
-    if not d > 0.0:
-        msg = f"distance must be > 0 m, got {d}"
-        raise ValueError(msg)
     draws = draw_uncertainty(scenario, part, samples, prim.duration_s(d), primitive_rng(seed, primitive))
+    if (lo, hi) != (0, samples):
+        draws = draws.take(np.arange(lo, hi))
     # Simulate at μ_s,max: Eq. 9 is then checked unscaled; Eq. 10 is rescaled to μ_s,min (see PhiLimits).
-    result = simulate_primitive(scenario, part, prim, draws, d, scenario.friction.mu_s_range[1], progress=progress)
+    return simulate_primitive(scenario, part, prim, draws, d, scenario.friction.mu_s_range[1], progress=progress)
+
+
+def verification(
+    scenario: Scenario,
+    primitive: str,
+    seed: int,
+    distance_m: float | None,
+    form: BoundsForm | None,
+    result: RolloutResult,
+) -> Verification:
+    """The robustness check's verdict on `result`, the rollout of all of a primitive's samples."""
+    d = _checked(scenario, primitive, max(1, result.cause.shape[0]), distance_m)
+    part, prim = scenario_primitive(scenario, primitive)
+    samples = int(result.cause.shape[0])
     ok = result.passed
     form = form or scenario.bounds.form
     try:
@@ -179,6 +211,34 @@ def verify_primitive(
         truncated_steps=int(np.sum(result.truncated_steps)),
         rollout=result,
     )
+
+
+def verify_primitive(
+    scenario: Scenario,
+    primitive: str,
+    samples: int,
+    seed: int,
+    distance_m: float | None = None,
+    form: BoundsForm | None = None,
+    progress: ProgressFn | None = None,
+) -> Verification:
+    """Monte Carlo robustness check of one primitive.
+
+    Args:
+        scenario: the cell.
+        primitive: primitive name.
+        samples: number of samples N (≥ 1).
+        seed: RNG seed; with the name it fixes every draw.
+        distance_m: robot travel d; the primitive's default when None.
+        form: bound form to compare against; the scenario's when None.
+        progress: called as progress(step, steps).
+
+    Raises:
+        KeyError: unknown primitive.
+        ValueError: samples < 1 or a non-positive distance.
+    """
+    result = rollout_range(scenario, primitive, samples, seed, distance_m, progress=progress)
+    return verification(scenario, primitive, seed, distance_m, form, result)
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -151,6 +151,26 @@ class RolloutResult:
     def passed(self) -> NDArray[np.bool_]:
         """`(N,)` samples for which Φ held at every step."""
         return self.cause < 0
+
+    @staticmethod
+    def concatenate(parts: Sequence[RolloutResult]) -> RolloutResult:
+        """The rollouts of consecutive sample ranges of one primitive as one (samples in the parts' order).
+
+        Every sample's rollout depends on its own draws only, so this equals rolling out all of them at once.
+        """
+        if not parts or len({p.steps for p in parts}) != 1:
+            msg = "rollouts to join must be of one primitive and distance (the same number of steps)"
+            raise ValueError(msg)
+        return RolloutResult(
+            final_pose=np.concatenate([p.final_pose for p in parts]),
+            cause=np.concatenate([p.cause for p in parts]),
+            failed_step=np.concatenate([p.failed_step for p in parts]),
+            max_force_N=np.concatenate([p.max_force_N for p in parts]),
+            multi_solution_steps=np.concatenate([p.multi_solution_steps for p in parts]),
+            solutions_max=np.concatenate([p.solutions_max for p in parts]),
+            truncated_steps=np.concatenate([p.truncated_steps for p in parts]),
+            steps=parts[0].steps,
+        )
 
 
 def step_times(duration_s: float, dt_s: float) -> F64:

@@ -64,6 +64,16 @@ class UncertaintySamples:
         """Number of samples N."""
         return int(self.mu_c.shape[0])
 
+    def take(self, index: NDArray[np.intp]) -> UncertaintySamples:
+        """The samples at `index`."""
+        return UncertaintySamples(
+            self.supports_body[index],
+            self.mu_c[index],
+            self.offsets[index],
+            self.velocity.take(index),
+            self.vertex_set[index],
+        )
+
 
 def _biased_interval(rng: np.random.Generator, lo: float, hi: float, n: int, fraction: float) -> F64:
     on_edge = rng.random(n) < fraction

@@ -1,7 +1,8 @@
 """`tandem verify [PRIM ...]`: the Monte Carlo robustness check of §IV-B for each primitive.
 
-Primitives are checked in parallel processes (`--jobs`) or on a Dask cluster's workers (`--cluster`); each
-primitive's samples are fixed by (seed, name), so the numbers do not depend on where or how many run at once.
+Ranges of each primitive's samples are rolled out in parallel processes (`--jobs`) or on a Dask cluster's workers
+(`--cluster`); each primitive's samples are fixed by (seed, name) and every sample's rollout by its own draws,
+so the numbers do not depend on where or how many run at once.
 """
 
 from __future__ import annotations
@@ -12,8 +13,9 @@ import os
 import time
 from typing import Any
 
-from messages.scenario import BoundsForm, Scenario
-from planner.robustness import Verification, verify_primitive
+from messages.scenario import Scenario
+from planner.robustness import Verification, rollout_range, sample_ranges, verification
+from planner.rollout import RolloutResult
 from tandem.cli_common import (
     UsageError,
     add_distance_option,
@@ -44,21 +46,40 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.set_defaults(run=run)
 
 
-def _verify_one(
-    scenario: Scenario, samples: int, seed: int, distance: float | None, form: BoundsForm | None, name: str
-) -> Verification:
-    """One work item: primitive `name`'s samples, fixed by (seed, name) and by nothing else."""
-    return verify_primitive(scenario, name, samples, seed, distance, form)
+def _rollout_item(
+    scenario: Scenario, samples: int, seed: int, distance: float | None, item: tuple[str, int, int]
+) -> RolloutResult:
+    """One work item: samples [lo, hi) of primitive `name`, fixed by (seed, name) and by nothing else."""
+    name, lo, hi = item
+    return rollout_range(scenario, name, samples, seed, distance, lo, hi)
 
 
 def _run_all(scenario: Scenario, names: list[str], args: argparse.Namespace, show: bool) -> list[Verification]:
     from tqdm import tqdm
 
-    jobs = args.jobs or min(len(names), os.cpu_count() or 1)
-    item = functools.partial(_verify_one, scenario, args.samples, args.seed, args.distance, args.form)
+    # Ranges of each primitive's samples rather than whole primitives: a translation costs five rotations, and
+    # with whole primitives one process idled while the other finished the dear ones.
+    items = [(name, lo, hi) for name in names for lo, hi in sample_ranges(args.samples)]
+    jobs = args.jobs or min(len(items), os.cpu_count() or 1)
+    item = functools.partial(_rollout_item, scenario, args.samples, args.seed, args.distance)
     total = len(names) * args.samples
+
+    def done(i: int) -> None:
+        bar.update(items[i][2] - items[i][1])
+
     with tqdm(total=total, desc="verify", unit="sample", leave=False, disable=None if show else True) as bar:
-        return map_items(item, names, jobs, args.cluster, lambda _i: bar.update(args.samples), label="verify")
+        parts = map_items(item, items, jobs, args.cluster, done, label="verify")
+    return [
+        verification(
+            scenario,
+            name,
+            args.seed,
+            args.distance,
+            args.form,
+            RolloutResult.concatenate([r for (n, _, _), r in zip(items, parts, strict=True) if n == name]),
+        )
+        for name in names
+    ]
 
 
 def _range(box: dict[str, list[float]] | None, key: str, digits: int) -> str:

@@ -268,7 +268,7 @@ def test_the_work_items_pickle_by_reference() -> None:
     scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
     task = load_scenario(REPO / "tests" / "data" / "tiny_task.toml")
     items: list[functools.partial[Any]] = [
-        functools.partial(verify._verify_one, scenario, 8, 0, None, None),
+        functools.partial(verify._rollout_item, scenario, 8, 0, None),
         functools.partial(rollout._trial, scenario, "x+", 0.3, 0, None),
         functools.partial(trials._run, task, prepare_task(task, 0), 0),
         functools.partial(evaluate_candidate, scenario, 8, 0),
@@ -279,7 +279,9 @@ def test_the_work_items_pickle_by_reference() -> None:
             assert item.func.__module__.encode() in data
             assert pickle.loads(data).func is item.func
     again = pickle.loads(cloudpickle.dumps(items[0]))
-    assert again("x+").to_json() == items[0]("x+").to_json()
+    shipped, here = again(("x+", 0, 8)), items[0](("x+", 0, 8))
+    assert shipped.final_pose.tolist() == here.final_pose.tolist()
+    assert shipped.cause.tolist() == here.cause.tolist()
     candidate = (
         0,
         PrimitiveSpec("x+", "translation", (ContactSpec(5, 0.9, 0.1, 0.0), ContactSpec(5, 0.1, 0.1, 0.0)), 1.0),

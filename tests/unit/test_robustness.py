@@ -5,7 +5,14 @@ from __future__ import annotations
 import pytest
 
 from messages.scenario import Scenario
-from planner.robustness import failure_upper_95, verify_primitive
+from planner.robustness import (
+    failure_upper_95,
+    rollout_range,
+    sample_ranges,
+    verification,
+    verify_primitive,
+)
+from planner.rollout import RolloutResult
 
 
 def test_failure_upper_bound_is_the_rule_of_three_when_nothing_fails() -> None:
@@ -20,6 +27,18 @@ def test_the_same_seed_gives_the_same_verdict(scenario: Scenario) -> None:
     assert a == b
     c = verify_primitive(scenario, "x+", 24, seed=6, distance_m=0.3).to_json()
     assert c["observed"] != a["observed"]
+
+
+def test_sample_ranges_joined_are_the_whole_check(scenario: Scenario) -> None:
+    """`verify` rolls out ranges of a primitive's samples in parallel: joined, they are the check of all."""
+    assert sample_ranges(10, 4) == [(0, 4), (4, 8), (8, 10)]
+    whole = verify_primitive(scenario, "y+", 30, seed=2, distance_m=0.2)
+    parts = [rollout_range(scenario, "y+", 30, 2, 0.2, lo, hi) for lo, hi in sample_ranges(30, 7)]
+    joined = verification(scenario, "y+", 2, 0.2, None, RolloutResult.concatenate(parts))
+    assert joined.to_json() == whole.to_json()
+    assert 0 < whole.passed < 30  # some samples fail: the ranges' failures must land in the right places
+    with pytest.raises(ValueError, match="outside the 30 samples"):
+        rollout_range(scenario, "y+", 30, 2, 0.2, 25, 31)
 
 
 def test_rotation_primitives_fail_the_force_limit_under_the_rigid_model(scenario: Scenario) -> None:
