@@ -76,6 +76,12 @@ _INV_PHI = 0.5 * (np.sqrt(5.0) - 1.0)
 _ANG = np.arange(8) * (np.pi / 4.0)
 _DIRS = np.ascontiguousarray(np.stack((np.cos(_ANG), np.sin(_ANG)), axis=-1))
 _LADDER_ARR = np.ascontiguousarray(_LADDER, dtype=np.float64)
+DIRS, LADDER = _DIRS, _LADDER_ARR
+"""The solver's constant grids (search directions, the plane minimisation's step ladder), for `compiled_step`."""
+PLANE_SLOTS = len(_K1)
+"""Plane minimisers per problem (one per single-slide mode)."""
+ALL_BITS = group_bits(ALL_GROUPS)
+"""The bit mask of every mode group (the full enumeration)."""
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -1289,6 +1295,10 @@ def _solve_batch_parallel(
         )
 
 
+solve_range_kernel = _solve_range
+"""The per-problem solver loop, for kernels that solve a world's problem themselves (`compiled_step`)."""
+
+
 PARALLEL_MIN_BATCH = 64
 """Batches from this size are split over numba's threads; one world's single problem is not worth a hand-off."""
 # numba's default (workqueue) thread pool must not be entered by two threads at once: a second caller (e.g. a
@@ -1319,7 +1329,7 @@ def _pool_usable() -> bool:
 
 
 @functools.cache
-def _modes(max_roots: int) -> np.ndarray[Any, np.dtype[np.int8]]:
+def slot_modes(max_roots: int) -> np.ndarray[Any, np.dtype[np.int8]]:
     """The slot order of `contact_solver._merge`: k4, k3, k2 (each mode × its root slots), k1, k0."""
     R = max_roots + 2
     pairs = [(STICK, STICK), *_K3, *[m for m in _K2 for _ in range(R)], *_K1, (SEP, SEP)]
@@ -1342,7 +1352,7 @@ def solve_contacts_compiled(
     `PARALLEL_MIN_BATCH` problems is split over numba's threads unless `use_one_thread` was called.
     """
     B = problem.batch
-    modes = _modes(settings.max_roots_per_mode)
+    modes = slot_modes(settings.max_roots_per_mode)
     C = modes.shape[0]
     valid = np.zeros((B, C), dtype=np.bool_)
     distinct = np.zeros((B, C), dtype=np.bool_)
@@ -1451,3 +1461,7 @@ def closest_solution(solutions: ContactSolutions, previous_twist: F64, length_sc
         out,
     )
     return slot, out
+
+
+closest_kernel = _closest
+"""`closest_solution`'s loop, for kernels that choose the propagated solution themselves (`compiled_step`)."""

@@ -20,7 +20,30 @@ import numpy as np
 from numpy.typing import NDArray
 
 from geometry.linalg import F64, rot2
-from sim_backend.mechanics.compiled_solver import closest_solution, solve_contacts_compiled
+from sim_backend.mechanics.compiled_solver import (
+    ALL_BITS,
+    DIRS,
+    LADDER,
+    PLANE_SLOTS,
+    closest_solution,
+    group_bits,
+    slot_modes,
+    solve_contacts_compiled,
+)
+from sim_backend.mechanics.compiled_step import (
+    ENUMERATED,
+    P_DT,
+    P_EPS,
+    P_GAP,
+    P_LENGTH,
+    P_MERGE,
+    P_RADIUS,
+    P_RTOL,
+    P_TF,
+    P_TV,
+    step_world,
+    world_geometry,
+)
 from sim_backend.mechanics.contact_problem import ContactGeometry, build_problem, contact_geometry
 from sim_backend.mechanics.contact_solver import (
     ALL_GROUPS,
@@ -31,6 +54,7 @@ from sim_backend.mechanics.contact_solver import (
     ModeGroup,
     SolverSettings,
     mode_group,
+    scan_tangents,
 )
 from sim_backend.mechanics.support_friction import dissipation
 
@@ -260,6 +284,8 @@ def solve_state_persistent(
     `robot_spins` `(1, 2)` [rad/s] adds each disk's surface speed ω r at its contact.
     """
     solve = solve or PRODUCTION_SOLVER
+    if previous is not None and (solve, contact_geometry, build_problem) == _COMPILED and pose.shape[0] == 1:
+        return _persistent_compiled(pose, robot_centres, robot_velocities, part, settings, previous, robot_spins)
     geometry = contact_geometry(pose, part.vertices_body, robot_centres, settings.robot_radius_m)
     gap = geometry.gap
     if not (gap[0, 0] < settings.contact_gap_m or gap[0, 1] < settings.contact_gap_m):
@@ -300,6 +326,118 @@ def solve_state_persistent(
         settings.length_scale_m,
     )
     return ContactState(geometry, sol, chosen, twist, complete=True)
+
+
+_COMPILED = (solve_contacts_compiled, contact_geometry, build_problem)
+"""The product's kernels: `solve_state_persistent` takes its single-call path only while they are in place (the
+bench swaps in the numpy references, whose composition then runs)."""
+
+# Per group of the previous solution (None: no solution), the group bit masks in the order they are tried.
+_ORDER: dict[ModeGroup | None, NDArray[np.int64]] = {}
+
+
+def _order(group: ModeGroup | None) -> NDArray[np.int64]:
+    order = _ORDER.get(group)
+    if order is None:
+        first = _PERSIST[group] if group is not None else None
+        groups = ([first] if first is not None else []) + [g for g in _CASCADE if g != first]
+        order = np.array([group_bits(g) for g in groups], dtype=np.int64)
+        _ORDER[group] = order
+    return order
+
+
+def _persistent_compiled(
+    pose: F64,
+    robot_centres: F64,
+    robot_velocities: F64,
+    part: PartBatch,
+    settings: StepSettings,
+    previous: ContactState,
+    robot_spins: F64 | None,
+) -> ContactState:
+    """`solve_state_persistent` of one world with a previous state in two compiled calls (`compiled_step`)."""
+    verts = part.vertices_body if part.vertices_body.ndim == 3 else part.vertices_body[None]
+    gap, point, normal, edge, arc, inside = world_geometry(verts, pose, robot_centres, settings.robot_radius_m)
+    geometry = ContactGeometry(gap=gap, point=point, normal=normal, edge=edge, arc=arc, centre_inside=inside)
+    cg = settings.contact_gap_m
+    if not (gap[0, 0] < cg or gap[0, 1] < cg):
+        sol, free, still = _at_rest(
+            lambda: _assemble(pose, geometry, robot_velocities, part, settings, robot_spins),
+            settings.solver,
+            solve_contacts_compiled,
+        )
+        return ContactState(geometry, sol, free, still, complete=False)
+    consts = _STEP_CONSTANTS.get(settings)
+    if consts is None:
+        consts = _STEP_CONSTANTS[settings] = _step_constants(settings)
+    params, max_roots, tan_beta, modes = consts
+    spins = np.zeros((1, robot_centres.shape[1])) if robot_spins is None else robot_spins
+    # After a step at rest the previous state holds the shared, read-only at-rest arrays: numba types read-only
+    # arrays apart, and a copy on that one step keeps one compiled signature.
+    warm, prev_twist = previous.solutions.plane_twists, previous.twist
+    if not warm.flags.writeable:
+        warm = warm.copy()
+    if not prev_twist.flags.writeable:
+        prev_twist = prev_twist.copy()
+    out = step_world(
+        params,
+        max_roots,
+        ALL_BITS,
+        modes.shape[0],
+        PLANE_SLOTS,
+        tan_beta,
+        DIRS,
+        LADDER,
+        gap,
+        point,
+        normal,
+        pose,
+        robot_velocities,
+        part.supports_body,
+        spins,
+        part.support_friction_N,
+        part.mu_c,
+        warm,
+        prev_twist,
+        _order(mode_group(previous.modes) if previous.modes is not None else None),
+    )
+    valid, distinct, twist, lam_n, lam_t, ln_min, ln_max, force_max, plane, truncated, chosen, chosen_twist = out[:12]
+    solutions = ContactSolutions(
+        valid=valid,
+        distinct=distinct,
+        twist=twist,
+        lambda_n=lam_n,
+        lambda_t=lam_t,
+        lambda_n_min=ln_min,
+        lambda_n_max=ln_max,
+        force_max=force_max,
+        modes=modes,
+        truncated=truncated,
+        plane_twists=plane,
+    )
+    return ContactState(geometry, solutions, chosen, chosen_twist, complete=out[12] == ENUMERATED)
+
+
+_STEP_CONSTANTS: dict[StepSettings, tuple[F64, int, F64, NDArray[np.int8]]] = {}
+
+
+def _step_constants(settings: StepSettings) -> tuple[F64, int, F64, NDArray[np.int8]]:
+    """`step_world`'s parameter array, root slots, scan grid and slot modes for `settings` (cached per settings)."""
+    s = settings.solver
+    values = {
+        P_RADIUS: settings.robot_radius_m,
+        P_DT: settings.dt_s,
+        P_GAP: settings.contact_gap_m,
+        P_LENGTH: settings.length_scale_m,
+        P_EPS: float(settings.smoothing),
+        P_TF: s.tol_force_N,
+        P_TV: s.tol_velocity_m_s,
+        P_RTOL: s.residual_tol_N,
+        P_MERGE: s.merge_tol_m_s,
+    }
+    params = np.array([values[k] for k in range(len(values))], dtype=np.float64)
+    params.flags.writeable = False
+    return params, s.max_roots_per_mode, scan_tangents(s.scan_points_per_support), slot_modes(s.max_roots_per_mode)
 
 
 def select_solution(
