@@ -110,7 +110,8 @@ class BodyFilter:
 
     def update(self, t_ns: int, x_m: float, y_m: float, theta_rad: float) -> Event | None:
         """Take one sample; returns an `outlier` event when it is rejected."""
-        if not (math.isfinite(x_m) and math.isfinite(y_m) and math.isfinite(theta_rad)):
+        # x − x is 0.0 for a finite x and NaN (≠ 0) for ±inf or NaN: one comparison instead of three isfinite calls.
+        if (x_m - x_m) + (y_m - y_m) + (theta_rad - theta_rad) != 0.0:
             self.outliers += 1
             return Event(t_ns, self._source, "outlier", "non-finite sample")
         ts = self._t

@@ -198,6 +198,13 @@ class SimWorld:
             settings = self._settings if dt == self._settings.dt_s else _with_dt(self._settings, dt)
             self._settings_for[dt] = settings
         state = solve_state_persistent(pose, centres, vel, self._batch, settings, self.state, robot_spins=spins)
+        if state.at_rest:
+            # No contact active: zero twist and forces, nothing to stall or count but the step (most steps).
+            self._stalled = [False, False]
+            self.state = state
+            self._twist = (0.0, 0.0, 0.0)
+            self.log.steps += 1
+            return state
         forces = _robot_forces(state)
         limit = self.scenario.base.push_force_max_N
         stalled = [False, False]

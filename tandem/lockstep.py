@@ -113,6 +113,7 @@ class Lockstep:
         # objects was a tenth of a tick.
         self._pending: deque[tuple[int, int, list[tuple[str, float, float, float]]]] = deque()
         self._schedules: Sequence[Schedule] | None = None
+        self._latency_ns = round(scenario.tracker.latency_s * NS)
         self.ticks: list[tuple[float, float, float]] = []
 
     def tick(self, schedules: Sequence[Schedule] | None) -> None:
@@ -139,7 +140,7 @@ class Lockstep:
         if w.events:
             self.events.extend(w.events)
             w.events.clear()
-        latency = round(self.scenario.tracker.latency_s * NS)
+        latency = self._latency_ns
         pending = self._pending
         samples, update = self.tracker.samples, self.estimator.update_samples
         for _ in range(self.substeps):

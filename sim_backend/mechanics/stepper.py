@@ -128,6 +128,8 @@ class ContactState:
         chosen: `(B,)` slot of the propagated solution, −1 where there is none.
         twist: `(B, 3)` propagated twist (zero where there is none).
         complete: `solutions` holds every solution (False: only those of the persisted mode pair).
+        at_rest: no contact was active: the part rests (zero twist, zero forces), `solutions` is the shared
+            read-only at-rest solution.
     """
 
     geometry: ContactGeometry
@@ -135,6 +137,7 @@ class ContactState:
     chosen: NDArray[np.int64]
     twist: F64
     complete: bool = True
+    at_rest: bool = False
 
     @property
     def modes(self) -> tuple[ContactMode, ContactMode] | None:
@@ -294,7 +297,7 @@ def solve_state_persistent(
         sol, free, still = _at_rest(
             lambda: _assemble(pose, geometry, robot_velocities, part, settings, robot_spins), settings.solver, solve
         )
-        return ContactState(geometry, sol, free, still, complete=False)
+        return ContactState(geometry, sol, free, still, complete=False, at_rest=True)
     problem = _assemble(pose, geometry, robot_velocities, part, settings, robot_spins)
     prev_twist = None if previous is None else previous.twist
     warm = None if previous is None else previous.solutions.plane_twists
@@ -366,7 +369,7 @@ def _persistent_compiled(
             settings.solver,
             solve_contacts_compiled,
         )
-        return ContactState(geometry, sol, free, still, complete=False)
+        return ContactState(geometry, sol, free, still, complete=False, at_rest=True)
     consts = _STEP_CONSTANTS.get(settings)
     if consts is None:
         consts = _STEP_CONSTANTS[settings] = _step_constants(settings)
