@@ -368,7 +368,12 @@ def _refine(lo: float, hi: float, hlo: float, ln: F64) -> float:
         else:
             hi = x
         step = x - hx / dhx
-        x = step if np.isfinite(step) and step >= lo and step <= hi else 0.5 * (lo + hi)
+        nxt = step if np.isfinite(step) and step >= lo and step <= hi else 0.5 * (lo + hi)
+        if nxt == x:
+            # A fixed point: every later iteration would evaluate the same x, keep `best` and the bracket, and
+            # step to x again, so stopping here returns what the remaining iterations would.
+            break
+        x = nxt
     return best
 
 
