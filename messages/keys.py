@@ -6,7 +6,7 @@
 | `tandem/<cell>/estimate` | `Estimate` | coordinator |
 | `tandem/<cell>/plan` | `Plan` | coordinator |
 | `tandem/<cell>/events` | `Event` | every process |
-| `tandem/<cell>/estop` | `EStop` | anyone |
+| `tandem/<cell>/estop/<identity>` | `EStop` | anyone, each on its own identity's key (the source of record) |
 | `tandem/<cell>/robot/<id>/schedule` | `Schedule` | coordinator |
 | `tandem/<cell>/robot/<id>/cmd` | `WheelCommand` | robot daemon (what it sent to its base) |
 | `tandem/<cell>/robot/<id>/status` | `BaseStatus` | robot daemon |
@@ -78,8 +78,21 @@ class CellKeys:
 
     @property
     def estop(self) -> str:
-        """Emergency stop."""
-        return f"{self.root}/estop"
+        """Every e-stop: `estop/<identity>` (what the robots and the coordinator subscribe to)."""
+        return f"{self.root}/estop/*"
+
+    def estop_from(self, identity: str) -> str:
+        """The key `identity` e-stops on; the router lets only that identity publish there, so the key's last
+        chunk, not the payload's `source`, says who stopped the cell."""
+        if not _NAME.match(identity):
+            msg = f"identity {identity!r} must be one key chunk of letters, digits, '_' or '-'"
+            raise ValueError(msg)
+        return f"{self.root}/estop/{identity}"
+
+    @staticmethod
+    def estop_identity(key: str) -> str:
+        """Who sent the e-stop received on `key` (its last chunk)."""
+        return key.rsplit("/", 1)[-1]
 
     @property
     def sim_contacts(self) -> str:

@@ -10,8 +10,10 @@ keep-alives and the task aborted on a robot that was alive.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
+import socket
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -20,6 +22,7 @@ from typing import Any, TypeVar
 import zenoh
 
 from messages.codec import Decoder, Versioned, encode
+from tandem.bus_security import BusSecurity, credentials_from_environment
 
 _log = logging.getLogger(__name__)
 M = TypeVar("M", bound=Versioned)
@@ -38,6 +41,10 @@ class BusConfig:
         lease_ms: link lease [ms]: how soon a silent (frozen) peer is declared gone.
         block: publishers wait instead of dropping under congestion (replay: nothing lost; never the control
             path, where a slow subscriber would hold up commands).
+        security: credentials, certificates and (a router's) access control; None: none (a session started by
+            hand, on a bus without authentication).
+        adminspace: serve Zenoh's admin space (`@/**`: the session's links and configuration). Off unless
+            asked for: it tells anyone connected what the cell looks like.
     """
 
     mode: str = "client"
@@ -45,6 +52,8 @@ class BusConfig:
     connect: tuple[str, ...] = ()
     lease_ms: int = 3000
     block: bool = False
+    security: BusSecurity | None = None
+    adminspace: bool = False
 
     def zenoh_config(self) -> zenoh.Config:
         """The Zenoh configuration."""
@@ -58,7 +67,9 @@ class BusConfig:
         cfg.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         cfg.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         cfg.insert_json5("transport/link/tx/lease", str(self.lease_ms))
-        cfg.insert_json5("adminspace/enabled", "true")
+        cfg.insert_json5("adminspace/enabled", "true" if self.adminspace else "false")
+        if self.security is not None:
+            self.security.insert_into(cfg)
         return cfg
 
 
@@ -66,8 +77,7 @@ class Bus:
     """A Zenoh session with typed helpers; closes everything it declared."""
 
     def __init__(self, config: BusConfig) -> None:
-        self.config = config
-        self.session = zenoh.open(config.zenoh_config())
+        self.session, self.config = _open(config)
         self._publishers: dict[str, Any] = {}
         self._declared: list[Any] = []
         self._lock = threading.Lock()
@@ -75,7 +85,16 @@ class Bus:
         self.closed = False
 
     def locators(self) -> list[str]:
-        """The endpoints this session actually listens on (resolves port 0)."""
+        """The endpoints this session listens on (a port 0 was replaced by a free port when it opened).
+
+        Without the admin space these are the configured endpoints; with it, what the session reports (a host
+        of 0.0.0.0 then shows as each address it listens on).
+        """
+        if not self.config.adminspace:
+            if not self.config.listen:
+                msg = "this Zenoh session listens on no endpoint"
+                raise RuntimeError(msg)
+            return list(self.config.listen)
         for reply in self.session.get(f"@/{self.session.zid()}/{self.config.mode}", timeout=2.0):
             if reply.ok is None:
                 continue
@@ -228,7 +247,7 @@ class Bus:
                 _log.debug("undeclare failed", exc_info=True)
         self._declared.clear()
         self._publishers.clear()
-        self.session.close()  # type: ignore[no-untyped-call]
+        self.session.close()
 
     def __enter__(self) -> Bus:
         return self
@@ -237,11 +256,67 @@ class Bus:
         self.close()
 
 
-def router(listen: Sequence[str] = (LOOPBACK_ANY_PORT,), block: bool = False) -> Bus:
+def router(
+    listen: Sequence[str] = (LOOPBACK_ANY_PORT,), block: bool = False, security: BusSecurity | None = None
+) -> Bus:
     """The hub's session."""
-    return Bus(BusConfig(mode="router", listen=tuple(listen), block=block))
+    return Bus(BusConfig(mode="router", listen=tuple(listen), block=block, security=security))
 
 
-def client(connect: Sequence[str]) -> Bus:
+def client(connect: Sequence[str], security: BusSecurity | None = None) -> Bus:
     """A session that connects to the hub."""
-    return Bus(BusConfig(mode="client", connect=tuple(connect)))
+    return Bus(BusConfig(mode="client", connect=tuple(connect), security=security))
+
+
+def client_security() -> BusSecurity | None:
+    """What a process started by a run presents to its router: the credentials the run handed it, if any.
+
+    Raises:
+        SecurityError: the credentials file named in the environment cannot be used.
+    """
+    credentials = credentials_from_environment()
+    return None if credentials is None else BusSecurity(credentials=credentials)
+
+
+class BusOpenError(RuntimeError):
+    """The session could not be opened (no router reachable, credentials refused, an endpoint taken)."""
+
+
+_PORT_TRIES = 8
+
+
+def _port_zero(endpoint: str) -> bool:
+    return endpoint.startswith(("tcp/", "tls/")) and endpoint.rsplit(":", 1)[-1] == "0"
+
+
+def _with_free_port(endpoint: str) -> str:
+    """`endpoint` with port 0 replaced by a port the kernel just handed out (free a moment ago).
+
+    Zenoh reports the port it bound only through its admin space, which stays off; a port taken in between is
+    caught when the session opens, which then tries another (`_open`).
+    """
+    if not _port_zero(endpoint):
+        return endpoint
+    proto, _, address = endpoint.partition("/")
+    host = address.rsplit(":", 1)[0]
+    with socket.socket(socket.AF_INET6 if host.startswith("[") else socket.AF_INET) as s:
+        s.bind((host.strip("[]"), 0))
+        port = s.getsockname()[1]
+    return f"{proto}/{host}:{port}"
+
+
+def _open(wanted: BusConfig) -> tuple[Any, BusConfig]:
+    """The session and the configuration it opened with (port 0 replaced), trying new ports if one is taken."""
+    for attempt in range(_PORT_TRIES):
+        config = dataclasses.replace(wanted, listen=tuple(_with_free_port(e) for e in wanted.listen))
+        try:
+            return zenoh.open(config.zenoh_config()), config
+        except zenoh.ZError as err:
+            text = str(err)
+            retry = any(_port_zero(e) for e in wanted.listen) and "in use" in text.lower()
+            if retry and attempt + 1 < _PORT_TRIES:
+                continue
+            where = ", ".join(config.connect or config.listen)
+            msg = f"cannot open the Zenoh session ({config.mode} on {where}): {text.splitlines()[0][:200]}"
+            raise BusOpenError(msg) from err
+    raise AssertionError("unreachable")

@@ -26,6 +26,7 @@ from messages.scenario import Scenario
 from messages.stop_reason import StopReason, estop_reason
 from messages.tracker import TrackerFrame
 from tandem.bus import Bus
+from tandem.bus_security import COORDINATOR
 from tandem.config_digest import DigestServer, serve_scenario_digest
 from tandem.lockstep import BODIES, ROBOTS
 from tandem.task_loop import SENSE_MARGIN_S, LoopResult, Progress, TaskAbortedError, TaskLoop
@@ -110,7 +111,7 @@ class Coordinator:
         """Subscribe, declare the coordinator's liveliness token and serve the scenario digest."""
         k = self.keys
         self.bus.subscribe(k.tracker_frame, TrackerFrame, lambda _k, f: self._on_frame(f))
-        self.bus.subscribe(k.estop, EStop, lambda _k, e: self._on_estop(e))
+        self.bus.subscribe(k.estop, EStop, lambda key, e: self._on_estop(CellKeys.estop_identity(key), e))
         for rid in ROBOTS:
             self.bus.watch_liveliness(k.robot(rid, "alive"), functools.partial(self._on_alive_key, rid))
             self.bus.subscribe(k.robot(rid, "status"), BaseStatus, lambda _k, s: self._on_status(s))
@@ -146,9 +147,11 @@ class Coordinator:
             if self._t_ns >= self._wake_ns:
                 self._cond.notify_all()
 
-    def _on_estop(self, estop: EStop) -> None:
-        if estop.source != "coordinator":
-            self._set_fault(estop_reason(estop.source, estop.reason))
+    def _on_estop(self, identity: str, estop: EStop) -> None:
+        # The key names the sender (the router admits only that identity there); the payload's `source` is a
+        # claim nobody checks, so it is not what the stop records.
+        if identity != COORDINATOR:
+            self._set_fault(estop_reason(identity, estop.reason))
 
     def _on_alive_key(self, robot: str, _key: str, alive: bool) -> None:
         self._on_alive(robot, alive)
@@ -196,7 +199,7 @@ class Coordinator:
         """E-stop both robots, once per fault, before anything else happens."""
         if self._stopped_for != reason:
             self._stopped_for = reason
-            self.bus.publish(self.keys.estop, EStop(max(self._t_ns, 0), "coordinator", reason))
+            self.bus.publish(self.keys.estop_from(COORDINATOR), EStop(max(self._t_ns, 0), COORDINATOR, reason))
 
     def wait_for_cell(self) -> None:
         """Wait until both robots are alive and every body has been seen."""

@@ -152,7 +152,7 @@ class RobotDaemon:
         k = self.keys
         self.bus.subscribe(k.tracker_frame, TrackerFrame, lambda _k, f: self.on_frame(f))
         self.bus.subscribe(k.robot(self.robot, "schedule"), Schedule, lambda _k, s: self.on_schedule(s))
-        self.bus.subscribe(k.estop, EStop, lambda _k, e: self.on_estop(e))
+        self.bus.subscribe(k.estop, EStop, lambda key, e: self.on_estop(e, CellKeys.estop_identity(key)))
         self.bus.watch_liveliness(k.coordinator_alive, lambda _k, alive: self.on_coordinator(alive))
         self.bus.watch_liveliness(k.robot(self.partner, "alive"), lambda _k, alive: self.on_partner(alive))
         with self._locked():
@@ -261,10 +261,10 @@ class RobotDaemon:
             self.controller.set_schedule(schedule)
             self._event("schedule", f"{schedule.primitive} d={schedule.distance_m:.3f} m at t0={schedule.t0_ns}")
 
-    def on_estop(self, estop: EStop) -> None:
-        """Emergency stop: zero speed now, latched."""
+    def on_estop(self, estop: EStop, identity: str) -> None:
+        """Emergency stop from `identity` (the key it came on, not the payload's claim): zero speed now, latched."""
         with self._locked():
-            self.controller.latch_stop(estop_reason(estop.source, estop.reason))
+            self.controller.latch_stop(estop_reason(identity, estop.reason))
             self._send(0.0, 0.0)
             self._set_state(BaseState.STOPPED, self.controller.latched_reason)
 

@@ -26,6 +26,7 @@ from messages.keys import CellKeys
 from messages.runtime import BaseStatus, EStop, PlannedPush
 from messages.scenario import Scenario
 from tandem.bus import Bus, router
+from tandem.bus_security import COORDINATOR, SIM, RunCredentials
 from tandem.coordinator import Coordinator
 from tandem.lifetime import child_environment
 from tandem.lockstep import ROBOTS
@@ -163,6 +164,15 @@ def _last_json(text: str) -> dict[str, Any]:
 
 
 @contextmanager
+def credentials_removed(credentials: RunCredentials) -> Iterator[RunCredentials]:
+    """`credentials`, whose files are deleted however the block ends."""
+    try:
+        yield credentials
+    finally:
+        credentials.remove()
+
+
+@contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     def handler(_sig: int, _frame: object) -> None:
         raise KeyboardInterrupt
@@ -185,10 +195,10 @@ def run_coordinator(coordinator: Coordinator, bus: Bus, keys: CellKeys) -> LoopR
     try:
         result = coordinator.run()
     except KeyboardInterrupt:
-        bus.publish(keys.estop, EStop(max(coordinator.now(), 0), "coordinator", "interrupted"))
+        bus.publish(keys.estop_from(COORDINATOR), EStop(max(coordinator.now(), 0), COORDINATOR, "interrupted"))
         raise
     # Both robots stop before the daemons go: the last command a base kept is zero.
-    bus.publish(keys.estop, EStop(max(coordinator.now(), 0), "coordinator", "task over"))
+    bus.publish(keys.estop_from(COORDINATOR), EStop(max(coordinator.now(), 0), COORDINATOR, "task over"))
     time.sleep(0.2)
     return result
 
@@ -203,6 +213,7 @@ class RunningCell:
         coordinator: the coordinator.
         sim: the simulated cell's process.
         daemons: each robot daemon's process.
+        credentials: the run's bus credentials (a test connects as one of the cell's identities with them).
     """
 
     bus: Bus
@@ -210,6 +221,7 @@ class RunningCell:
     coordinator: Coordinator
     sim: subprocess.Popen[str]
     daemons: dict[str, subprocess.Popen[str]]
+    credentials: RunCredentials
 
 
 def run_sim(
@@ -244,7 +256,14 @@ def run_sim(
     keys = CellKeys(cell)
     wall0 = time.monotonic()
     procs: list[subprocess.Popen[str]] = []
-    with sigterm_as_interrupt(), router() as bus:
+    # Fresh passwords for this run's processes only; the router admits nobody else, and each identity may
+    # publish only its own keys (tandem.bus_security).
+    credentials = RunCredentials.create()
+    with (
+        credentials_removed(credentials),
+        sigterm_as_interrupt(),
+        router(security=credentials.router_security(keys)) as bus,
+    ):
         endpoints = bus.locators()
         for tap in (recorder, *taps):
             if tap is not None:
@@ -260,7 +279,7 @@ def run_sim(
                 stdout=subprocess.PIPE,
                 text=True,
                 start_new_session=True,
-                env=child_environment(),
+                env=credentials.child_environment(SIM, child_environment()),
             )
             procs.append(sim)
             assert sim.stdout is not None
@@ -284,13 +303,13 @@ def run_sim(
                     ),
                     text=True,
                     start_new_session=True,
-                    env=child_environment(),
+                    env=credentials.child_environment(rid, child_environment()),
                 )
                 for rid in ROBOTS
             }
             procs.extend(daemons.values())
             if on_ready is not None:
-                on_ready(RunningCell(bus, keys, coordinator, sim, daemons))
+                on_ready(RunningCell(bus, keys, coordinator, sim, daemons, credentials))
             result = run_coordinator(coordinator, bus, keys)
         finally:
             stop_processes(procs[1:])

@@ -15,7 +15,7 @@ from drivers.errors import DriverError
 from drivers.registry import DEFAULT_PROTOCOL, UnknownProtocolError, protocol_names
 from drivers.registry import open_base as open_registered_base
 from messages.keys import CellKeys
-from tandem.bus import Bus, BusConfig
+from tandem.bus import Bus, BusConfig, client_security
 from tandem.cli_common import (
     UsageError,
     add_cell_option,
@@ -132,7 +132,12 @@ def run(args: argparse.Namespace) -> int:
     holder: list[RobotDaemon] = []
     driver = open_base(args.protocol, args.port, lambda d, b: holder[0].on_serial(d, b) if holder else None)
     mode = "peer" if args.listen and not args.connect else "client"
-    with driver, Bus(BusConfig(mode=mode, listen=tuple(args.listen), connect=tuple(args.connect))) as bus:
+    with (
+        driver,
+        Bus(
+            BusConfig(mode=mode, listen=tuple(args.listen), connect=tuple(args.connect), security=client_security())
+        ) as bus,
+    ):
         settings = DaemonSettings(tracking_timeout_s=args.tracking_timeout)
         daemon = RobotDaemon(
             scenario, args.robot, partner, driver, bus, CellKeys(args.cell), settings, on_fatal=on_fatal

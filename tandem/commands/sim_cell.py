@@ -23,7 +23,7 @@ from types import FrameType
 from messages.control import Event
 from messages.keys import CellKeys
 from messages.scenario_digest import ScenarioDigest
-from tandem.bus import Bus, BusConfig
+from tandem.bus import Bus, BusConfig, client_security
 from tandem.cli_common import (
     UsageError,
     add_cell_option,
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(msg)
     done = threading.Event()
     keys = CellKeys(args.cell)
-    with Bus(BusConfig(mode="client", connect=tuple(args.connect))) as bus:
+    with Bus(BusConfig(mode="client", connect=tuple(args.connect), security=client_security())) as bus:
         try:
             host = SimHost(scenario, args.seed, bus, keys, args.speed)
         except ValueError as err:

@@ -11,7 +11,7 @@ from types import FrameType
 from drivers.mocap import MocapSource, parse_bodies
 from messages.keys import CellKeys
 from messages.scenario import HardwareTrackerSpec, field_default
-from tandem.bus import Bus, BusConfig
+from tandem.bus import Bus, BusConfig, client_security
 from tandem.cli_common import (
     UsageError,
     add_cell_option,
@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     die_with_parent()  # a SIGKILLed `tandem run` still ends its tracker bridge
-    with Bus(BusConfig(mode="client", connect=tuple(args.connect))) as bus:
+    with Bus(BusConfig(mode="client", connect=tuple(args.connect), security=client_security())) as bus:
         bus.declare_token(keys.tracker_alive)
         while not done.is_set() and (args.frames is None or source.seq < args.frames):
             frame, events = source.next_frame()

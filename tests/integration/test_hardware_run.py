@@ -45,7 +45,7 @@ def test_hardware_backend_drives_named_ports_and_an_estop_stops_both(tmp_path: P
                 moving = lambda: any(s != (0, 0) for s in (b1.wheel_speeds_mm_s, b2.wheel_speeds_mm_s))  # noqa: E731
                 if wait_for(moving, timeout=60.0):
                     pressed["t"] = time.monotonic()
-                    handles["bus"].publish(handles["keys"].estop, EStop(0, "test", "button"))
+                    handles["bus"].publish(handles["keys"].estop_from("operator"), EStop(0, "operator", "button"))
                     stopped = lambda: b1.wheel_speeds_mm_s == (0, 0) and b2.wheel_speeds_mm_s == (0, 0)  # noqa: E731
                     if wait_for(stopped, timeout=2.0):
                         pressed["stopped"] = time.monotonic()
@@ -59,7 +59,7 @@ def test_hardware_backend_drives_named_ports_and_an_estop_stops_both(tmp_path: P
         assert "t" in pressed, "no base was ever driven"
         assert "stopped" in pressed
         assert pressed["stopped"] - pressed["t"] < 0.3
-        assert summary.outcome == "aborted: e-stop from test: button"
+        assert summary.outcome == "aborted: e-stop from operator: button"
         assert summary.daemons == {"r1": 0, "r2": 0}
         # Both daemons reported their loop timing before the e-stop ended the run.
         assert set(summary.control_loop) == {"r1", "r2"}

@@ -22,9 +22,12 @@ from logs.reader import scan_log
 from messages.control import WheelCommand
 from messages.runtime import EStop
 from messages.scenario import Scenario
+from tandem.bus import client
+from tandem.bus_security import BusSecurity
 from tandem.scenario_file import load_scenario
 from tandem.sim_run import SIM_TRACKING_TIMEOUT_S, RunningCell, RunSummary, run_sim
 from tandem.task_model import TaskModel, prepare_task
+from tests.integration.intruders import FORGED_DISTANCE_M, Intruders
 from tests.integration.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[2]
@@ -96,7 +99,15 @@ def run_with_fault(
 
 def test_the_task_runs_end_to_end_through_zenoh_and_ptys(tiny: tuple[Scenario, TaskModel]) -> None:
     scenario, model = tiny
-    summary = run_sim(scenario, TINY, [], model, 0, SPEED, "e2e")
+    intruders = Intruders()  # an uninvited session and an unauthorised one try to drive r1 throughout
+    try:
+        summary = run_sim(scenario, TINY, [], model, 0, SPEED, "e2e", intruders.attach)
+    finally:
+        intruders.stop()
+    assert intruders.refused == [True]
+    assert intruders.attempts > 20, "the forged schedules were never sent"
+    assert intruders.seen, "no schedule of the coordinator's was seen"
+    assert all(s.distance_m != FORGED_DISTANCE_M for s in intruders.seen)
     assert summary.success, summary.to_json()
     assert summary.outcome == "goal"
     assert summary.primitives >= 1
@@ -140,7 +151,11 @@ def test_a_silent_tracker_stops_both_robots(tiny: tuple[Scenario, TaskModel]) ->
 
 def test_an_estop_stops_both_robots_within_300_ms(tiny: tuple[Scenario, TaskModel]) -> None:
     def press(cell: RunningCell) -> None:
-        cell.bus.publish(cell.keys.estop, EStop(0, "test", "button"))
+        # From an operator's own authenticated session, as a person's e-stop tool sends it; the payload's
+        # `source` claims to be the coordinator, but the stop records the identity the router authenticated.
+        with client(cell.bus.locators(), BusSecurity(credentials=cell.credentials.credentials("operator"))) as op:
+            op.publish(cell.keys.estop_from("operator"), EStop(0, "coordinator", "button"))
+            time.sleep(0.3)
 
     summary, cmds, times = run_with_fault(tiny, "estop", press)
     for rid in ("r1", "r2"):
@@ -149,7 +164,7 @@ def test_an_estop_stops_both_robots_within_300_ms(tiny: tuple[Scenario, TaskMode
         print(f"e-stop -> {rid} zero command after {1e3 * (stopped - times['fault']):.0f} ms")
         assert stopped - times["fault"] < 0.3
         assert cmds.all_zero_after(rid, stopped + 0.05)
-    assert summary.outcome == "aborted: e-stop from test: button"
+    assert summary.outcome == "aborted: e-stop from operator: button"
     assert math.isfinite(summary.final_error_m)
 
 
@@ -213,7 +228,7 @@ def test_sigterm_to_tandem_run_leaves_nothing_running_and_a_complete_log(tmp_pat
         scan = scan_log(log)
         assert scan.complete, scan.stopped_at
         topics = {c.topic for c in scan.channels.values()}
-        assert {"tandem/sigterm/tracker/frame", "tandem/sigterm/estop"} <= topics, sorted(topics)
+        assert {"tandem/sigterm/tracker/frame", "tandem/sigterm/estop/coordinator"} <= topics, sorted(topics)
         assert scan.metadata["manifest"]["backend"] == "sim"
     finally:
         proc.kill()

@@ -1,0 +1,251 @@
+"""Who may join a cell's bus and what each identity may publish: Zenoh's own authentication and access control.
+
+Every process of a cell has an identity: `coordinator` (the router's own session, in the `tandem run`
+process), `r1`, `r2` (the robot daemons), `sim` (the simulated cell: world, tracker, emulated bases), `tracker`
+(a hardware tracker bridge) and `operator` (a person's tools: an e-stop, a viewer). The router authenticates
+each connecting session (user/password, or a TLS client certificate whose common name is the identity) and
+filters every message by identity (`cell_access_control`): everyone may read the cell and e-stop it; only the
+coordinator may send schedules, plans and estimates (it is the router, so nothing remote may publish them);
+only daemon rX may publish under `robot/rX/`; only the tracker source may publish frames. An e-stop goes out on
+`estop/<identity>`, a key only that identity may publish on, so its recorded source is the authenticated one.
+
+A sim run makes fresh per-run passwords (`RunCredentials`); its children read theirs from a file named in
+`TANDEM_BUS_CREDENTIALS` (never on a command line). A hardware cell uses mutual TLS with one certificate per
+process, made by `tandem keys`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import stat
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from messages.keys import CellKeys
+
+CREDENTIALS_ENV = "TANDEM_BUS_CREDENTIALS"
+"""Environment variable naming a child's credentials file (JSON {"user", "password"}, mode 0600)."""
+
+COORDINATOR, SIM, TRACKER, OPERATOR = "coordinator", "sim", "tracker", "operator"
+ROBOT_IDS = ("r1", "r2")
+IDENTITIES = (COORDINATOR, *ROBOT_IDS, SIM, TRACKER, OPERATOR)
+"""Every identity a cell knows."""
+
+
+class SecurityError(ValueError):
+    """Credentials or certificates that cannot be used (missing, unreadable, too open, malformed)."""
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """One identity's user name and password."""
+
+    user: str
+    password: str
+
+
+@dataclass(frozen=True)
+class TlsFiles:
+    """A process's certificate, key and the cell's certificate authority (PEM files)."""
+
+    ca: Path
+    cert: Path
+    key: Path
+
+
+@dataclass(frozen=True)
+class BusSecurity:
+    """How a session proves who it is, and (for the router) whom it admits and what they may do.
+
+    Attributes:
+        credentials: user/password this session presents (a client).
+        dictionary_file: `user:password` lines the router admits (user/password authentication).
+        tls: certificate files for TLS endpoints (`tls/host:port`); the router then requires client certificates.
+        access_control: Zenoh's `access_control` configuration (the router's).
+    """
+
+    credentials: Credentials | None = None
+    dictionary_file: Path | None = None
+    tls: TlsFiles | None = None
+    access_control: dict[str, Any] | None = None
+
+    def insert_into(self, cfg: Any) -> None:
+        """Write this into a `zenoh.Config`."""
+        if self.credentials is not None:
+            cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(self.credentials.user))
+            cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(self.credentials.password))
+        if self.dictionary_file is not None:
+            cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(self.dictionary_file)))
+        if self.tls is not None:
+            t = self.tls
+            for key, value in (
+                ("root_ca_certificate", t.ca),
+                ("listen_certificate", t.cert),
+                ("listen_private_key", t.key),
+                ("connect_certificate", t.cert),
+                ("connect_private_key", t.key),
+            ):
+                cfg.insert_json5(f"transport/link/tls/{key}", json.dumps(str(value)))
+            cfg.insert_json5("transport/link/tls/enable_mtls", "true")
+        if self.access_control is not None:
+            cfg.insert_json5("access_control", json.dumps(self.access_control))
+
+
+def _rule(rule_id: str, messages: Sequence[str], flows: Sequence[str], keys: Iterable[str]) -> dict[str, Any]:
+    return {
+        "id": rule_id,
+        "permission": "allow",
+        "messages": list(messages),
+        "flows": list(flows),
+        "key_exprs": list(keys),
+    }
+
+
+def writable_keys(keys: CellKeys, identity: str) -> list[str]:
+    """The keys `identity` may publish on (besides its own e-stop and the events every process reports)."""
+    if identity in ROBOT_IDS:
+        return [f"{keys.root}/robot/{identity}/**"]
+    if identity == SIM:
+        return [keys.tracker_frame, keys.sim_contacts]
+    if identity == TRACKER:
+        return [keys.tracker_frame]
+    return []
+
+
+def liveliness_keys(keys: CellKeys, identity: str) -> list[str]:
+    """The liveliness tokens `identity` may declare."""
+    if identity in ROBOT_IDS:
+        return [keys.robot(identity, "alive")]
+    if identity in (SIM, TRACKER):
+        return [keys.tracker_alive]
+    return []
+
+
+def cell_access_control(keys: CellKeys, subjects: dict[str, dict[str, list[str]]]) -> dict[str, Any]:
+    """The router's access control for one cell: default deny, reading for every identity, writing by identity.
+
+    Args:
+        keys: the cell's keys.
+        subjects: per identity, how the router recognises it: `{"usernames": [...]}` or
+            `{"cert_common_names": [...]}`.
+    """
+    root = keys.all
+    # Declarations travel both ways: a client learns from the router's egress declarations where its puts are
+    # wanted, and publishes nothing a subscriber has not asked for.
+    read = _rule(
+        "read",
+        ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "query", "reply"],
+        ["ingress", "egress"],
+        [root],
+    )
+    deliver = _rule("deliver", ["put", "delete", "liveliness_token"], ["egress"], [root])
+    rules = [read, deliver]
+    policies = []
+    subject_list = []
+    for identity, match in subjects.items():
+        subject_list.append({"id": identity, **match})
+        writes = [*writable_keys(keys, identity), keys.events, keys.estop_from(identity)]
+        rules.append(_rule(f"write {identity}", ["put"], ["ingress"], writes))
+        granted = ["read", "deliver", f"write {identity}"]
+        tokens = liveliness_keys(keys, identity)
+        if tokens:
+            rules.append(_rule(f"alive {identity}", ["liveliness_token"], ["ingress"], tokens))
+            granted.append(f"alive {identity}")
+        policies.append({"id": identity, "rules": granted, "subjects": [identity]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subject_list,
+        "policies": policies,
+    }
+
+
+@dataclass(frozen=True)
+class RunCredentials:
+    """Fresh user/password pairs for one sim run's processes, in a private directory that goes with the run.
+
+    Attributes:
+        directory: the run's private directory (mode 0700).
+        dictionary_file: what the router admits.
+        passwords: per identity.
+    """
+
+    directory: Path
+    dictionary_file: Path
+    passwords: dict[str, str]
+
+    @classmethod
+    def create(cls, identities: Sequence[str] = IDENTITIES) -> RunCredentials:
+        """New random passwords (256 bits each) for `identities`."""
+        directory = Path(tempfile.mkdtemp(prefix="tandem-run-"))  # mkdtemp makes it 0700
+        passwords = {identity: secrets.token_urlsafe(32) for identity in identities}
+        dictionary = directory / "users"
+        _write_private(dictionary, "".join(f"{u}:{p}\n" for u, p in passwords.items()))
+        return cls(directory, dictionary, passwords)
+
+    def credentials(self, identity: str) -> Credentials:
+        """`identity`'s user and password."""
+        return Credentials(identity, self.passwords[identity])
+
+    def file_for(self, identity: str) -> Path:
+        """A 0600 file holding `identity`'s credentials, for a child process (written on first use)."""
+        path = self.directory / f"{identity}.json"
+        if not path.exists():
+            _write_private(path, json.dumps({"user": identity, "password": self.passwords[identity]}))
+        return path
+
+    def child_environment(self, identity: str, base: dict[str, str]) -> dict[str, str]:
+        """`base` plus the variable that points `identity`'s process at its credentials."""
+        return {**base, CREDENTIALS_ENV: str(self.file_for(identity))}
+
+    def router_security(self, keys: CellKeys) -> BusSecurity:
+        """The router's side: admit these users, each with its identity's rights."""
+        subjects = {identity: {"usernames": [identity]} for identity in self.passwords}
+        return BusSecurity(dictionary_file=self.dictionary_file, access_control=cell_access_control(keys, subjects))
+
+    def remove(self) -> None:
+        """Delete the directory and everything in it."""
+        for path in self.directory.iterdir():
+            path.unlink(missing_ok=True)
+        self.directory.rmdir()
+
+
+def _write_private(path: Path, text: str) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(text)
+
+
+def credentials_from_environment(environ: dict[str, str] | None = None) -> Credentials | None:
+    """The credentials a run handed this process (`TANDEM_BUS_CREDENTIALS`), or None when started by hand.
+
+    Raises:
+        SecurityError: the file is missing, readable by others, or not {"user": str, "password": str}.
+    """
+    env = os.environ if environ is None else environ
+    name = env.get(CREDENTIALS_ENV)
+    if not name:
+        return None
+    path = Path(name)
+    try:
+        mode = path.stat().st_mode
+        if mode & (stat.S_IRWXG | stat.S_IRWXO):
+            msg = f"{path}: credentials must be readable by their owner only (mode {stat.filemode(mode)})"
+            raise SecurityError(msg)
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as err:
+        msg = f"{path}: cannot read the bus credentials ({err.strerror or err})"
+        raise SecurityError(msg) from err
+    except ValueError as err:
+        msg = f"{path}: the bus credentials are not JSON ({err})"
+        raise SecurityError(msg) from err
+    if not (isinstance(data, dict) and isinstance(data.get("user"), str) and isinstance(data.get("password"), str)):
+        msg = f'{path}: expected {{"user": "...", "password": "..."}}'
+        raise SecurityError(msg)
+    return Credentials(data["user"], data["password"])

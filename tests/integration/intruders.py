@@ -1,0 +1,55 @@
+"""Uninvited and unauthorised sessions on a running cell's bus (the runtime's end-to-end test carries them).
+
+While the task runs, one session without credentials tries to join (and must be refused), and the cell's
+`operator` identity, authenticated but allowed only to e-stop, re-sends a real schedule of the run stretched to
+1.5 m to robot r1 every 50 ms — what moved a robot 1.5 m on the open bus. None of it may reach the daemon.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+
+from messages.control import Schedule
+from tandem.bus import BusOpenError, client
+from tandem.bus_security import BusSecurity
+from tandem.sim_run import RunningCell
+
+FORGED_DISTANCE_M = 1.5
+
+
+class Intruders:
+    """Start with `attach` (a `run_sim` on_ready hook), `stop` after the run, then read the counters."""
+
+    def __init__(self) -> None:
+        self.seen: list[Schedule] = []  # every r1 schedule on the router, the coordinator's and anything forged
+        self.refused: list[bool] = []
+        self.attempts = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def attach(self, cell: RunningCell) -> None:
+        cell.bus.subscribe(cell.keys.robot("r1", "schedule"), Schedule, lambda _k, s: self.seen.append(s))
+        self._thread = threading.Thread(target=self._attack, args=(cell,), daemon=True)
+        self._thread.start()
+
+    def _attack(self, cell: RunningCell) -> None:
+        try:
+            client(cell.bus.locators()).close()
+            self.refused.append(False)
+        except BusOpenError:
+            self.refused.append(True)
+        creds = BusSecurity(credentials=cell.credentials.credentials("operator"))
+        with client(cell.bus.locators(), creds) as op:
+            while not self._stop.is_set():
+                if self.seen:
+                    forged = dataclasses.replace(self.seen[0], distance_m=FORGED_DISTANCE_M)
+                    op.publish(cell.keys.robot("r1", "schedule"), forged)
+                    self.attempts += 1
+                time.sleep(0.05)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10.0)

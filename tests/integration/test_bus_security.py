@@ -1,0 +1,103 @@
+"""Nobody joins a cell's bus uninvited, and nobody authenticated publishes what is not theirs (real Zenoh sessions).
+
+The router admits the run's identities only (per-run passwords) and filters each one's publications by key:
+a client without credentials or with a wrong password is refused; daemon r2 cannot send r1 a schedule nor
+e-stop in the coordinator's name. During a real run (tests/integration/test_runtime.py, end to end) an operator
+that re-sends a stretched schedule to r1 never reaches it, and the task succeeds.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+from messages.control import Schedule
+from messages.keys import CellKeys
+from messages.runtime import EStop
+from messages.tracker import BodyPose, TrackerFrame
+from tandem.bus import Bus, BusOpenError, client, router
+from tandem.bus_security import BusSecurity, Credentials, RunCredentials
+from tests.integration.waiting import wait_for
+
+KEYS = CellKeys("sec")
+
+
+@pytest.fixture
+def cell() -> Iterator[tuple[Bus, RunCredentials]]:
+    credentials = RunCredentials.create()
+    try:
+        with router(security=credentials.router_security(KEYS)) as hub:
+            yield hub, credentials
+    finally:
+        credentials.remove()
+
+
+def _as(hub: Bus, credentials: RunCredentials, identity: str) -> Bus:
+    return client(hub.locators(), BusSecurity(credentials=credentials.credentials(identity)))
+
+
+def _schedule(robot: str, distance: float = 1.5) -> Schedule:
+    return Schedule(robot=robot, primitive="x+", distance_m=distance, t0_ns=0, segments=())
+
+
+def test_a_client_without_credentials_or_with_a_wrong_password_is_refused(cell: tuple[Bus, RunCredentials]) -> None:
+    hub, credentials = cell
+    with pytest.raises(BusOpenError, match="cannot open the Zenoh session"):
+        client(hub.locators())
+    with pytest.raises(BusOpenError):
+        client(hub.locators(), BusSecurity(credentials=Credentials("r1", "not-the-password")))
+    with pytest.raises(BusOpenError):
+        client(hub.locators(), BusSecurity(credentials=Credentials("intruder", credentials.passwords["r1"])))
+    with _as(hub, credentials, "r1"):  # the right password is let in
+        pass
+
+
+def test_an_identity_publishes_only_its_own_keys(cell: tuple[Bus, RunCredentials]) -> None:
+    hub, credentials = cell
+    got: dict[str, list[Any]] = {"schedule": [], "estop": [], "frame": [], "status": []}
+    lock = threading.Lock()
+
+    def note(kind: str, key: str, message: Any) -> None:
+        with lock:
+            got[kind].append((key, message))
+
+    with _as(hub, credentials, "r1") as r1, _as(hub, credentials, "r2") as r2, _as(hub, credentials, "sim") as sim:
+        r1.subscribe(KEYS.robot("r1", "schedule"), Schedule, lambda k, m: note("schedule", k, m))
+        r1.subscribe(KEYS.estop, EStop, lambda k, m: note("estop", k, m))
+        r1.subscribe(KEYS.tracker_frame, TrackerFrame, lambda k, m: note("frame", k, m))
+        hub.subscribe(f"{KEYS.root}/robot/*/status", Schedule, lambda k, m: note("status", k, m))
+        time.sleep(0.5)  # the subscriptions reach the router
+        frame = TrackerFrame(t_ns=1, seq=1, bodies=(BodyPose("part", 0.0, 0.0, 0.0),))
+        # Forged: r2 drives r1, e-stops as the coordinator, publishes frames and r1's status.
+        r2.publish(KEYS.robot("r1", "schedule"), _schedule("r1", 1.5))
+        r2.publish(KEYS.estop_from("coordinator"), EStop(0, "coordinator", "forged"))
+        r2.publish(KEYS.tracker_frame, frame)
+        r2.publish(KEYS.robot("r1", "status"), _schedule("r1", 9.0))
+        # Allowed: the coordinator (the router's own session) schedules r1, r2 e-stops as itself, sim tracks.
+        hub.publish(KEYS.robot("r1", "schedule"), _schedule("r1", 0.25))
+        r2.publish(KEYS.estop_from("r2"), EStop(0, "coordinator", "r2 says stop"))
+        sim.publish(KEYS.tracker_frame, frame)
+        assert wait_for(lambda: len(got["schedule"]) >= 1 and len(got["estop"]) >= 1 and len(got["frame"]) >= 1)
+        time.sleep(0.5)  # anything forged that slipped through would have arrived by now
+    assert [m.distance_m for _, m in got["schedule"]] == [0.25]
+    assert [(CellKeys.estop_identity(k), m.reason) for k, m in got["estop"]] == [("r2", "r2 says stop")]
+    assert len(got["frame"]) == 1
+    assert got["status"] == []
+
+
+def test_the_admin_space_is_closed(cell: tuple[Bus, RunCredentials]) -> None:
+    hub, credentials = cell
+    hub_id = str(hub.session.zid())
+    with _as(hub, credentials, "operator") as op:
+        replies = list(op.session.get("@/**", timeout=1.0))
+        asked = list(op.session.get(f"@/{hub_id}/**", timeout=1.0))
+    # A session answers for itself (its own transports); nothing comes back from the router.
+    assert [
+        str(r.ok.key_expr)
+        for r in [*replies, *asked]
+        if r.ok is not None and str(r.ok.key_expr).startswith(f"@/{hub_id}/")
+    ] == []
