@@ -13,16 +13,18 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import socket
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, TypeVar
 
 import zenoh
 
 from messages.codec import Decoder, Versioned, encode
-from tandem.bus_security import BusSecurity, credentials_from_environment
+from tandem.bus_security import KEYS_ENV, BusSecurity, SecurityError, credentials_from_environment
 
 _log = logging.getLogger(__name__)
 M = TypeVar("M", bound=Versioned)
@@ -268,14 +270,25 @@ def client(connect: Sequence[str], security: BusSecurity | None = None) -> Bus:
     return Bus(BusConfig(mode="client", connect=tuple(connect), security=security))
 
 
-def client_security() -> BusSecurity | None:
-    """What a process started by a run presents to its router: the credentials the run handed it, if any.
+def client_security(identity: str | None = None, keys_dir: Path | None = None) -> BusSecurity | None:
+    """What a process presents to its router: the credentials a run handed it, else `identity`'s certificate
+    from `keys_dir` (or the directory in `TANDEM_BUS_KEYS`), else nothing (an open bus).
 
     Raises:
-        SecurityError: the credentials file named in the environment cannot be used.
+        SecurityError: the credentials file or the certificate files cannot be used.
     """
     credentials = credentials_from_environment()
-    return None if credentials is None else BusSecurity(credentials=credentials)
+    if credentials is not None:
+        return BusSecurity(credentials=credentials)
+    directory = keys_dir if keys_dir is not None else (Path(v) if (v := os.environ.get(KEYS_ENV)) else None)
+    if directory is None:
+        return None
+    if identity is None:
+        msg = f"{directory}: certificates need an identity for this process"
+        raise SecurityError(msg)
+    from tandem.cell_keys import tls_files
+
+    return BusSecurity(tls=tls_files(directory, identity))
 
 
 class BusOpenError(RuntimeError):

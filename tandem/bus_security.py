@@ -6,7 +6,7 @@ process), `r1`, `r2` (the robot daemons), `sim` (the simulated cell: world, trac
 each connecting session (user/password, or a TLS client certificate whose common name is the identity) and
 filters every message by identity (`cell_access_control`): everyone may read the cell and e-stop it; only the
 coordinator may send schedules, plans and estimates (it is the router, so nothing remote may publish them);
-only daemon rX may publish under `robot/rX/`; only the tracker source may publish frames. An e-stop goes out on
+only daemon rX may publish its reports under `robot/rX/` (commands sent, status, serial traffic); only the tracker source may publish frames. An e-stop goes out on
 `estop/<identity>`, a key only that identity may publish on, so its recorded source is the authenticated one.
 
 A sim run makes fresh per-run passwords (`RunCredentials`); its children read theirs from a file named in
@@ -31,10 +31,15 @@ from messages.keys import CellKeys
 CREDENTIALS_ENV = "TANDEM_BUS_CREDENTIALS"
 """Environment variable naming a child's credentials file (JSON {"user", "password"}, mode 0600)."""
 
+KEYS_ENV = "TANDEM_BUS_KEYS"
+"""Environment variable naming the cell's certificate directory (`tandem keys`), for a hardware run's children."""
+
 COORDINATOR, SIM, TRACKER, OPERATOR = "coordinator", "sim", "tracker", "operator"
 ROBOT_IDS = ("r1", "r2")
 IDENTITIES = (COORDINATOR, *ROBOT_IDS, SIM, TRACKER, OPERATOR)
 """Every identity a cell knows."""
+ROBOT_LEAVES = ("cmd", "status", "serial")
+"""What daemon rX publishes under `robot/rX/` (besides its liveliness token)."""
 
 
 class SecurityError(ValueError):
@@ -109,7 +114,8 @@ def _rule(rule_id: str, messages: Sequence[str], flows: Sequence[str], keys: Ite
 def writable_keys(keys: CellKeys, identity: str) -> list[str]:
     """The keys `identity` may publish on (besides its own e-stop and the events every process reports)."""
     if identity in ROBOT_IDS:
-        return [f"{keys.root}/robot/{identity}/**"]
+        # What a daemon reports, not its schedule: that is the coordinator's to send.
+        return [keys.robot(identity, leaf) for leaf in ROBOT_LEAVES]
     if identity == SIM:
         return [keys.tracker_frame, keys.sim_contacts]
     if identity == TRACKER:

@@ -34,6 +34,7 @@ COMMANDS: dict[str, str] = {
     "logs": "logs",
     "replay": "replay",
     "inspect": "inspect",
+    "keys": "keys",
 }
 
 
@@ -73,6 +74,16 @@ def _infeasible_errors() -> tuple[type[BaseException], ...]:
     return tuple(found)
 
 
+def _refused_errors() -> tuple[type[BaseException], ...]:
+    # Credentials, certificates or a bus that cannot be used: the user's to fix, reported like bad input.
+    found = []
+    for module, name in (("tandem.bus_security", "SecurityError"), ("tandem.bus", "BusOpenError")):
+        loaded = sys.modules.get(module)
+        if loaded is not None:
+            found.append(getattr(loaded, name))
+    return tuple(found)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `tandem` console script."""
     words = sys.argv[1:] if argv is None else list(argv)
@@ -94,6 +105,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as err:
         if isinstance(err, _infeasible_errors()):
             print(f"tandem: infeasible: {err}", file=sys.stderr)
+            return 2
+        if isinstance(err, _refused_errors()):
+            print(f"tandem: error: {err}", file=sys.stderr)
             return 2
         raise
 

@@ -192,6 +192,17 @@ def positive_number(text: str) -> float:
     return value
 
 
+def add_keys_option(parser: argparse.ArgumentParser) -> None:
+    """`--keys DIR`: the cell's certificates (`tandem keys`); this process connects with its identity's."""
+    parser.add_argument(
+        "--keys",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="the cell's certificates (`tandem keys DIR`): connect over tls/ with this process's identity",
+    )
+
+
 def add_cell_option(parser: argparse.ArgumentParser, help_text: str | None = None) -> None:
     """`--cell NAME`: the cell whose keys (`tandem/<cell>/…`) a process uses, checked as it parses."""
     parser.add_argument(

@@ -11,7 +11,9 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +21,17 @@ from logs.recorder import Recorder
 from messages.keys import CellKeys
 from messages.scenario import HardwareSpec, Scenario
 from tandem.bus import router
+from tandem.bus_security import (
+    COORDINATOR,
+    IDENTITIES,
+    KEYS_ENV,
+    TRACKER,
+    BusSecurity,
+    RunCredentials,
+    SecurityError,
+    cell_access_control,
+)
+from tandem.cell_keys import tls_files
 from tandem.coordinator import Coordinator
 from tandem.lifetime import child_environment
 from tandem.lockstep import ROBOTS
@@ -50,6 +63,96 @@ def tracker_command(spec: HardwareSpec, connect: list[str]) -> list[str]:
     return cmd
 
 
+@dataclass(frozen=True)
+class BusPlan:
+    """How a hardware run's router listens and whom it admits.
+
+    Attributes:
+        listen: the router's endpoints.
+        router: its security (None: an open bus, `--insecure`).
+        credentials: per-run passwords for the processes this run starts (without `--keys`), else None.
+        keys_dir: the cell's certificates (`--keys`), else None.
+    """
+
+    listen: tuple[str, ...]
+    router: BusSecurity | None
+    credentials: RunCredentials | None
+    keys_dir: Path | None
+
+    def child_env(self, identity: str) -> dict[str, str]:
+        """The environment of the process this run starts for `identity`: how it proves who it is."""
+        env = child_environment()
+        if self.credentials is not None:
+            return self.credentials.child_environment(identity, env)
+        if self.keys_dir is not None:
+            return {**env, KEYS_ENV: str(self.keys_dir)}
+        return env
+
+
+def _loopback(endpoint: str) -> bool:
+    host = endpoint.partition("/")[2].rsplit(":", 1)[0].strip("[]")
+    return host in ("127.0.0.1", "::1", "localhost")
+
+
+def bus_plan(listen: Sequence[str], keys: CellKeys, keys_dir: Path | None, insecure: bool) -> BusPlan:
+    """The router's endpoints and security for a hardware cell, refusing an open bus on the network.
+
+    With `keys_dir` (`tandem keys`) every process proves its identity with its certificate (mutual TLS): the
+    endpoints must be `tls/`, and one on loopback is added for the processes this run starts. Without it, an
+    endpoint off loopback is refused unless `insecure`, and the run's own processes get per-run passwords.
+
+    Raises:
+        SecurityError: an endpoint the plan cannot secure, or certificate files that cannot be used.
+    """
+    check_bus_plan(listen, keys_dir, insecure)
+    if keys_dir is not None:
+        subjects = {identity: {"cert_common_names": [identity]} for identity in IDENTITIES}
+        security = BusSecurity(tls=tls_files(keys_dir, COORDINATOR), access_control=cell_access_control(keys, subjects))
+        endpoints = tuple(listen) if any(_loopback(e) for e in listen) else (*listen, "tls/127.0.0.1:0")
+        return BusPlan(endpoints, security, None, keys_dir)
+    if insecure:
+        return BusPlan(tuple(listen), None, None, None)
+    credentials = RunCredentials.create()
+    return BusPlan(tuple(listen), credentials.router_security(keys), credentials, None)
+
+
+def check_bus_plan(listen: Sequence[str], keys_dir: Path | None, insecure: bool) -> None:
+    """`bus_plan`'s refusals, without making anything (checked before a run plans its task).
+
+    Raises:
+        SecurityError: as `bus_plan`.
+    """
+    if keys_dir is not None:
+        if insecure:
+            msg = "--keys and --insecure exclude each other"
+            raise SecurityError(msg)
+        plain = [e for e in listen if not e.startswith("tls/")]
+        if plain:
+            msg = f"[hardware].listen {plain[0]!r}: with --keys every endpoint must be tls/HOST:PORT"
+            raise SecurityError(msg)
+        for identity in IDENTITIES:
+            tls_files(keys_dir, identity)
+        return
+    exposed = [e for e in listen if not _loopback(e)]
+    if exposed and not insecure:
+        msg = (
+            f"refusing to listen on {exposed[0]} without authentication: anyone who reaches it could drive the "
+            "robots. Make the cell's certificates with `tandem keys DIR` and pass --keys DIR (tls/ endpoints), "
+            "or pass --insecure on an isolated network"
+        )
+        raise SecurityError(msg)
+
+
+@contextmanager
+def credentials_removed_if(credentials: RunCredentials | None) -> Iterator[None]:
+    """Delete `credentials`' files however the block ends (nothing to do for None)."""
+    try:
+        yield
+    finally:
+        if credentials is not None:
+            credentials.remove()
+
+
 def run_hardware(
     scenario: Scenario,
     scenario_path: Path,
@@ -61,20 +164,30 @@ def run_hardware(
     taps: Sequence[Any] = (),
     progress: Callable[[Progress], None] | None = None,
     daemon_log_level: str = "info",
+    keys_dir: Path | None = None,
+    insecure: bool = False,
 ) -> RunSummary:
     """Run the task once on the real cell (`progress`, `daemon_log_level`: as `tandem.sim_run.run_sim`'s).
 
+    `keys_dir` (the cell's certificates) and `insecure` (an open bus) are as `bus_plan` takes them.
+
     Raises:
         ValueError: the scenario has no `[hardware]` section.
+        SecurityError: the bus cannot be secured as asked (`bus_plan`).
     """
     hw = scenario.hardware
     if hw is None:
         msg = f"scenario {scenario.name!r} has no [hardware] section (cell, ports, listen, tracker)"
         raise ValueError(msg)
     keys = CellKeys(hw.cell)
+    plan = bus_plan(hw.listen, keys, keys_dir, insecure)
     wall0 = time.monotonic()
     procs: list[subprocess.Popen[str]] = []
-    with sigterm_as_interrupt(), router(hw.listen) as bus:
+    with (
+        credentials_removed_if(plan.credentials),
+        sigterm_as_interrupt(),
+        router(plan.listen, security=plan.router) as bus,
+    ):
         local = [loc for loc in bus.locators() if "127.0.0.1" in loc] or bus.locators()
         for tap in (recorder, *taps):
             if tap is not None:
@@ -99,11 +212,11 @@ def run_hardware(
                     hw.realtime,
                     daemon_log_level,
                 )
-                procs.append(subprocess.Popen(cmd, text=True, start_new_session=True, env=child_environment()))
+                procs.append(subprocess.Popen(cmd, text=True, start_new_session=True, env=plan.child_env(rid)))
             if hw.tracker is not None:
                 procs.append(
                     subprocess.Popen(
-                        tracker_command(hw, local), text=True, start_new_session=True, env=child_environment()
+                        tracker_command(hw, local), text=True, start_new_session=True, env=plan.child_env(TRACKER)
                     )
                 )
             if on_ready is not None:

@@ -19,6 +19,7 @@ from tandem.bus import Bus, BusConfig, client_security
 from tandem.cli_common import (
     UsageError,
     add_cell_option,
+    add_keys_option,
     add_scenario_options,
     endpoint,
     positive_number,
@@ -44,6 +45,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         default=DEFAULT_PROTOCOL,
         help=f"base protocol (default: {DEFAULT_PROTOCOL})",
     )
+    add_keys_option(p)
     add_cell_option(p)
     p.add_argument(
         "--connect",
@@ -135,7 +137,12 @@ def run(args: argparse.Namespace) -> int:
     with (
         driver,
         Bus(
-            BusConfig(mode=mode, listen=tuple(args.listen), connect=tuple(args.connect), security=client_security())
+            BusConfig(
+                mode=mode,
+                listen=tuple(args.listen),
+                connect=tuple(args.connect),
+                security=client_security(args.robot, args.keys),
+            )
         ) as bus,
     ):
         settings = DaemonSettings(tracking_timeout_s=args.tracking_timeout)

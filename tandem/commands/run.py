@@ -43,6 +43,18 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         metavar="PATH",
         help="MCAP log file (default: runs/<UTC time>-<scenario>.mcap)",
     )
+    p.add_argument(
+        "--keys",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="hardware: the cell's certificates (`tandem keys DIR`): every process proves its identity (mTLS)",
+    )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="hardware: allow an unauthenticated bus on a non-loopback endpoint (an isolated network only)",
+    )
     p.add_argument("--no-log", action="store_true", help="do not record the run")
     p.add_argument("--rerun", type=Path, default=None, metavar="OUT.rrd", help="stream the run into a Rerun recording")
     p.add_argument(
@@ -63,11 +75,18 @@ def run(args: argparse.Namespace) -> int:
 
     path = scenario_path(args)
     scenario = load_scenario(path, args.overrides)
-    with envelope_progress(enabled=not args.json) as progress:
-        model = prepare_task(scenario, args.seed, progress)
     if args.backend == "hardware" and scenario.hardware is None:
         msg = f"{path}: --backend hardware needs a [hardware] section (cell, ports, listen, tracker)"
         raise UsageError(msg)
+    if args.backend == "hardware" and scenario.hardware is not None:
+        from tandem.hardware_run import check_bus_plan
+
+        check_bus_plan(scenario.hardware.listen, args.keys, args.insecure)  # before seconds of planning
+    if args.backend == "sim" and (args.keys is not None or args.insecure):
+        msg = "--keys and --insecure are for --backend hardware (a sim run's bus admits its own processes only)"
+        raise UsageError(msg)
+    with envelope_progress(enabled=not args.json) as progress:
+        model = prepare_task(scenario, args.seed, progress)
     recorder = None
     if not args.no_log:
         log_path = args.log or default_log_path(scenario)
@@ -100,6 +119,8 @@ def run(args: argparse.Namespace) -> int:
                 taps=taps,
                 progress=status,
                 daemon_log_level=level,
+                keys_dir=args.keys,
+                insecure=args.insecure,
             )
         else:
             summary = run_sim(

@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(msg)
     done = threading.Event()
     keys = CellKeys(args.cell)
-    with Bus(BusConfig(mode="client", connect=tuple(args.connect), security=client_security())) as bus:
+    with Bus(BusConfig(mode="client", connect=tuple(args.connect), security=client_security("sim"))) as bus:
         try:
             host = SimHost(scenario, args.seed, bus, keys, args.speed)
         except ValueError as err:

@@ -16,6 +16,7 @@ from tandem.cli_common import (
     UsageError,
     add_cell_option,
     add_json_option,
+    add_keys_option,
     emit_json,
     endpoint,
     key_value,
@@ -56,6 +57,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         metavar="KEY=VALUE",
         help="extra motioncapture setting, e.g. rigid_bodies='lshape(1,2,0,1,0,0,0)' for the mock (repeatable)",
     )
+    add_keys_option(p)
     add_cell_option(p)
     p.add_argument(
         "--connect", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="Zenoh router endpoint"
@@ -89,7 +91,9 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     die_with_parent()  # a SIGKILLed `tandem run` still ends its tracker bridge
-    with Bus(BusConfig(mode="client", connect=tuple(args.connect), security=client_security())) as bus:
+    with Bus(
+        BusConfig(mode="client", connect=tuple(args.connect), security=client_security("tracker", args.keys))
+    ) as bus:
         bus.declare_token(keys.tracker_alive)
         while not done.is_set() and (args.frames is None or source.seq < args.frames):
             frame, events = source.next_frame()

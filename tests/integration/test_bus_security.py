@@ -11,6 +11,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -19,8 +20,10 @@ from messages.control import Schedule
 from messages.keys import CellKeys
 from messages.runtime import EStop
 from messages.tracker import BodyPose, TrackerFrame
-from tandem.bus import Bus, BusOpenError, client, router
-from tandem.bus_security import BusSecurity, Credentials, RunCredentials
+from tandem.bus import Bus, BusConfig, BusOpenError, client, router
+from tandem.bus_security import IDENTITIES, BusSecurity, Credentials, RunCredentials, cell_access_control
+from tandem.cell_keys import tls_files
+from tandem.cli import main
 from tests.integration.waiting import wait_for
 
 KEYS = CellKeys("sec")
@@ -101,3 +104,36 @@ def test_the_admin_space_is_closed(cell: tuple[Bus, RunCredentials]) -> None:
         for r in [*replies, *asked]
         if r.ok is not None and str(r.ok.key_expr).startswith(f"@/{hub_id}/")
     ] == []
+
+
+def test_a_hardware_cell_over_mutual_tls_admits_its_certificates_only(tmp_path: Path) -> None:
+    """`tandem keys` certificates: a process of the cell connects as its identity; one from another authority,
+    or without a certificate, is refused; no daemon's certificate can send a schedule (r1's, or even its own),
+    while its own reports go through."""
+    keys, stranger = tmp_path / "keys", tmp_path / "stranger"
+    assert main(["keys", str(keys)]) == 0
+    assert main(["keys", str(stranger), "--identity", "r2"]) == 0
+    assert main(["keys", str(keys)]) == 2  # never overwritten
+    assert oct(keys.stat().st_mode & 0o777) == "0o700"
+    assert oct((keys / "r1.key").stat().st_mode & 0o777) == "0o600"
+    acl = cell_access_control(KEYS, {i: {"cert_common_names": [i]} for i in IDENTITIES})
+    hub_security = BusSecurity(tls=tls_files(keys, "coordinator"), access_control=acl)
+    got: list[tuple[str, float]] = []
+    with Bus(BusConfig(mode="router", listen=("tls/127.0.0.1:0",), security=hub_security)) as hub:
+        hub.subscribe(f"{KEYS.root}/robot/*/*", Schedule, lambda k, m: got.append((k, m.distance_m)))
+        where = tuple(hub.locators())
+        with pytest.raises(BusOpenError):
+            Bus(BusConfig(mode="client", connect=where, security=BusSecurity(tls=tls_files(stranger, "r2"))))
+        with pytest.raises(BusOpenError):
+            Bus(BusConfig(mode="client", connect=where))
+        with Bus(BusConfig(mode="client", connect=where, security=BusSecurity(tls=tls_files(keys, "r2")))) as r2:
+            time.sleep(0.3)
+            r2.publish(KEYS.robot("r1", "schedule"), _schedule("r1", 1.5))
+            r2.publish(KEYS.robot("r2", "schedule"), _schedule("r2", 1.5))
+        with Bus(BusConfig(mode="client", connect=where, security=BusSecurity(tls=tls_files(keys, "r1")))) as r1:
+            time.sleep(0.3)
+            r1.publish(KEYS.robot("r1", "schedule"), _schedule("r1", 0.5))
+            r1.publish(KEYS.robot("r1", "status"), _schedule("r1", 0.25))  # a report of its own: allowed
+            assert wait_for(lambda: len(got) >= 1)
+            time.sleep(0.3)
+    assert got == [(KEYS.robot("r1", "status"), 0.25)]

@@ -6,6 +6,8 @@ never move: the robots are woken and driven by their schedules, then an e-stop m
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -13,6 +15,7 @@ from typing import Any
 
 from messages.runtime import EStop
 from sim_backend.create2_emulator import Create2Emulator, OIMode
+from tandem.cell_keys import make_cell_keys
 from tandem.hardware_run import run_hardware
 from tandem.scenario_file import load_scenario
 from tandem.task_model import prepare_task
@@ -25,11 +28,15 @@ MOCK = "lshape(9.3,1.6,0,1,0,0,0);robot1(8.3,1.9,0,1,0,0,0);robot2(8.3,0.8,0,1,0
 
 
 def test_hardware_backend_drives_named_ports_and_an_estop_stops_both(tmp_path: Path) -> None:
+    """Over mutual TLS: the router, both daemons and the tracker bridge each prove their identity with the
+    certificate `tandem keys` made for it."""
+    keys = tmp_path / "keys"
+    make_cell_keys(keys)
     with Create2Emulator() as b1, Create2Emulator() as b2:
         cell = tmp_path / "cell.toml"
         cell.write_text(
             f'extends = "{TINY}"\nname = "hw_test"\n\n[hardware]\ncell = "hwtest"\n'
-            f'ports = {{ r1 = "{b1.port}", r2 = "{b2.port}" }}\nlisten = ["tcp/127.0.0.1:0"]\n\n'
+            f'ports = {{ r1 = "{b1.port}", r2 = "{b2.port}" }}\nlisten = ["tls/127.0.0.1:0"]\n\n'
             '[hardware.tracker]\nsystem = "mock"\nhost = "localhost"\n'
             'bodies = { part = "lshape", r1 = "robot1", r2 = "robot2" }\n'
             f'options = {{ rigid_bodies = "{MOCK}" }}\n'
@@ -52,7 +59,7 @@ def test_hardware_backend_drives_named_ports_and_an_estop_stops_both(tmp_path: P
 
             threading.Thread(target=press, daemon=True).start()
 
-        summary = run_hardware(scenario, cell, [], model, 0, on_ready)
+        summary = run_hardware(scenario, cell, [], model, 0, on_ready, keys_dir=keys)
         assert b1.mode in (OIMode.SAFE, OIMode.OFF)  # woken to Safe; Stop (173) on the daemon's exit
         assert b1.count(128) >= 1
         assert b2.count(128) >= 1
@@ -64,3 +71,32 @@ def test_hardware_backend_drives_named_ports_and_an_estop_stops_both(tmp_path: P
         # Both daemons reported their loop timing before the e-stop ended the run.
         assert set(summary.control_loop) == {"r1", "r2"}
         assert all(loop["ticks"] > 0 for loop in summary.control_loop.values())
+
+
+def test_a_hardware_cell_never_listens_on_the_network_without_authentication(tmp_path: Path) -> None:
+    """Refused before any planning or process starts: an open bus on 0.0.0.0, tcp/ endpoints with --keys,
+    missing certificates; `--insecure` is the explicit way to an open bus."""
+    cell = tmp_path / "cell.toml"
+    cell.write_text(
+        f'extends = "{TINY}"\nname = "hw_open"\n\n[hardware]\ncell = "hwopen"\n'
+        'ports = { r1 = "/dev/null", r2 = "/dev/null" }\nlisten = ["tcp/0.0.0.0:7447"]\n'
+    )
+    started = time.monotonic()
+    code, _, err = _tandem("run", str(cell), "--backend", "hardware", "--no-log")
+    assert code == 2
+    assert "refusing to listen on tcp/0.0.0.0:7447 without authentication" in err
+    code, _, err = _tandem("run", str(cell), "--backend", "hardware", "--no-log", "--keys", str(tmp_path / "none"))
+    assert code == 2
+    assert "with --keys every endpoint must be tls/HOST:PORT" in err
+    cell.write_text(cell.read_text().replace("tcp/0.0.0.0:7447", "tls/0.0.0.0:7447"))
+    code, _, err = _tandem("run", str(cell), "--backend", "hardware", "--no-log", "--keys", str(tmp_path / "none"))
+    assert code == 2
+    assert "no such certificate file" in err
+    assert time.monotonic() - started < 30.0  # three refusals, none after planning the task (~2 s each)
+
+
+def _tandem(*args: str) -> tuple[int, str, str]:
+    proc = subprocess.run(
+        [sys.executable, "-m", "tandem.cli", *args], check=False, capture_output=True, text=True, timeout=60
+    )
+    return proc.returncode, proc.stdout, proc.stderr
