@@ -1,24 +1,23 @@
 """Reading run logs, complete or cut short: a scan that survives truncation, and recovery into a valid file.
 
-A file whose recorder was killed has no summary or footer and ends inside a record. `scan` streams records
-(decompressing chunks) and stops cleanly at the first one it cannot read, so everything in complete chunks is
-seen; `recover` writes those records into a new, valid MCAP file.
+A file whose recorder was killed has no summary or footer and ends inside a record; a damaged file has chunks
+that do not decompress or regions that do not parse. `scan` walks the records (`logs.mcap_walk`), skips what is
+damaged (counting it, with its offset) and stops at a cut, so everything in intact chunks is seen; `recover`
+writes those records into a new, valid MCAP file.
 """
 
 from __future__ import annotations
 
 import json
-import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.exceptions import McapError
 from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from logs.mcap_walk import NotMcapError, WalkReport, walk
 from messages.runtime import loop_figures
 
 
@@ -51,6 +50,7 @@ class LogScan:
         start_ns, end_ns: first and last log time [ns].
         complete: the file ended with its footer (it was closed properly).
         stopped_at: why the scan stopped early ("" when complete).
+        damaged: (offset, reason) of each damaged chunk or unreadable region skipped (the rest was read).
         last_status: each robot's last `BaseStatus` (its JSON object), for the control-loop figures.
     """
 
@@ -62,6 +62,7 @@ class LogScan:
     end_ns: int = 0
     complete: bool = False
     stopped_at: str = ""
+    damaged: list[tuple[int, str]] = field(default_factory=list)
     last_status: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
@@ -75,6 +76,7 @@ class LogScan:
             "path": str(self.path),
             "complete": self.complete,
             "stopped_at": self.stopped_at or None,
+            "damaged_chunks": [{"offset": o, "reason": r} for o, r in self.damaged],
             "messages": self.messages,
             "duration_s": self.duration_s,
             "channels": [
@@ -111,36 +113,40 @@ def _decoded(meta: dict[str, str]) -> dict[str, Any]:
 
 
 def records(path: Path, scan: LogScan) -> Iterator[Any]:
-    """Every readable record of `path`, in file order; `scan` is filled in as they go."""
+    """Every readable record of `path`, in file order (damaged chunks skipped, `logs.mcap_walk`); `scan` is
+    filled in as they go.
+
+    Raises:
+        NotMcapError: `path` is not an MCAP file.
+        OSError: it cannot be read.
+    """
     schemas: dict[int, str] = {}
-    with path.open("rb") as f:
-        reader = StreamReader(f, skip_magic=False, validate_crcs=True)
-        try:
-            for record in reader.records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record.name
-                elif isinstance(record, Channel) and record.id not in scan.channels:
-                    name = schemas.get(record.schema_id, "")
-                    scan.channels[record.id] = ChannelInfo(record.topic, name, record.message_encoding)
-                elif isinstance(record, Message):
-                    info = scan.channels.get(record.channel_id)
-                    if info is not None:
-                        info.messages += 1
-                        if info.schema == "tandem.BaseStatus":
-                            _keep_status(scan, record.data)
-                    if scan.messages == 0 or record.log_time < scan.start_ns:
-                        scan.start_ns = record.log_time
-                    scan.end_ns = max(scan.end_ns, record.log_time)
-                    scan.messages += 1
-                elif isinstance(record, Metadata):
-                    scan.metadata[record.name] = _decoded(record.metadata)
-                elif isinstance(record, Footer):
-                    scan.complete = True
-                yield record
-        except (McapError, EOFError, OSError, ValueError, struct.error) as err:
-            # A killed writer leaves a record cut short (the reader raises any of these, struct.error when the
-            # cut falls inside a fixed-size field): everything before it is intact.
-            scan.stopped_at = f"{type(err).__name__}: {err}"
+    report = WalkReport()
+    try:
+        for record in walk(path, report):
+            if isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Channel) and record.id not in scan.channels:
+                name = schemas.get(record.schema_id, "")
+                scan.channels[record.id] = ChannelInfo(record.topic, name, record.message_encoding)
+            elif isinstance(record, Message):
+                info = scan.channels.get(record.channel_id)
+                if info is not None:
+                    info.messages += 1
+                    if info.schema == "tandem.BaseStatus":
+                        _keep_status(scan, record.data)
+                if scan.messages == 0 or record.log_time < scan.start_ns:
+                    scan.start_ns = record.log_time
+                scan.end_ns = max(scan.end_ns, record.log_time)
+                scan.messages += 1
+            elif isinstance(record, Metadata):
+                scan.metadata[record.name] = _decoded(record.metadata)
+            elif isinstance(record, Footer):
+                scan.complete = True
+            yield record
+    finally:
+        scan.stopped_at = report.stopped_at
+        scan.damaged = list(report.damaged)
 
 
 def scan_log(path: Path) -> LogScan:
@@ -156,15 +162,18 @@ def recover(src: Path, dst: Path) -> LogScan:
 
     Raises:
         FileExistsError: `dst` exists.
+        NotMcapError: `src` is not an MCAP file (nothing is written).
+        OSError: `src` cannot be read or `dst` written.
     """
     scan = LogScan(src)
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
+    check_mcap(src)
     with dst.open("xb") as out:
         writer = Writer(out, compression=CompressionType.ZSTD)
         writer.start(profile="", library="tandem logs recover")
         for record in records(src, scan):
-            if isinstance(record, Schema):
+            if isinstance(record, Schema) and record.id not in schema_ids:
                 schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
             elif isinstance(record, Channel) and record.id not in channel_ids:
                 channel_ids[record.id] = writer.register_channel(
@@ -180,3 +189,12 @@ def recover(src: Path, dst: Path) -> LogScan:
                 break
         writer.finish()  # type: ignore[no-untyped-call]
     return scan
+
+
+def check_mcap(path: Path) -> None:
+    """Raise `NotMcapError` unless `path` starts like an MCAP file (and `OSError` if it cannot be read)."""
+    for _ in walk(path, WalkReport()):
+        return
+
+
+__all__ = ["ChannelInfo", "LogScan", "NotMcapError", "check_mcap", "records", "recover", "scan_log"]

@@ -4,14 +4,17 @@ Every process of a cell has an identity: `coordinator` (the router's own session
 process), `r1`, `r2` (the robot daemons), `sim` (the simulated cell: world, tracker, emulated bases), `tracker`
 (a hardware tracker bridge) and `operator` (a person's tools: an e-stop, a viewer). The router authenticates
 each connecting session (user/password, or a TLS client certificate whose common name is the identity) and
-filters every message by identity (`cell_access_control`): everyone may read the cell and e-stop it; only the
-coordinator may send schedules, plans and estimates (it is the router, so nothing remote may publish them);
-only daemon rX may publish its reports under `robot/rX/` (commands sent, status, serial traffic); only the tracker source may publish frames. An e-stop goes out on
-`estop/<identity>`, a key only that identity may publish on, so its recorded source is the authenticated one.
+filters every message by identity (`cell_access_control`):
 
-A sim run makes fresh per-run passwords (`RunCredentials`); its children read theirs from a file named in
-`TANDEM_BUS_CREDENTIALS` (never on a command line). A hardware cell uses mutual TLS with one certificate per
-process, made by `tandem keys`.
+- everyone may read the cell, report events and e-stop it;
+- only the coordinator sends schedules, plans and estimates (it is the router: nothing remote may publish them);
+- only daemon rX publishes its reports under `robot/rX/` (commands sent, status, serial traffic);
+- only the tracker source publishes frames.
+
+An e-stop goes out on `estop/<identity>`, a key only that identity may publish on, so its recorded source is the
+authenticated one. A sim run makes fresh per-run passwords (`RunCredentials`); its children read theirs from a
+file named in `TANDEM_BUS_CREDENTIALS` (never on a command line). A hardware cell uses mutual TLS with one
+certificate per process, made by `tandem keys`.
 """
 
 from __future__ import annotations

@@ -75,9 +75,14 @@ def _infeasible_errors() -> tuple[type[BaseException], ...]:
 
 
 def _refused_errors() -> tuple[type[BaseException], ...]:
-    # Credentials, certificates or a bus that cannot be used: the user's to fix, reported like bad input.
+    # Credentials, certificates, a bus or a log file that cannot be used: the user's to fix, like bad input.
     found = []
-    for module, name in (("tandem.bus_security", "SecurityError"), ("tandem.bus", "BusOpenError")):
+    refused = (
+        ("tandem.bus_security", "SecurityError"),
+        ("tandem.bus", "BusOpenError"),
+        ("logs.mcap_walk", "NotMcapError"),
+    )
+    for module, name in refused:
         loaded = sys.modules.get(module)
         if loaded is not None:
             found.append(getattr(loaded, name))

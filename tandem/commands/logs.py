@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from logs.reader import LogScan, recover, scan_log
+from logs.reader import LogScan, NotMcapError, check_mcap, recover, scan_log
 from tandem.cli_common import UsageError, add_json_option, emit_json, existing_file, new_file, require_file
 from tandem.loop_stats import loop_line
 
@@ -27,6 +28,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 def _print(scan: LogScan) -> None:
     state = "complete" if scan.complete else f"cut short ({scan.stopped_at or 'no footer'})"
     print(f"{scan.path}: {scan.messages} messages over {scan.duration_s:.1f} s, {state}")
+    for offset, reason in scan.damaged:
+        print(f"  damaged, skipped: {reason} (offset {offset}); the records after it were read")
     for c in sorted(scan.channels.values(), key=lambda c: c.topic):
         print(f"  {c.messages:>8}  {c.topic}  [{c.schema}, {c.encoding}]")
     manifest = scan.metadata.get("manifest", {})
@@ -39,9 +42,20 @@ def _print(scan: LogScan) -> None:
         print(loop_line(rid, loop, "last status"))
 
 
+def _readable(path: Path) -> None:
+    try:
+        check_mcap(path)
+    except NotMcapError as err:
+        raise UsageError(str(err)) from err
+    except OSError as err:
+        msg = f"{path}: cannot read it ({err.strerror or err})"
+        raise UsageError(msg) from err
+
+
 def run_info(args: argparse.Namespace) -> int:
     """Print what the log holds."""
     require_file(args.file)
+    _readable(args.file)
     scan = scan_log(args.file)
     _print(scan)
     if args.json:
@@ -52,12 +66,25 @@ def run_info(args: argparse.Namespace) -> int:
 def run_recover(args: argparse.Namespace) -> int:
     """Copy every readable record into a new valid file."""
     require_file(args.src)
+    _readable(args.src)
     try:
         scan = recover(args.src, args.dst)
     except FileExistsError as err:
         msg = f"{args.dst}: exists; not overwriting it"
         raise UsageError(msg) from err
-    print(f"{args.dst}: recovered {scan.messages} messages in {len(scan.channels)} channels from {args.src}")
+    except OSError as err:
+        msg = f"{args.dst}: cannot write it ({err.strerror or err})"
+        raise UsageError(msg) from err
+    skipped = f"; {len(scan.damaged)} damaged chunks skipped" if scan.damaged else ""
+    print(f"{args.dst}: recovered {scan.messages} messages in {len(scan.channels)} channels from {args.src}{skipped}")
     if args.json:
-        emit_json({"src": str(args.src), "dst": str(args.dst), "messages": scan.messages, "complete": scan.complete})
+        emit_json(
+            {
+                "src": str(args.src),
+                "dst": str(args.dst),
+                "messages": scan.messages,
+                "complete": scan.complete,
+                "damaged_chunks": [{"offset": o, "reason": r} for o, r in scan.damaged],
+            }
+        )
     return 0
