@@ -85,6 +85,16 @@ class LogScan:
             ],
             "metadata": self.metadata,
             "control_loop": self.control_loop(),
+            "rejected": self.rejected(),
+        }
+
+    def rejected(self) -> dict[str, int]:
+        """What each process refused: from the run's result when the log has one, else each robot's last status."""
+        result = self.metadata.get("result", {}).get("rejected")
+        if isinstance(result, dict):
+            return {str(k): int(v) for k, v in result.items() if isinstance(v, int)}
+        return {
+            rid: int(s["rejected"]) for rid, s in sorted(self.last_status.items()) if isinstance(s.get("rejected"), int)
         }
 
     def control_loop(self) -> dict[str, dict[str, float]]:
@@ -96,7 +106,7 @@ class LogScan:
 def _keep_status(scan: LogScan, data: bytes) -> None:
     try:
         status = json.loads(data)
-    except ValueError:
+    except (ValueError, RecursionError):
         return  # a mangled message stays counted; it just has no figures to give
     if isinstance(status, dict) and isinstance(status.get("robot"), str):
         scan.last_status[status["robot"]] = status
@@ -107,7 +117,7 @@ def _decoded(meta: dict[str, str]) -> dict[str, Any]:
     for k, v in meta.items():
         try:
             out[k] = json.loads(v)
-        except ValueError:
+        except (ValueError, RecursionError):
             out[k] = v
     return out
 

@@ -75,7 +75,7 @@ def _sniff_type(payload: bytes) -> str:
             return payload[9:end].decode("ascii", "replace")
     try:
         raw = json.loads(payload)
-    except ValueError:
+    except (ValueError, RecursionError):  # garbage, or arrays nested past the parser's stack
         return ""
     return str(raw.get("type", "")) if isinstance(raw, dict) else ""
 
@@ -281,7 +281,7 @@ class Recorder:
         try:
             t_ns, bodies = foxglove.frame_bodies(json.loads(payload))
             poses, transforms = self._bodies.encode(t_ns, bodies)
-        except (KeyError, TypeError, ValueError):
+        except (KeyError, TypeError, ValueError, RecursionError):
             self.undecodable += 1
             return
         add = self._writer.add_message
@@ -297,7 +297,7 @@ class Recorder:
         """`payload` as a `cls`, or None (counted as undecodable)."""
         try:
             return from_dict(cls, json.loads(payload))
-        except (MessageError, ValueError):
+        except (MessageError, ValueError, RecursionError):
             self.undecodable += 1
             return None
 
@@ -330,12 +330,15 @@ class Recorder:
         self._writer.add_message(channel.cid, log_ns, data, log_ns)
         channel.count += 1
 
-    def close(self) -> None:
-        """Write what is queued, finish the file (summary, indexes) and close it. Idempotent."""
+    def close(self, result: dict[str, Any] | None = None) -> None:
+        """Write what is queued, then `result` (the run's summary, as metadata `result`), finish the file
+        (summary, indexes) and close it. Idempotent."""
         if self._closed:
             return
         self._closed = True
         self._stopping.set()
         self._thread.join(timeout=30.0)
+        if result is not None:
+            self._writer.add_metadata("result", {k: json.dumps(v, sort_keys=True) for k, v in result.items()})
         self._writer.finish()  # type: ignore[no-untyped-call]
         self._file.close()

@@ -105,7 +105,7 @@ def load_run(path: Path) -> RecordedRun:
             continue
         try:
             raw = json.loads(data)
-        except ValueError:
+        except (ValueError, RecursionError):  # garbage a peer sent, logged as it came (nested past the stack)
             continue
         kind = raw.get("type") if isinstance(raw, dict) else None
         try:

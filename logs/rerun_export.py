@@ -489,7 +489,7 @@ def export(
                 if cls is TrackerFrame and sink.throttled(int(raw["t_ns"])):
                     continue
                 sink.on_message(from_dict(cls, raw))
-            except (ValueError, KeyError, TypeError):  # MessageError is a ValueError
+            except (ValueError, KeyError, TypeError, RecursionError):  # MessageError is a ValueError
                 undecodable += 1
     sink.close()
     counts = dict(sink.counts + undrawn)

@@ -66,7 +66,8 @@ class BaseState(StrEnum):
 class BaseStatus:
     """A robot daemon's report, published at a few hertz and on every state change.
 
-    Version 3 added `protocol`, so that replay quantises through the base that drove the robot.
+    Version 3 added `protocol`, so that replay quantises through the base that drove the robot; version 4
+    `rejected`.
 
     Attributes:
         robot: robot id.
@@ -84,9 +85,11 @@ class BaseStatus:
             it to the command's bytes written to the base [ms] (`tandem.loop_stats`).
         loop_late: ticks whose own time exceeded the control period.
         protocol: the base protocol the daemon drives (`drivers.registry`, e.g. `create2`).
+        rejected: what the daemon refused since it started: bus messages it could not decode (malformed,
+            oversized, wrong type or version) and schedules that failed their check.
     """
 
-    VERSION: ClassVar[int] = 3
+    VERSION: ClassVar[int] = 4
 
     robot: str
     t_ns: int
@@ -105,6 +108,7 @@ class BaseStatus:
     loop_max_ms: float
     loop_late: int
     protocol: str = ""
+    rejected: int = 0
 
 
 LOOP_FIELDS = ("loop_ticks", "loop_p50_ms", "loop_p99_ms", "loop_max_ms", "loop_late")

@@ -164,6 +164,10 @@ class Coordinator:
         if was and not alive:
             self._set_fault(f"robot {robot} lost")
 
+    def rejected(self) -> int:
+        """What this process refused: tracker frames stamped implausibly and undecodable bus messages."""
+        return self.rejected_frames + sum(sum(d.rejected.values()) for d in self.bus.decoders)
+
     def _on_status(self, status: BaseStatus) -> None:
         self.last_status[status.robot] = status
         if status.state in (BaseState.STOPPED, BaseState.DISCONNECTED) and self._active:

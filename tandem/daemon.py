@@ -96,6 +96,7 @@ class RobotDaemon:
         self.scenario = scenario
         self.on_fatal = on_fatal
         self.tick_faults = 0  # control ticks that raised (each stopped the base)
+        self.schedules_rejected = 0  # schedules refused on arrival (wrong robot, stale, failed the check)
         self.digest = DigestCheck(scenario, f"daemon {robot}")
         self._token_due = False  # the digest matched: the watchdog declares the liveliness token
         self._token_declared = False
@@ -420,11 +421,18 @@ class RobotDaemon:
                     loop_max_ms=self.loop.max_ns / 1e6,
                     loop_late=self.loop.late,
                     protocol=self.driver.PROTOCOL,
+                    rejected=self.rejected(),
                 ),
             )
         )
 
+    def rejected(self) -> int:
+        """Everything refused so far: undecodable bus messages and refused schedules."""
+        return self.schedules_rejected + sum(sum(d.rejected.values()) for d in self.bus.decoders)
+
     def _event(self, kind: str, detail: str) -> None:
+        if kind == "schedule_rejected":
+            self.schedules_rejected += 1
         self._events([Event(self._cell_t_ns, f"daemon.{self.robot}", kind, detail)])
 
     def _events(self, events: list[Event]) -> None:

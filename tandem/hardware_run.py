@@ -229,5 +229,6 @@ def run_hardware(
     nan = float("nan")
     part = sensed if sensed is not None else (nan, nan, nan)
     out = summarize(scenario, result, part, False, time.monotonic() - wall0, codes, coordinator.last_status)
+    out.rejected = {COORDINATOR: coordinator.rejected(), **out.rejected}
     out.log = None if recorder is None else str(recorder.path)
     return out

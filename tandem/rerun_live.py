@@ -30,7 +30,7 @@ class RerunTap:
             cls = MESSAGE_TYPES.get(raw.get("type", "")) if isinstance(raw, dict) else None
             if cls is not None:
                 self.sink.on_message(from_dict(cls, raw))
-        except (ValueError, MessageError):
+        except (ValueError, MessageError, RecursionError, KeyError, TypeError):
             return  # the recorder counts what is malformed; the viewer just skips it
 
     def close(self) -> None:

@@ -62,6 +62,8 @@ class RunSummary:
         deadman_stops: zero commands each daemon's driver sent because no command came in time (last status).
         control_loop: each daemon's own loop timing (frame received → command written) from its last status.
         events: every event of the cell by kind (filled in by `tandem run`'s tally; empty without one).
+        rejected: per process (coordinator, r1, r2), the messages it refused (malformed, oversized, implausible,
+            schedules failing their check); a robot's from its last status.
     """
 
     success: bool
@@ -80,6 +82,7 @@ class RunSummary:
     deadman_stops: dict[str, int] = field(default_factory=dict)
     control_loop: dict[str, dict[str, float]] = field(default_factory=dict)
     events: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """The `--json` object."""
@@ -99,6 +102,7 @@ class RunSummary:
             "deadman_stops": self.deadman_stops,
             "control_loop": self.control_loop,
             "events": self.events,
+            "rejected": self.rejected,
         }
 
 
@@ -325,6 +329,7 @@ def run_sim(
         codes,
         coordinator.last_status,
     )
+    summary.rejected = {COORDINATOR: coordinator.rejected(), **summary.rejected}
     summary.sim_overruns = int(truth["overruns"])
     summary.contact = str(truth.get("contact", ""))
     summary.log = None if recorder is None else str(recorder.path)
@@ -356,4 +361,5 @@ def summarize(
         daemons=codes,
         deadman_stops={rid: st.deadman_stops for rid, st in sorted(statuses.items())},
         control_loop=loop_report(statuses, 1e3 / scenario.control.rate_hz),
+        rejected={rid: st.rejected for rid, st in sorted(statuses.items())},
     )

@@ -40,6 +40,9 @@ def _print(scan: LogScan) -> None:
         print(f"  manifest.scenario = {manifest['scenario'].get('name', '?')!r} (resolved, {len(manifest)} keys)")
     for rid, loop in scan.control_loop().items():
         print(loop_line(rid, loop, "last status"))
+    rejected = scan.rejected()
+    if rejected:
+        print("  rejected messages: " + ", ".join(f"{who} {n}" for who, n in rejected.items()))
 
 
 def _readable(path: Path) -> None:

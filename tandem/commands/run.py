@@ -107,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
     # With -v the log is the display; a status line would be torn by the log lines between its updates.
     status = StatusLine(enabled=not (verbose or args.json))
     level = "info" if verbose else "warning"
+    summary: Any = None  # a RunSummary once the run returns
     try:
         if args.backend == "hardware":
             summary = run_hardware(
@@ -136,13 +137,16 @@ def run(args: argparse.Namespace) -> int:
                 taps=taps,
                 daemon_log_level=level,
             )
+        summary.events = tally.counts()
     finally:
         status.close()
         if recorder is not None:
-            recorder.close()
+            # The run's summary goes into the log it describes (`tandem logs info` shows it); an interrupted
+            # run has none.
+            recorder.close(None if summary is None else summary.to_json())
         for tap in taps:
             tap.close()
-    summary.events = tally.counts()
+    assert summary is not None
     s = summary
     print(
         f"{scenario.name}: {'success' if s.success else 'FAILED'} ({s.outcome}); final error "
@@ -155,6 +159,9 @@ def run(args: argparse.Namespace) -> int:
         print(loop_line(rid, loop, "tracker frame in → wheel command written"), file=sys.stdout)
     for line in tally.lines():
         print(line, file=sys.stdout)
+    refused = ", ".join(f"{who} {n}" for who, n in s.rejected.items() if n)
+    if refused:
+        print(f"rejected messages: {refused} (malformed, oversized, implausible or refused schedules)", file=sys.stdout)
     if args.json:
         emit_json(s.to_json())
     return 0 if s.success else 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -10,7 +11,7 @@ import pytest
 from tandem.bus import Bus, router
 from tandem.run_log import open_recorder
 from tandem.scenario_file import load_scenario
-from tandem.sim_run import RunSummary, run_sim
+from tandem.sim_run import RunningCell, RunSummary, run_sim
 from tandem.task_model import prepare_task
 
 REPO = Path(__file__).resolve().parents[2]
@@ -28,6 +29,11 @@ def hub() -> Iterator[Bus]:
         bus.close()
 
 
+JUNK_FRAMES = (b"{not json", b"[" * 5000, b'{"type": "TrackerFrame", "version": 1}')
+"""What the recorded run gets on its tracker-frame key early on; the last names its type (so the log files it
+with the frames) but is no valid frame."""
+
+
 @pytest.fixture(scope="session")
 def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunSummary, Path]:
     """The tiny task run in the sim backend at 4x, recorded (cell `logs`): ~30 s, shared by the log tests."""
@@ -35,8 +41,17 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunSummary, Path
     model = prepare_task(scenario, 0)
     path = tmp_path_factory.mktemp("run") / "tiny.mcap"
     recorder = open_recorder(path, scenario, 0, "sim", 4.0, ["test"])
+    summary = None
+
+    def junk(cell: RunningCell) -> None:
+        # Malformed tracker frames from a peer: every subscriber of frames refuses and counts them, the log
+        # keeps them as they came, and every reader of the log must step over them.
+        time.sleep(1.0)
+        for payload in JUNK_FRAMES:
+            cell.bus.publish_raw(cell.keys.tracker_frame, payload)
+
     try:
-        summary = run_sim(scenario, TINY, [], model, 0, 4.0, CELL, recorder=recorder)
+        summary = run_sim(scenario, TINY, [], model, 0, 4.0, CELL, on_ready=junk, recorder=recorder)
     finally:
-        recorder.close()
+        recorder.close(None if summary is None else summary.to_json())
     return summary, path

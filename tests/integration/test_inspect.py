@@ -21,6 +21,7 @@ from messages.registry import MESSAGE_TYPES
 from tandem.cli_common import UsageError
 from tandem.commands import inspect
 from tandem.sim_run import RunSummary
+from tests.integration.conftest import JUNK_FRAMES
 
 RERUN = Path(sys.executable).parent / "rerun"
 
@@ -53,8 +54,8 @@ def test_export_writes_an_rrd_that_rerun_verifies_with_every_frame_command_and_e
     assert verified.returncode == 0, verified.stdout + verified.stderr
     direct = _counts_by_schema(run_log)
     assert summary.complete
-    assert summary.undecodable == 0
-    assert summary.frames == direct["tandem.TrackerFrame"] > 0
+    assert summary.undecodable == len(JUNK_FRAMES)  # the run's malformed frames, stepped over
+    assert summary.frames == direct["tandem.TrackerFrame"] - 1 > 0  # one of them was filed with the frames
     assert summary.commands == direct["tandem.WheelCommand"] > 0
     assert summary.events == direct["tandem.Event"] > 0
     assert summary.counts["Plan"] == direct["tandem.Plan"] == 1
@@ -74,7 +75,7 @@ def test_the_command_exports_next_to_the_log_and_reports_the_counts_as_json(
     assert rrd.is_file()
     direct = _counts_by_schema(run_log)
     assert (out["frames"], out["commands"], out["events"]) == (
-        direct["tandem.TrackerFrame"],
+        direct["tandem.TrackerFrame"] - 1,
         direct["tandem.WheelCommand"],
         direct["tandem.Event"],
     )
@@ -94,7 +95,9 @@ def test_a_log_cut_at_60_percent_still_exports_what_it_holds(run_log: Path, tmp_
     by_schema: Counter[str] = Counter()
     for c in scan.channels.values():
         by_schema[c.schema] += c.messages
-    assert 0 < summary.frames == by_schema["tandem.TrackerFrame"] < _counts_by_schema(run_log)["tandem.TrackerFrame"]
+    # The junk frames came 1 s into a 30 s run: within the first 60 %, one of them filed with the frames.
+    frames = by_schema["tandem.TrackerFrame"] - 1
+    assert 0 < summary.frames == frames < _counts_by_schema(run_log)["tandem.TrackerFrame"]
     assert summary.commands == by_schema["tandem.WheelCommand"]
     assert summary.events == by_schema["tandem.Event"]
 
@@ -102,11 +105,16 @@ def test_a_log_cut_at_60_percent_still_exports_what_it_holds(run_log: Path, tmp_
 def test_a_live_sink_fed_from_two_threads_writes_a_verified_rrd(run_log: Path, tmp_path: Path) -> None:
     scenario = load_run(run_log).scenario
     messages: list[object] = []
+    junk = 0
     with run_log.open("rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages():
             if channel.topic.startswith("tandem/"):
-                raw = json.loads(message.data)
-                messages.append(from_dict(MESSAGE_TYPES[raw["type"]], raw))
+                try:
+                    raw = json.loads(message.data)
+                    messages.append(from_dict(MESSAGE_TYPES[raw["type"]], raw))
+                except (ValueError, RecursionError, KeyError):
+                    junk += 1
+    assert junk == len(JUNK_FRAMES)
     rrd = tmp_path / "live.rrd"
     sink = live(rrd, scenario)
 

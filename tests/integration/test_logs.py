@@ -29,8 +29,14 @@ def test_the_recorded_run_reads_back_with_the_mcap_reader(recorded: tuple[RunSum
         s = reader.get_summary()
         assert s is not None
         assert s.statistics is not None
-        topics = {c.topic: (s.schemas[c.schema_id].name, c.message_encoding) for c in s.channels.values()}
-        counts = {c.topic: s.statistics.channel_message_counts[i] for i, c in s.channels.items()}
+        # The run also got three malformed tracker frames (conftest), kept as they came: the two that name no
+        # type on a channel of their own schema (`tandem.Unknown`) beside the frames' channel of the same topic.
+        ours = {i: c for i, c in s.channels.items() if s.schemas[c.schema_id].name != "tandem.Unknown"}
+        junk = [i for i in s.channels if i not in ours]
+        assert [s.channels[i].topic for i in junk] == ["tandem/logs/tracker/frame"]
+        assert s.statistics.channel_message_counts[junk[0]] == 2
+        topics = {c.topic: (s.schemas[c.schema_id].name, c.message_encoding) for c in ours.values()}
+        counts = {c.topic: s.statistics.channel_message_counts[i] for i, c in ours.items()}
         manifest = {m.name: m.metadata for m in reader.iter_metadata()}["manifest"]
     assert topics["tandem/logs/tracker/frame"] == ("tandem.TrackerFrame", "json")
     assert topics["tandem/logs/robot/r1/cmd"] == ("tandem.WheelCommand", "json")
@@ -200,3 +206,15 @@ def test_a_log_cut_anywhere_is_scanned_without_crashing(recorded: tuple[RunSumma
         assert not scan.complete
         assert previous <= scan.messages <= whole
         previous = scan.messages
+
+
+def test_rejected_messages_are_counted_in_the_summary_and_the_log(recorded: tuple[RunSummary, Path]) -> None:
+    """The recorded run got three malformed tracker frames: the coordinator and both daemons refused each."""
+    summary, path = recorded
+    assert summary.rejected["coordinator"] >= 3, summary.rejected
+    assert summary.rejected["r1"] >= 3
+    assert summary.rejected["r2"] >= 3
+    assert summary.success  # refused, and nothing else happened
+    scan = scan_log(path)
+    assert scan.rejected() == summary.rejected
+    assert scan.metadata["result"]["success"] is True
