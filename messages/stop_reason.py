@@ -28,6 +28,7 @@ class StopReason(StrEnum):
     PARTNER_LOST = "partner robot lost during a primitive"
     SCENARIO_MISMATCH = "scenario digest mismatch"  # sent with both digests after a colon
     SERIAL_PORT_LOST = "serial port lost"  # the daemon's status only: no command reaches the base then
+    BASE_SILENT = "base sensors silent"  # the port is open but no sensor frame came (powered off, Passive)
 
     @property
     def internal(self) -> bool:
@@ -56,7 +57,9 @@ class StopReason(StrEnum):
 
 
 _INTERNAL = frozenset({StopReason.NONE, StopReason.STALE_TRACKING, StopReason.NON_FINITE_COMMAND})
-_LATCHED = frozenset({StopReason.ESTOP, StopReason.COORDINATOR_LOST, StopReason.SCENARIO_MISMATCH})
+_LATCHED = frozenset(
+    {StopReason.ESTOP, StopReason.COORDINATOR_LOST, StopReason.SCENARIO_MISMATCH, StopReason.BASE_SILENT}
+)
 _WITH_DETAIL = (StopReason.ESTOP, StopReason.SCENARIO_MISMATCH)
 
 

@@ -228,6 +228,14 @@ class Create2Emulator:
         with self._cond:
             self._pending_garbage.extend(data)
 
+    def power_off(self) -> None:
+        """Switch the base off with its port left open: no more sensor frames, no motion (what a lab sees when a
+        battery dies or someone presses the power button; the OI's own Stop does the same)."""
+        with self._cond:
+            self._integrate(self._clock())
+            self._mode = OIMode.OFF
+            self._speeds_mm_s = (0, 0)
+
     def corrupt_next_checksum(self) -> None:
         """Send the next frame with its checksum off by one."""
         with self._cond:

@@ -49,6 +49,8 @@ class DaemonSettings:
 
     Attributes:
         tracking_timeout_s: no tracker frame for this long (wall clock) stops the base [s].
+        sensor_timeout_s: no sensor frame from the base for this long, its port still open (a base powered off
+            or dropped to Passive), is a fault: the base is stopped, latched, and the cell stops as a team [s].
         status_period_s: status publication period [s].
         watchdog_period_s: watchdog thread period [s].
     """
@@ -56,6 +58,7 @@ class DaemonSettings:
     tracking_timeout_s: float = 0.25
     status_period_s: float = 0.5
     watchdog_period_s: float = 0.02
+    sensor_timeout_s: float = 0.5
 
 
 class RobotDaemon:
@@ -116,6 +119,9 @@ class RobotDaemon:
         self._cell_t_ns = 0
         self._last_frame_wall: int | None = None
         self._tracking_lost = False
+        self._sensor_frames = 0  # the driver's frame count when the watchdog last looked
+        self._last_sensor_wall: int | None = None  # when that count last grew (None before the first frame)
+        self._base_silent = False
         self._coordinator_seen = False
         self.state = BaseState.STARTING
         self.reason = ""
@@ -374,6 +380,7 @@ class RobotDaemon:
             self.driver.service(now)
             for sample in self.driver.poll():
                 self.odometry_mm = (sample.left_mm, sample.right_mm)
+            self._watch_sensors(now)
             if self.driver.state is LinkState.DISCONNECTED:
                 self._set_state(BaseState.DISCONNECTED, StopReason.SERIAL_PORT_LOST)
                 if self.driver.reconnect(now):
@@ -385,6 +392,27 @@ class RobotDaemon:
                         self._set_state(BaseState.IDLE, "")
             if now - self._last_status_wall > round(self.settings.status_period_s * NS):
                 self._publish_status()
+
+    def _watch_sensors(self, now: int) -> None:
+        """A base that stops streaming with its port open (switched off, dropped to Passive) is a fault."""
+        frames = self.driver.frames
+        if frames != self._sensor_frames:
+            self._sensor_frames = frames
+            self._last_sensor_wall = now
+            if self._base_silent:
+                self._base_silent = False
+                self._event("base", "sensor frames resumed; the base stays stopped until the task restarts")
+            return
+        last = self._last_sensor_wall
+        if last is None or self._base_silent or self.driver.state is not LinkState.CONNECTED:
+            return
+        silent_s = (now - last) / NS
+        if silent_s > self.settings.sensor_timeout_s:
+            self._base_silent = True
+            self.controller.latch_stop(StopReason.BASE_SILENT)
+            self._send(0.0, 0.0)
+            self._event("fault", f"no sensor frame from the base for {silent_s:.2f} s (powered off or in Passive)")
+            self._set_state(BaseState.STOPPED, StopReason.BASE_SILENT)
 
     # -- outputs -----------------------------------------------------------------------------------------
 

@@ -134,7 +134,9 @@ def daemon_command(
     if realtime:
         cmd += ["--realtime", str(realtime)]
     cmd += ["--log-level", log_level]
-    return [*cmd, "--tracking-timeout", str(tracking_timeout_s)]
+    # A simulated base streams on the sim clock: a world stalled by CPU contention stalls its sensors too, so the
+    # sensor watchdog gets the tracking timeout's allowance.
+    return [*cmd, "--tracking-timeout", str(tracking_timeout_s), "--sensor-timeout", str(max(0.5, tracking_timeout_s))]
 
 
 def sim_cell_command(

@@ -63,6 +63,14 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help=f"stop the base when no tracker frame came for S seconds (default: {DaemonSettings.tracking_timeout_s})",
     )
     p.add_argument(
+        "--sensor-timeout",
+        type=positive_number,
+        default=DaemonSettings.sensor_timeout_s,
+        metavar="S",
+        help="a fault (base stopped, the cell stopped) when the base sent no sensor frame for S seconds "
+        f"(default: {DaemonSettings.sensor_timeout_s})",
+    )
+    p.add_argument(
         "--listen", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on"
     )
     p.add_argument(
@@ -145,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
             )
         ) as bus,
     ):
-        settings = DaemonSettings(tracking_timeout_s=args.tracking_timeout)
+        settings = DaemonSettings(tracking_timeout_s=args.tracking_timeout, sensor_timeout_s=args.sensor_timeout)
         daemon = RobotDaemon(
             scenario, args.robot, partner, driver, bus, CellKeys(args.cell), settings, on_fatal=on_fatal
         )

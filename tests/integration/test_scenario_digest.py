@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import subprocess
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from messages.keys import CellKeys
 from messages.runtime import BaseState
 from messages.scenario import Scenario
 from messages.scenario_digest import SHORT, ScenarioDigest, scenario_digest
+from messages.stop_reason import StopReason
 from messages.tracker import BodyPose, TrackerFrame
 from sim_backend.create2_emulator import Create2Emulator
 from tandem.bus import Bus, client
@@ -292,3 +294,26 @@ def test_a_malformed_schedule_is_refused_on_arrival_and_the_base_stays_at_rest(
         assert emu.wheel_speeds_mm_s == (0, 0)
         assert daemon.tick_faults == 0
         assert fatal == []
+
+
+def test_a_base_that_goes_silent_with_its_port_open_is_a_fault_within_half_a_second(
+    hub: Bus, cell: Coordinator, scenario: Scenario, base: tuple[Create2Emulator, Create2Driver]
+) -> None:
+    """A base switched off (or dropped to Passive) while its serial port stays open sends no sensor frames:
+    after 0.5 s the daemon stops it, latched, reports a fault and publishes its stop (the coordinator then
+    stops the cell as a team, as for any stopped robot)."""
+    emu, driver = base
+    with served_daemon(hub, scenario, scenario, driver) as (daemon, _fatal):
+        assert wait_for(lambda: driver.frames > 20, timeout=5.0)  # streaming, as a live base does
+        assert daemon.state is not BaseState.STOPPED
+        emu.power_off()
+        off = time.monotonic()
+        assert wait_for(lambda: daemon.reason == StopReason.BASE_SILENT, timeout=3.0, step=0.01)
+        took = time.monotonic() - off
+        print(f"base silent -> daemon fault after {took * 1e3:.0f} ms")
+        assert 0.45 < took < 0.5 + 0.4  # the timeout, plus room for the watchdog's period and a host stall
+        assert daemon.state is BaseState.STOPPED
+        assert daemon.controller.latched_reason == StopReason.BASE_SILENT
+        assert wait_for(lambda: "fault" in cell.kinds(), timeout=2.0)
+        faults = [e.detail for e in cell.events if e.kind == "fault"]
+        assert "no sensor frame from the base" in faults[0]
