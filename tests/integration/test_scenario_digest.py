@@ -305,15 +305,56 @@ def test_a_base_that_goes_silent_with_its_port_open_is_a_fault_within_half_a_sec
     emu, driver = base
     with served_daemon(hub, scenario, scenario, driver) as (daemon, _fatal):
         assert wait_for(lambda: driver.frames > 20, timeout=5.0)  # streaming, as a live base does
-        assert daemon.state is not BaseState.STOPPED
+        assert _state(daemon) is not BaseState.STOPPED
         emu.power_off()
         off = time.monotonic()
         assert wait_for(lambda: daemon.reason == StopReason.BASE_SILENT, timeout=3.0, step=0.01)
         took = time.monotonic() - off
         print(f"base silent -> daemon fault after {took * 1e3:.0f} ms")
         assert 0.45 < took < 0.5 + 0.4  # the timeout, plus room for the watchdog's period and a host stall
-        assert daemon.state is BaseState.STOPPED
+        assert _state(daemon) is BaseState.STOPPED
         assert daemon.controller.latched_reason == StopReason.BASE_SILENT
         assert wait_for(lambda: "fault" in cell.kinds(), timeout=2.0)
         faults = [e.detail for e in cell.events if e.kind == "fault"]
         assert "no sensor frame from the base" in faults[0]
+
+
+def test_a_control_tick_that_raises_stops_the_base_and_reports_once_then_counts(
+    hub: Bus,
+    cell: Coordinator,
+    scenario: Scenario,
+    base: tuple[Create2Emulator, Create2Driver],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A fault inside a tick (a bug, a value the check did not foresee) must not repeat silently on every frame:
+    the base is stopped, the schedule dropped, one `fault` event says why, later ones are numbered."""
+    emu, driver = base
+    with served_daemon(hub, scenario, scenario, driver) as (daemon, fatal):
+        assert wait_for(lambda: "r1" in cell.alive, timeout=5.0)
+        offer_schedule(hub, daemon, cell)
+        assert daemon.controller.schedule is not None
+
+        def broken(*_a: object, **_k: object) -> None:
+            raise ZeroDivisionError("float division by zero")
+
+        monkeypatch.setattr(daemon.controller, "tick", broken)
+        stream_frames(hub, lambda: daemon.tick_faults >= 3, n=400)
+        assert daemon.tick_faults >= 3
+        assert _schedule(daemon) is None
+        assert _state(daemon) is BaseState.STOPPED
+        assert emu.wheel_speeds_mm_s == (0, 0)
+        assert wait_for(lambda: cell.kinds().count("fault") >= 2, timeout=2.0)
+        with cell.lock:
+            faults = [e.detail for e in cell.events if e.kind == "fault"]
+        assert "control tick failed (ZeroDivisionError: float division by zero)" in faults[0]
+        assert "(fault 2)" in faults[1]
+        assert fatal == []
+
+
+# Read through functions: mypy would otherwise keep the narrowing of an earlier assert on the same attribute.
+def _state(daemon: RobotDaemon) -> BaseState:
+    return daemon.state
+
+
+def _schedule(daemon: RobotDaemon) -> Schedule | None:
+    return daemon.controller.schedule
