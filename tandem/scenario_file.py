@@ -183,6 +183,11 @@ class _Table:
         unit: str = "",
     ) -> float:
         value = self.raw(name)
+        # No field is unbounded: a magnitude no lab cell has (a mass of 1e308 kg, a 1e9 m wall) is refused here,
+        # naming the field, rather than blamed on the mechanics later.
+        cap = PLAUSIBLE_MAGNITUDE.get(unit, PLAUSIBLE_MAGNITUDE[""])
+        hi = cap if hi is None else hi
+        lo = -cap if lo is None else lo
         desc = _range_text(lo, hi, lo_open, unit)
         if value is _MISSING:
             if default is None:
@@ -282,6 +287,24 @@ class _Table:
             if name not in self.used:
                 allowed = ", ".join(sorted(self.used))
                 self.chk.add(self.key(name), f"a known key ({allowed})", "<unknown key>")
+
+
+PLAUSIBLE_MAGNITUDE: dict[str, float] = {
+    "m": 1000.0,
+    "kg": 1000.0,
+    "m/s": 10.0,
+    "m/s²": 100.0,
+    "N": 10_000.0,
+    "s": 86_400.0,
+    "Hz": 10_000.0,
+    "1/s": 1000.0,
+    "rad/s": 100.0,
+    "rad": 100.0,
+    "deg": 3600.0,
+    "": 1e6,
+}
+"""The largest magnitude a field of each unit may have unless its own range says otherwise: far beyond any lab
+cell (a 1 km workspace, a 1 t part, 10 m/s), and short of what makes the arithmetic meaningless."""
 
 
 def _range_text(lo: float | None, hi: float | None, lo_open: bool, unit: str) -> str:
@@ -494,7 +517,7 @@ def _read_control(chk: _Checker, raw: Mapping[str, object], robot: RobotSpec) ->
         return t.number(name, default=getattr(d, name), lo=0.0, unit=unit)
 
     control = ControlSpec(
-        rate_hz=positive("rate_hz", "Hz"),
+        rate_hz=t.number("rate_hz", default=d.rate_hz, lo=0.1, hi=1000.0, unit="Hz"),
         gain_per_s=positive("gain_per_s", "1/s"),
         offset_m=positive("offset_m", "m"),
         accel_m_s2=positive("accel_m_s2", "m/s²"),
@@ -523,9 +546,9 @@ def _read_planning(chk: _Checker, raw: Mapping[str, object]) -> PlanningSpec:
     t = _Table(chk, raw.get("planning", _MISSING), "planning", required=False)
     spec = PlanningSpec(
         planner=t.string("planner", default=d.planner, choices=("rrtconnect", "prm")),
-        time_limit_s=t.number("time_limit_s", default=d.time_limit_s, lo=0.0, lo_open=True, unit="s"),
+        time_limit_s=t.number("time_limit_s", default=d.time_limit_s, lo=0.0, lo_open=True, hi=3600.0, unit="s"),
         margin_m=t.number("margin_m", default=d.margin_m, lo=0.0, unit="m"),
-        check_step_m=t.number("check_step_m", default=d.check_step_m, lo=0.0, lo_open=True, hi=0.5, unit="m"),
+        check_step_m=t.number("check_step_m", default=d.check_step_m, lo=1e-4, hi=0.5, unit="m"),
         attempts=d.attempts if "attempts" not in t.data else t.integer("attempts", lo=1, hi=1000),
         correction_room=t.boolean("correction_room", default=d.correction_room),
     )
@@ -545,8 +568,8 @@ def _read_tracking(chk: _Checker, raw: Mapping[str, object]) -> TrackingSpec:
     spec = TrackingSpec(
         heading_tolerance_rad=heading,
         lateral_tolerance_m=t.number("lateral_tolerance_m", default=d.lateral_tolerance_m, lo=0.0, unit="m"),
-        min_push_m=t.number("min_push_m", default=d.min_push_m, lo=0.0, lo_open=True, unit="m"),
-        push_step_m=t.number("push_step_m", default=d.push_step_m, lo=0.0, lo_open=True, unit="m"),
+        min_push_m=t.number("min_push_m", default=d.min_push_m, lo=1e-3, unit="m"),
+        push_step_m=t.number("push_step_m", default=d.push_step_m, lo=1e-3, unit="m"),
         stop_fraction=t.number("stop_fraction", default=d.stop_fraction, lo=0.0, lo_open=True, hi=1.0),
         max_primitives=max_prims,
         envelope_samples=(
@@ -758,7 +781,8 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
     md = MechanicsSpec()
     mt = _Table(chk, raw.get("mechanics", _MISSING), "mechanics", required=False)
     mechanics = MechanicsSpec(
-        dt_s=mt.number("dt_s", default=md.dt_s, lo=0.0, lo_open=True, hi=1.0, unit="s"),
+        # Below 0.1 ms a primitive takes hundreds of thousands of steps: degenerate, not finer.
+        dt_s=mt.number("dt_s", default=md.dt_s, lo=1e-4, hi=1.0, unit="s"),
         g_m_s2=mt.number("g_m_s2", default=md.g_m_s2, lo=0.0, lo_open=True, unit="m/s²"),
         contact_gap_m=mt.number("contact_gap_m", default=md.contact_gap_m, lo=0.0, unit="m"),
         smoothing=mt.number("smoothing", default=md.smoothing, lo=0.0, lo_open=True, hi=1e-2),

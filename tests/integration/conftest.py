@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import time
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -13,6 +13,7 @@ from tandem.run_log import open_recorder
 from tandem.scenario_file import load_scenario
 from tandem.sim_run import RunningCell, RunSummary, run_sim
 from tandem.task_model import prepare_task
+from tests.integration.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = REPO / "tests" / "data" / "tiny_task.toml"
@@ -45,10 +46,14 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunSummary, Path
 
     def junk(cell: RunningCell) -> None:
         # Malformed tracker frames from a peer: every subscriber of frames refuses and counts them, the log
-        # keeps them as they came, and every reader of the log must step over them.
-        time.sleep(1.0)
-        for payload in JUNK_FRAMES:
-            cell.bus.publish_raw(cell.keys.tracker_frame, payload)
+        # keeps them as they came, and every reader of the log must step over them. Sent once both daemons
+        # report (their subscriptions are up by then), from a thread: the run goes on meanwhile.
+        def send() -> None:
+            if wait_for(lambda: {"r1", "r2"} <= set(cell.coordinator.last_status), timeout=60.0, step=0.05):
+                for payload in JUNK_FRAMES:
+                    cell.bus.publish_raw(cell.keys.tracker_frame, payload)
+
+        threading.Thread(target=send, daemon=True).start()
 
     try:
         summary = run_sim(scenario, TINY, [], model, 0, 4.0, CELL, on_ready=junk, recorder=recorder)

@@ -119,7 +119,7 @@ def test_bad_input_exits_2_with_a_named_problem(tmp_path: Path) -> None:
     assert "unknown primitive(s) z+" in proc.stderr
     proc = tandem("bounds", "x+", "--set", "part.mass_kg=-1", check=False)
     assert proc.returncode == 2
-    assert "--set: part.mass_kg: expected a number > 0 [kg], found -1" in proc.stderr
+    assert "--set: part.mass_kg: expected a number in (0, 1000] [kg], found -1" in proc.stderr
     proc = tandem("scenario", "--scenario", str(tmp_path / "none.toml"), check=False)
     assert proc.returncode == 2
     assert "expected a readable TOML file" in proc.stderr

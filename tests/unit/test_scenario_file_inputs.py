@@ -68,3 +68,25 @@ def test_arrays_nested_too_deeply_are_a_syntax_error_not_a_recursion_error(tmp_p
         load_scenario(deep)
     with pytest.raises(ScenarioError, match=r"nests arrays or tables too deeply"):
         load_scenario(L_SHAPE, ["phi.t_max_N=" + "[" * 100_000])
+
+
+@pytest.mark.parametrize(
+    ("override", "field", "expected"),
+    [
+        ("part.mass_kg=1e308", "part.mass_kg", "a number in (0, 1000] [kg]"),
+        ("robot.radius_m=1e308", "robot.radius_m", "a number in (0, 1000] [m]"),
+        ("errors.E_v_m_s=1e9", "errors.E_v_m_s", "a number in [0, 10] [m/s]"),
+        ("mechanics.dt_s=1e-300", "mechanics.dt_s", "a number in [0.0001, 1] [s]"),
+        ("control.rate_hz=1e9", "control.rate_hz", "a number in [0.1, 1000] [Hz]"),
+        ("base.push_force_max_N=1e300", "base.push_force_max_N", "a number in (0, 10000] [N]"),
+        ("task.start.x_m=-1e12", "task.start.x_m", "a number in [-1000, 1000] [m]"),
+    ],
+)
+def test_every_physical_field_has_a_plausible_range(override: str, field: str, expected: str) -> None:
+    """An absurd magnitude is refused by name, with the range, not accepted and blamed on the mechanics later."""
+    scenario = REPO / "scenarios" / "assembly.toml"
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(scenario, [override])
+    text = str(err.value)
+    assert field in text
+    assert expected in text

@@ -47,7 +47,12 @@ def test_who_decides_each_reason() -> None:
     internal = {r for r in StopReason if r.internal}
     latched = {r for r in StopReason if r.latched}
     assert internal == {StopReason.NONE, StopReason.STALE_TRACKING, StopReason.NON_FINITE_COMMAND}
-    assert latched == {StopReason.ESTOP, StopReason.COORDINATOR_LOST, StopReason.SCENARIO_MISMATCH}
+    assert latched == {
+        StopReason.ESTOP,
+        StopReason.COORDINATOR_LOST,
+        StopReason.SCENARIO_MISMATCH,
+        StopReason.BASE_SILENT,
+    }
     # The team stop is neither: external, but it ends with the schedule.
     assert not StopReason.PARTNER_LOST.internal
     assert not StopReason.PARTNER_LOST.latched
