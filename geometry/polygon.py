@@ -66,6 +66,10 @@ def self_intersection(vertices: F64) -> tuple[int, int] | None:
     for k in range(n):
         if np.allclose(vertices[k], vertices[(k + 1) % n]):
             return (k, k)
+    import shapely  # its sweep answers "simple?" in O(n log n); the pair loop below only runs for a crossing
+
+    if n >= 3 and shapely.LinearRing(vertices).is_simple:
+        return None
     for i in range(n):
         for j in range(i + 2, n):
             if i == 0 and j == n - 1:

@@ -289,6 +289,9 @@ class _Table:
                 self.chk.add(self.key(name), f"a known key ({allowed})", "<unknown key>")
 
 
+MAX_POLYGON_VERTICES = 256
+"""The most vertices a part or obstacle polygon may have (far more than a pushed part needs)."""
+
 PLAUSIBLE_MAGNITUDE: dict[str, float] = {
     "m": 1000.0,
     "kg": 1000.0,
@@ -327,6 +330,9 @@ def _polygon(t: _Table, name: str) -> tuple[Point, ...] | None:
     """A simple, clockwise polygon."""
     pts = t.points(name, min_count=3)
     if pts is None:
+        return None
+    if len(pts) > MAX_POLYGON_VERTICES:
+        t.chk.add(t.key(name), f"at most {MAX_POLYGON_VERTICES} vertices", f"<{len(pts)} vertices>")
         return None
     v = np.array(pts)
     crossing = self_intersection(v)
@@ -599,7 +605,10 @@ def _read_workspace(chk: _Checker, raw: Mapping[str, object]) -> WorkspaceSpec |
             name = ot.string("name", default=f"obstacle{i}")
             pts = ot.points("vertices_m", min_count=3)
             ot.close()
-            if pts is not None:
+            if pts is not None and len(pts) > MAX_POLYGON_VERTICES:
+                where = f"workspace.obstacles[{i}].vertices_m"
+                chk.add(where, f"at most {MAX_POLYGON_VERTICES} vertices", f"<{len(pts)} vertices>")
+            elif pts is not None:
                 v = np.array(pts)
                 if self_intersection(v) is not None or abs(signed_area(v)) == 0.0:
                     chk.add(f"workspace.obstacles[{i}].vertices_m", "a simple polygon", "<crossing edges>")

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from geometry.linalg import F64
-from geometry.polygon import self_intersection, signed_area
+from geometry.polygon import signed_area
 from messages.scenario import MechanicsSpec
 from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
 from sim_backend.mechanics.contact_problem import ContactGeometry, build_problem, contact_geometry
@@ -88,25 +88,63 @@ class _Reader:
         where = f"{self.path}:{line}" if line else self.path
         return UsageError(f"{where}: {field}: expected {expected}, found {found!r}")
 
-    def number(self, obj: dict[str, Any], key: str, *, lo: float | None = None, positive: bool = False) -> float:
+    def number(
+        self,
+        obj: dict[str, Any],
+        key: str,
+        *,
+        lo: float | None = None,
+        positive: bool = False,
+        hi: float | None = None,
+        unit: str = "",
+    ) -> float:
         value = obj.get(key)
         x = float(value) if isinstance(value, int | float) and not isinstance(value, bool) else math.nan
         ok = math.isfinite(x) and not (positive and x <= 0.0) and not (lo is not None and x < lo)
+        ok = ok and not (hi is not None and x > hi)
         if not ok:
-            what = "a number > 0" if positive else (f"a number ≥ {lo:g}" if lo is not None else "a number")
-            raise self.fail(key, what, value)
+            u = f" [{unit}]" if unit else ""
+            if hi is not None:
+                what = f"a number in {'(0' if positive else f'[{lo if lo is not None else -hi:g}'}, {hi:g}]{u}"
+            else:
+                what = "a number > 0" if positive else (f"a number ≥ {lo:g}" if lo is not None else "a number")
+                what += u
+            raise self.fail(key, what, _short(value))
         return x
 
-    def array(self, value: object, field: str, shape: tuple[int | None, ...]) -> F64:
+    def array(self, value: object, field: str, shape: tuple[int | None, ...], *, limit: float = 1e3) -> F64:
+        dims = " × ".join("n" if s is None else str(s) for s in shape)
+        expected = f"an array of {dims} finite numbers of magnitude ≤ {limit:g}"
+        # Numbers only: numpy would read ["1", "2"] as floats, and a string is no coordinate.
+        if not _numbers_only(value, len(shape)):
+            raise self.fail(field, expected, _short(value))
         try:
             arr = np.array(value, dtype=np.float64)
         except (TypeError, ValueError):
             arr = np.zeros(0)
         good = arr.ndim == len(shape) and all(s is None or s == n for s, n in zip(shape, arr.shape, strict=False))
-        if not good or not np.all(np.isfinite(arr)):
-            dims = " × ".join("n" if s is None else str(s) for s in shape)
-            raise self.fail(field, f"an array of {dims} finite numbers", value)
+        if not good or not np.all(np.isfinite(arr)) or np.any(np.abs(arr) > limit):
+            raise self.fail(field, expected, _short(value))
         return arr
+
+
+def _numbers_only(value: object, depth: int) -> bool:
+    """`value` is a list nested `depth` deep whose leaves are ints or floats (never bools or strings)."""
+    if depth == 0:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if not isinstance(value, list) or len(value) > MAX_POLYGON_VERTICES:
+        return False
+    return all(_numbers_only(v, depth - 1) for v in value)
+
+
+def _short(value: object, limit: int = 80) -> object:
+    """`value`, or its text cut to `limit` characters for an error message (a 5000-vertex polygon is not shown)."""
+    text = repr(value)
+    return value if len(text) <= limit else text[: limit - 1] + "…"
+
+
+MAX_POLYGON_VERTICES = 256
+"""The most vertices a part polygon may have: far more than any pushed part needs, few enough to check quickly."""
 
 
 def read_contact_input(path: Path, mechanics: MechanicsSpec | None = None) -> ContactInput:
@@ -137,32 +175,65 @@ def read_contact_input(path: Path, mechanics: MechanicsSpec | None = None) -> Co
     for key in data:
         if key not in _KNOWN:
             raise r.fail(key, "a known key (" + ", ".join(sorted(_KNOWN)) + ")", "<unknown key>")
-    polygon = r.array(data.get("polygon"), "polygon", (None, 2))
-    if len(polygon) < 3 or self_intersection(polygon) is not None or signed_area(polygon) == 0.0:
-        raise r.fail("polygon", "a simple polygon of at least 3 vertices", data.get("polygon"))
+    raw_polygon = data.get("polygon")
+    if isinstance(raw_polygon, list) and len(raw_polygon) > MAX_POLYGON_VERTICES:
+        raise r.fail("polygon", f"at most {MAX_POLYGON_VERTICES} vertices", f"{len(raw_polygon)} vertices")
+    polygon = r.array(raw_polygon, "polygon", (None, 2), limit=100.0)
+    if len(polygon) < 3 or not is_simple_polygon(polygon) or signed_area(polygon) == 0.0:
+        raise r.fail("polygon", "a simple polygon of at least 3 vertices", _short(raw_polygon))
     if signed_area(polygon) > 0.0:
         polygon = polygon[::-1].copy()  # the solver's normals follow from geometry; keep Tandem's clockwise order
     pose = r.array(data.get("pose"), "pose", (3,))
-    supports = r.array(data.get("supports"), "supports", (3, 2))
-    mass = r.number(data, "mass_kg", positive=True)
-    mu_s = r.number(data, "mu_s", positive=True)
-    mu_c = r.number(data, "mu_c", lo=0.0)
-    radius = r.number(data, "robot_radius_m", positive=True)
+    supports = r.array(data.get("supports"), "supports", (3, 2), limit=100.0)
+    mass = r.number(data, "mass_kg", positive=True, hi=1000.0, unit="kg")
+    mu_s = r.number(data, "mu_s", positive=True, hi=10.0)
+    mu_c = r.number(data, "mu_c", lo=0.0, hi=10.0)
+    radius = r.number(data, "robot_radius_m", positive=True, hi=10.0, unit="m")
     robots = data.get("robots")
     if not isinstance(robots, list) or len(robots) != 2 or not all(isinstance(x, dict) for x in robots):
         raise r.fail("robots", 'two objects {"center": [x, y], "velocity": [vx, vy]}', robots)
     centres = np.array([r.array(rb.get("center"), f"robots[{i}].center", (2,)) for i, rb in enumerate(robots)])
-    velocities = np.array([r.array(rb.get("velocity"), f"robots[{i}].velocity", (2,)) for i, rb in enumerate(robots)])
+    velocities = np.array(
+        [r.array(rb.get("velocity"), f"robots[{i}].velocity", (2,), limit=10.0) for i, rb in enumerate(robots)]
+    )
     m = mechanics or MechanicsSpec()
-    g = r.number(data, "g_m_s2", positive=True) if "g_m_s2" in data else m.g_m_s2
-    gap = r.number(data, "contact_gap_m", lo=0.0) if "contact_gap_m" in data else m.contact_gap_m
-    smoothing = r.number(data, "smoothing", positive=True) if "smoothing" in data else m.smoothing
-    dt = r.number(data, "dt_s", positive=True) if data.get("dt_s") is not None else None
+    g = r.number(data, "g_m_s2", positive=True, hi=100.0, unit="m/s²") if "g_m_s2" in data else m.g_m_s2
+    gap = r.number(data, "contact_gap_m", lo=0.0, hi=1.0, unit="m") if "contact_gap_m" in data else m.contact_gap_m
+    smoothing = r.number(data, "smoothing", positive=True, hi=1e-2) if "smoothing" in data else m.smoothing
+    dt = r.number(data, "dt_s", positive=True, hi=1.0, unit="s") if data.get("dt_s") is not None else None
+    _refuse_overlap(r, polygon, pose, centres, radius, gap)
     try:
         support_loads_checked(supports, mass * g)
     except SupportError as err:
         raise r.fail("supports", "three non-collinear points around the COM (the body-frame origin)", str(err)) from err
     return ContactInput(polygon, pose, supports, mass, mu_s, mu_c, radius, centres, velocities, g, gap, smoothing, dt)
+
+
+def is_simple_polygon(vertices: F64) -> bool:
+    """No repeated vertex and no two edges crossing (shapely's sweep: fast for any size)."""
+    import shapely
+
+    n = len(vertices)
+    if any(np.allclose(vertices[k], vertices[(k + 1) % n]) for k in range(n)):
+        return False
+    ring = shapely.LinearRing(vertices)
+    return bool(ring.is_simple)
+
+
+def _refuse_overlap(r: _Reader, polygon: F64, pose: F64, centres: F64, radius: float, gap: float) -> None:
+    """A robot disk that overlaps the part by more than the contact gap is a broken state, not a contact."""
+    import shapely
+
+    c, s_ = math.cos(pose[2]), math.sin(pose[2])
+    world = polygon @ np.array([[c, s_], [-s_, c]]) + pose[:2]
+    part = shapely.Polygon(world)
+    for j, centre in enumerate(centres):
+        point = shapely.Point(float(centre[0]), float(centre[1]))
+        inside = part.contains(point)
+        depth = radius + (part.exterior.distance(point) if inside else -part.distance(point))
+        if inside or depth > max(gap, 1e-9):
+            where = "its centre is inside the part" if inside else f"it overlaps the part by {depth * 100:.2f} cm"
+            raise r.fail(f"robots[{j}].center", "a robot disk outside the part (touching at most)", where)
 
 
 def build_contact_problem(cfg: ContactInput) -> tuple[ContactProblem, ContactGeometry]:

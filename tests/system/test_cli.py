@@ -67,7 +67,7 @@ def test_contact_rejects_a_bad_file_with_its_field_and_line(tmp_path: Path) -> N
     proc = tandem("contact", str(bad), check=False)
     assert proc.returncode == 2
     line = next(i for i, ln in enumerate(bad.read_text().splitlines(), start=1) if '"mu_c"' in ln)
-    assert f"{bad}:{line}: mu_c: expected a number ≥ 0, found -0.5" in proc.stderr
+    assert f"{bad}:{line}: mu_c: expected a number in [0, 10], found -0.5" in proc.stderr
 
 
 def test_rollout_nominal_prints_the_final_displacement() -> None:

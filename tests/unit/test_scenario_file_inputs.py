@@ -90,3 +90,17 @@ def test_every_physical_field_has_a_plausible_range(override: str, field: str, e
     text = str(err.value)
     assert field in text
     assert expected in text
+
+
+def test_a_polygon_of_thousands_of_vertices_is_refused_quickly(tmp_path: Path) -> None:
+    import math
+    import time
+
+    n = 20_000
+    ring = ", ".join(f"[{math.cos(-2 * math.pi * k / n):.6f}, {math.sin(-2 * math.pi * k / n):.6f}]" for k in range(n))
+    path = tmp_path / "big.toml"
+    path.write_text(f'extends = "{L_SHAPE}"\n\n[part]\nvertices_m = [{ring}]\n')
+    started = time.perf_counter()
+    with pytest.raises(ScenarioError, match=r"part.vertices_m: expected at most 256 vertices"):
+        load_scenario(path)
+    assert time.perf_counter() - started < 10.0  # the pairwise crossing check alone took minutes
