@@ -11,7 +11,7 @@ DEMO_SPEED ?= 20
 PYTEST_WORKERS ?= 2
 XDIST  := -n $(PYTEST_WORKERS) --dist loadgroup
 
-.PHONY: setup demo test test-fast lint typecheck bench clean
+.PHONY: setup demo test test-fast lint typecheck bench soak clean
 
 setup: $(STAMP) $(KERNELS)
 
@@ -48,6 +48,10 @@ typecheck: setup
 
 bench: setup
 	$(PY) bench/run_all.py
+
+# A long simulated task at high speed (also part of `make bench`): memory flat, no missed period, log complete.
+soak: setup
+	$(PY) bench/soak.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
