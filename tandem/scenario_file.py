@@ -197,7 +197,10 @@ class _Table:
         if not _is_number(value):
             self.chk.add(self.key(name), desc, value)
             return math.nan
-        x = float(cast(float, value))
+        try:
+            x = float(cast(float, value))
+        except OverflowError:  # an integer beyond any float (TOML integers have no size limit)
+            x = math.inf
         bad = not math.isfinite(x)
         bad |= lo is not None and (x <= lo if lo_open else x < lo)
         bad |= hi is not None and x > hi

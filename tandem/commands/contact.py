@@ -99,7 +99,10 @@ class _Reader:
         unit: str = "",
     ) -> float:
         value = obj.get(key)
-        x = float(value) if isinstance(value, int | float) and not isinstance(value, bool) else math.nan
+        try:
+            x = float(value) if isinstance(value, int | float) and not isinstance(value, bool) else math.nan
+        except OverflowError:  # a JSON integer beyond any float
+            x = math.inf
         ok = math.isfinite(x) and not (positive and x <= 0.0) and not (lo is not None and x < lo)
         ok = ok and not (hi is not None and x > hi)
         if not ok:
@@ -120,7 +123,7 @@ class _Reader:
             raise self.fail(field, expected, _short(value))
         try:
             arr = np.array(value, dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             arr = np.zeros(0)
         good = arr.ndim == len(shape) and all(s is None or s == n for s, n in zip(shape, arr.shape, strict=False))
         if not good or not np.all(np.isfinite(arr)) or np.any(np.abs(arr) > limit):

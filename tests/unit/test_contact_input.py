@@ -40,6 +40,8 @@ def test_the_recorded_state_reads(tmp_path: Path) -> None:
     [
         ({"mass_kg": "3.0"}, "mass_kg", "a number in (0, 1000] [kg]"),
         ({"mass_kg": 1e308}, "mass_kg", "a number in (0, 1000] [kg]"),
+        ({"mass_kg": 10**400}, "mass_kg", "a number in (0, 1000] [kg]"),
+        ({"pose": [10**400, 0, 0]}, "pose", "an array of 3 finite numbers"),
         ({"robot_radius_m": 1e9}, "robot_radius_m", "a number in (0, 10] [m]"),
         ({"mu_c": True}, "mu_c", "a number in [0, 10]"),
         ({"pose": ["0", "0", "0"]}, "pose", "an array of 3 finite numbers"),

@@ -34,7 +34,14 @@ FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCh
 L_SHAPE = REPO / "scenarios" / "l_shape.toml"
 
 # JSON-like values, nested a few levels deep, with the odd huge or non-finite number.
-scalars = st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=20)
+scalars = (
+    st.none()
+    | st.booleans()
+    | st.integers()
+    | st.integers(min_value=10**300, max_value=10**400)  # beyond any float
+    | st.floats()
+    | st.text(max_size=20)
+)
 json_values = st.recursive(
     scalars,
     lambda inner: st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=10), inner, max_size=5),
@@ -102,6 +109,7 @@ def test_the_stream_parser_never_raises_and_finds_every_real_frame(parts: list[b
 toml_keys = st.text(alphabet=string.ascii_lowercase + "_.", min_size=1, max_size=25)
 toml_values = st.one_of(
     st.integers(),
+    st.integers(min_value=10**300, max_value=10**400),
     st.floats(allow_nan=True, allow_infinity=True).map(repr),
     st.text(max_size=15).map(json.dumps),
     st.lists(st.integers(-5, 5), max_size=4).map(str),

@@ -80,6 +80,7 @@ def test_arrays_nested_too_deeply_are_a_syntax_error_not_a_recursion_error(tmp_p
         ("control.rate_hz=1e9", "control.rate_hz", "a number in [0.1, 1000] [Hz]"),
         ("base.push_force_max_N=1e300", "base.push_force_max_N", "a number in (0, 10000] [N]"),
         ("task.start.x_m=-1e12", "task.start.x_m", "a number in [-1000, 1000] [m]"),
+        (f"part.mass_kg={10**400}", "part.mass_kg", "a number in (0, 1000] [kg]"),  # beyond any float
     ],
 )
 def test_every_physical_field_has_a_plausible_range(override: str, field: str, expected: str) -> None:
