@@ -258,3 +258,30 @@ def credentials_from_environment(environ: dict[str, str] | None = None) -> Crede
         msg = f'{path}: expected {{"user": "...", "password": "..."}}'
         raise SecurityError(msg)
     return Credentials(data["user"], data["password"])
+
+
+def is_loopback(endpoint: str) -> bool:
+    """`endpoint` (`tcp/HOST:PORT`, `tls/…`) listens on loopback only."""
+    host = endpoint.partition("/")[2].rsplit(":", 1)[0].strip("[]")
+    return host in ("127.0.0.1", "::1", "localhost")
+
+
+def check_listen(endpoints: Sequence[str], authenticated: bool, insecure: bool, how: str) -> None:
+    """Refuse to listen off loopback without authentication (anyone who reaches the port could drive a robot).
+
+    Args:
+        endpoints: where the session would listen.
+        authenticated: the session requires credentials or certificates.
+        insecure: the user asked for an open bus (an isolated network).
+        how: what to do instead, for the message.
+
+    Raises:
+        SecurityError: an exposed endpoint, unauthenticated and not `insecure`.
+    """
+    exposed = [e for e in endpoints if not is_loopback(e)]
+    if exposed and not authenticated and not insecure:
+        msg = (
+            f"refusing to listen on {exposed[0]} without authentication: anyone who reaches it could drive the "
+            f"robots. {how}, or pass --insecure on an isolated network"
+        )
+        raise SecurityError(msg)

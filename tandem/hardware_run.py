@@ -30,6 +30,8 @@ from tandem.bus_security import (
     RunCredentials,
     SecurityError,
     cell_access_control,
+    check_listen,
+    is_loopback,
 )
 from tandem.cell_keys import tls_files
 from tandem.coordinator import Coordinator
@@ -89,11 +91,6 @@ class BusPlan:
         return env
 
 
-def _loopback(endpoint: str) -> bool:
-    host = endpoint.partition("/")[2].rsplit(":", 1)[0].strip("[]")
-    return host in ("127.0.0.1", "::1", "localhost")
-
-
 def bus_plan(listen: Sequence[str], keys: CellKeys, keys_dir: Path | None, insecure: bool) -> BusPlan:
     """The router's endpoints and security for a hardware cell, refusing an open bus on the network.
 
@@ -108,7 +105,7 @@ def bus_plan(listen: Sequence[str], keys: CellKeys, keys_dir: Path | None, insec
     if keys_dir is not None:
         subjects = {identity: {"cert_common_names": [identity]} for identity in IDENTITIES}
         security = BusSecurity(tls=tls_files(keys_dir, COORDINATOR), access_control=cell_access_control(keys, subjects))
-        endpoints = tuple(listen) if any(_loopback(e) for e in listen) else (*listen, "tls/127.0.0.1:0")
+        endpoints = tuple(listen) if any(is_loopback(e) for e in listen) else (*listen, "tls/127.0.0.1:0")
         return BusPlan(endpoints, security, None, keys_dir)
     if insecure:
         return BusPlan(tuple(listen), None, None, None)
@@ -133,14 +130,7 @@ def check_bus_plan(listen: Sequence[str], keys_dir: Path | None, insecure: bool)
         for identity in IDENTITIES:
             tls_files(keys_dir, identity)
         return
-    exposed = [e for e in listen if not _loopback(e)]
-    if exposed and not insecure:
-        msg = (
-            f"refusing to listen on {exposed[0]} without authentication: anyone who reaches it could drive the "
-            "robots. Make the cell's certificates with `tandem keys DIR` and pass --keys DIR (tls/ endpoints), "
-            "or pass --insecure on an isolated network"
-        )
-        raise SecurityError(msg)
+    check_listen(listen, False, insecure, "Make the cell's certificates with `tandem keys DIR` and pass --keys DIR")
 
 
 @contextmanager

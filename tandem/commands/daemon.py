@@ -46,6 +46,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help=f"base protocol (default: {DEFAULT_PROTOCOL})",
     )
     add_keys_option(p)
+    p.add_argument(
+        "--insecure", action="store_true", help="allow --listen off loopback without --keys (an isolated network)"
+    )
     add_cell_option(p)
     p.add_argument(
         "--connect",
@@ -115,6 +118,12 @@ def run(args: argparse.Namespace) -> int:
     if not args.connect and not args.listen:
         msg = "give --connect ENDPOINT (the coordinator's router) or --listen ENDPOINT"
         raise UsageError(msg)
+    from tandem.bus_security import SecurityError, check_listen
+
+    try:
+        check_listen(args.listen, args.keys is not None, args.insecure, "Pass --keys DIR (`tandem keys`)")
+    except SecurityError as err:
+        raise UsageError(str(err)) from err
     # A daemon on a robot logs every event (its journal is the robot's record); `tandem run` passes `warning`.
     logging.getLogger().setLevel(min(logging.getLogger().level, getattr(logging, args.log_level.upper())))
     # A thread waiting for the GIL gets it after at most the switch interval: at CPython's 5 ms the frame

@@ -36,6 +36,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument(
         "--connect", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="Zenoh endpoint to join"
     )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="allow --listen off loopback: anyone who reaches it gets the run's schedules (an isolated network)",
+    )
     add_json_option(p)
     p.set_defaults(run=run)
 
@@ -59,6 +64,13 @@ def run(args: argparse.Namespace) -> int:
         # Alone, the replay is the cell's router: it listens where a coordinator's router does by default.
         listen = tuple(args.listen) or (() if args.connect else field_default(HardwareSpec, "listen"))
         mode = "client" if args.connect and not args.listen else "router"
+        if mode == "router":
+            from tandem.bus_security import SecurityError, check_listen
+
+            try:
+                check_listen(listen, False, args.insecure, "Re-publish on loopback (the default)")
+            except SecurityError as err:
+                raise UsageError(str(err)) from err
         with Bus(BusConfig(mode=mode, listen=listen, connect=tuple(args.connect), block=True)) as bus:
             sent = republish(args.file, bus.publish_raw, args.rate)
     except ReplayError as err:

@@ -45,7 +45,9 @@ def test_the_recorded_run_reads_back_with_the_mcap_reader(recorded: tuple[RunSum
     assert topics["/viz/scene"] == ("foxglove.SceneUpdate", "protobuf")
     # 100 Hz tracker over the cell time of the task, every frame logged (publishers block, never drop).
     assert counts["tandem/logs/tracker/frame"] >= 0.95 * summary.sim_time_s * 100
-    assert counts["/viz/part/pose"] == -(-counts["tandem/logs/tracker/frame"] // 10)  # one frame in ten
+    # One frame in ten is drawn; the malformed frame filed with the frames draws nothing if its turn came.
+    drawn = -(-counts["tandem/logs/tracker/frame"] // 10)
+    assert counts["/viz/part/pose"] in (drawn - 1, drawn)
     assert counts["tandem/logs/plan"] == 1
     assert topics["tandem/logs/sim/contacts"] == ("tandem.ContactForces", "json")
     assert counts["tandem/logs/sim/contacts"] >= 0.95 * summary.sim_time_s * 25  # one per control period

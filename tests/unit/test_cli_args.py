@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tandem.cli import COMMANDS, build_parser
+from tandem.cli import COMMANDS, build_parser, main
 from tandem.cli_common import DEFAULT_SCENARIO, TASK_SCENARIO
 from tests.conftest import REPO
 
@@ -210,3 +210,19 @@ def test_every_command_is_listed_in_the_full_parser(capsys: pytest.CaptureFixtur
     listed = capsys.readouterr().out
     for name in COMMANDS:
         assert f"    {name} " in listed
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["daemon", TINY, "--robot", "r1", "--port", "/dev/null", "--listen", "tcp/0.0.0.0:7999"],
+        ["replay", CONTACT, "--listen", "tcp/10.0.0.5:7447"],
+    ],
+)
+def test_no_command_listens_off_loopback_without_authentication(
+    argv: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "refusing to listen on" in err
+    assert "without authentication" in err
