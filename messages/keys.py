@@ -5,7 +5,7 @@
 | `tandem/<cell>/tracker/frame` | `TrackerFrame` | tracker bridge or simulated tracker |
 | `tandem/<cell>/estimate` | `Estimate` | coordinator |
 | `tandem/<cell>/plan` | `Plan` | coordinator |
-| `tandem/<cell>/events` | `Event` | every process |
+| `tandem/<cell>/events/<identity>` | `Event` | every process, each on its own identity's key |
 | `tandem/<cell>/estop/<identity>` | `EStop` | anyone, each on its own identity's key (the source of record) |
 | `tandem/<cell>/robot/<id>/schedule` | `Schedule` | coordinator |
 | `tandem/<cell>/robot/<id>/cmd` | `WheelCommand` | robot daemon (what it sent to its base) |
@@ -73,8 +73,15 @@ class CellKeys:
 
     @property
     def events(self) -> str:
-        """Events of every process."""
-        return f"{self.root}/events"
+        """Events of every process: `events/<identity>` (what a subscriber subscribes to)."""
+        return f"{self.root}/events/*"
+
+    def events_from(self, identity: str) -> str:
+        """The key `identity` reports its events on (only that identity may publish there)."""
+        if not _NAME.match(identity):
+            msg = f"identity {identity!r} must be one key chunk of letters, digits, '_' or '-'"
+            raise ValueError(msg)
+        return f"{self.root}/events/{identity}"
 
     @property
     def estop(self) -> str:

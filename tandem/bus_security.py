@@ -6,15 +6,15 @@ process), `r1`, `r2` (the robot daemons), `sim` (the simulated cell: world, trac
 each connecting session (user/password, or a TLS client certificate whose common name is the identity) and
 filters every message by identity (`cell_access_control`):
 
-- everyone may read the cell, report events and e-stop it;
+- everyone may read the cell, and report events and e-stop it on its own identity's keys;
 - only the coordinator sends schedules, plans and estimates (it is the router: nothing remote may publish them);
 - only daemon rX publishes its reports under `robot/rX/` (commands sent, status, serial traffic);
 - only the tracker source publishes frames.
 
-An e-stop goes out on `estop/<identity>`, a key only that identity may publish on, so its recorded source is the
-authenticated one. A sim run makes fresh per-run passwords (`RunCredentials`); its children read theirs from a
-file named in `TANDEM_BUS_CREDENTIALS` (never on a command line). A hardware cell uses mutual TLS with one
-certificate per process, made by `tandem keys`.
+An e-stop goes out on `estop/<identity>` and an event on `events/<identity>`, keys only that identity may publish
+on, so their recorded source is the authenticated one. A sim run makes fresh per-run passwords
+(`RunCredentials`); its children read theirs from a file named in `TANDEM_BUS_CREDENTIALS` (never on a command
+line). A hardware cell uses mutual TLS with one certificate per process, made by `tandem keys`.
 """
 
 from __future__ import annotations
@@ -158,7 +158,7 @@ def cell_access_control(keys: CellKeys, subjects: dict[str, dict[str, list[str]]
     subject_list = []
     for identity, match in subjects.items():
         subject_list.append({"id": identity, **match})
-        writes = [*writable_keys(keys, identity), keys.events, keys.estop_from(identity)]
+        writes = [*writable_keys(keys, identity), keys.events_from(identity), keys.estop_from(identity)]
         rules.append(_rule(f"write {identity}", ["put"], ["ingress"], writes))
         granted = ["read", "deliver", f"write {identity}"]
         tokens = liveliness_keys(keys, identity)

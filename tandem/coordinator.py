@@ -314,4 +314,4 @@ class Coordinator:
         e = Event(max(self.now(), 0), "coordinator", kind, detail)
         self.events.append(e)
         _log.info("coordinator %s: %s", kind, detail)
-        self.bus.publish(self.keys.events, e)
+        self.bus.publish(self.keys.events_from(COORDINATOR), e)

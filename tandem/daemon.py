@@ -11,7 +11,7 @@ scenario digest matches its own, and declares its liveliness token only then, so
 for both robots' tokens, never starts a task with a daemon that runs another scenario. A mismatch latches a
 stop, is an event, and ends the daemon through `on_fatal`.
 
-Every state change is an `Event` on `tandem/<cell>/events`; the status goes out on every change and at 2 Hz.
+Every state change is an `Event` on `tandem/<cell>/events/<robot>`; the status goes out on every change and at 2 Hz.
 """
 
 from __future__ import annotations
@@ -466,7 +466,7 @@ class RobotDaemon:
     def _events(self, events: list[Event]) -> None:
         for e in events:
             _log.info("%s %s: %s", e.source, e.kind, e.detail)
-            self._outbox.append((self.keys.events, e))
+            self._outbox.append((self.keys.events_from(self.robot), e))
 
 
 class _Locked:

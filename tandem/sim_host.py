@@ -30,6 +30,7 @@ from sim_backend.create2_emulator import Create2Emulator
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
 from tandem.bus import Bus
+from tandem.bus_security import SIM
 from tandem.lockstep import BODIES, ROBOTS
 from tandem.task_model import park_robots
 from tandem.warm_cache import load_world_kernels
@@ -197,7 +198,7 @@ class SimHost:
             self.bus.publish(self.keys.sim_contacts, forces)
             for event in stalls:
                 _log.warning("%s: %s", event.source, event.detail)
-                self.bus.publish(self.keys.events, event)
+                self.bus.publish(self.keys.events_from(SIM), event)
             lag = time.monotonic() - (wall0 + t_s / self.speed)
             if lag > 0.1:
                 self.overruns += 1

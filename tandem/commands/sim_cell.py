@@ -24,6 +24,7 @@ from messages.control import Event
 from messages.keys import CellKeys
 from messages.scenario_digest import ScenarioDigest
 from tandem.bus import Bus, BusConfig, client_security
+from tandem.bus_security import SIM
 from tandem.cli_common import (
     UsageError,
     add_cell_option,
@@ -111,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
             host.close()
             if verdict is DigestState.PENDING:
                 return 0  # stopped before the coordinator answered: nothing ran
-            bus.publish(keys.events, Event(0, "sim_cell", "scenario_mismatch", check.mismatch))
+            bus.publish(keys.events_from(SIM), Event(0, "sim_cell", "scenario_mismatch", check.mismatch))
             time.sleep(0.1)  # the event leaves before the session closes
             raise UsageError(check.mismatch)
         emit_json({"ports": host.ports})

@@ -12,6 +12,7 @@ from drivers.mocap import MocapSource, parse_bodies
 from messages.keys import CellKeys
 from messages.scenario import HardwareTrackerSpec, field_default
 from tandem.bus import Bus, BusConfig, client_security
+from tandem.bus_security import TRACKER
 from tandem.cli_common import (
     UsageError,
     add_cell_option,
@@ -99,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
             frame, events = source.next_frame()
             for e in events:
                 print(f"tracker: {e.kind}: {e.detail}", file=sys.stderr)
-                bus.publish(keys.events, e)
+                bus.publish(keys.events_from(TRACKER), e)
             bus.publish(keys.tracker_frame, frame)
     out = {"frames": source.seq, "missing": source.missing}
     print(f"tracker: {source.seq} frames published; missing body-frames {source.missing}")

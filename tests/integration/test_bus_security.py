@@ -16,7 +16,7 @@ from typing import Any
 
 import pytest
 
-from messages.control import Schedule
+from messages.control import Event, Schedule
 from messages.keys import CellKeys
 from messages.runtime import EStop
 from messages.tracker import BodyPose, TrackerFrame
@@ -61,7 +61,7 @@ def test_a_client_without_credentials_or_with_a_wrong_password_is_refused(cell: 
 
 def test_an_identity_publishes_only_its_own_keys(cell: tuple[Bus, RunCredentials]) -> None:
     hub, credentials = cell
-    got: dict[str, list[Any]] = {"schedule": [], "estop": [], "frame": [], "status": []}
+    got: dict[str, list[Any]] = {"schedule": [], "estop": [], "frame": [], "status": [], "event": []}
     lock = threading.Lock()
 
     def note(kind: str, key: str, message: Any) -> None:
@@ -72,6 +72,7 @@ def test_an_identity_publishes_only_its_own_keys(cell: tuple[Bus, RunCredentials
         r1.subscribe(KEYS.robot("r1", "schedule"), Schedule, lambda k, m: note("schedule", k, m))
         r1.subscribe(KEYS.estop, EStop, lambda k, m: note("estop", k, m))
         r1.subscribe(KEYS.tracker_frame, TrackerFrame, lambda k, m: note("frame", k, m))
+        r1.subscribe(KEYS.events, Event, lambda k, m: note("event", k, m))
         hub.subscribe(f"{KEYS.root}/robot/*/status", Schedule, lambda k, m: note("status", k, m))
         time.sleep(0.5)  # the subscriptions reach the router
         frame = TrackerFrame(t_ns=1, seq=1, bodies=(BodyPose("part", 0.0, 0.0, 0.0),))
@@ -80,16 +81,19 @@ def test_an_identity_publishes_only_its_own_keys(cell: tuple[Bus, RunCredentials
         r2.publish(KEYS.estop_from("coordinator"), EStop(0, "coordinator", "forged"))
         r2.publish(KEYS.tracker_frame, frame)
         r2.publish(KEYS.robot("r1", "status"), _schedule("r1", 9.0))
+        r2.publish(KEYS.events_from("coordinator"), Event(0, "coordinator", "abort", "forged"))
         # Allowed: the coordinator (the router's own session) schedules r1, r2 e-stops as itself, sim tracks.
         hub.publish(KEYS.robot("r1", "schedule"), _schedule("r1", 0.25))
         r2.publish(KEYS.estop_from("r2"), EStop(0, "coordinator", "r2 says stop"))
         sim.publish(KEYS.tracker_frame, frame)
-        assert wait_for(lambda: len(got["schedule"]) >= 1 and len(got["estop"]) >= 1 and len(got["frame"]) >= 1)
+        r2.publish(KEYS.events_from("r2"), Event(0, "daemon.r2", "state", "its own"))
+        assert wait_for(lambda: all(len(got[k]) >= 1 for k in ("schedule", "estop", "frame", "event")))
         time.sleep(0.5)  # anything forged that slipped through would have arrived by now
     assert [m.distance_m for _, m in got["schedule"]] == [0.25]
     assert [(CellKeys.estop_identity(k), m.reason) for k, m in got["estop"]] == [("r2", "r2 says stop")]
     assert len(got["frame"]) == 1
     assert got["status"] == []
+    assert [(k.rsplit("/", 1)[-1], m.detail) for k, m in got["event"]] == [("r2", "its own")]
 
 
 def test_the_admin_space_is_closed(cell: tuple[Bus, RunCredentials]) -> None:
