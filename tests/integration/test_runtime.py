@@ -185,6 +185,15 @@ def _cell_processes(cell: str) -> list[int]:
     return [int(p) for p in out.stdout.split() if int(p) != os.getpid()]
 
 
+def _ps(pids: list[int]) -> str:
+    if not pids:
+        return ""
+    out = subprocess.run(
+        ["ps", "-o", "pid,stat,etime,args", "-p", ",".join(map(str, pids))], capture_output=True, text=True, check=False
+    )
+    return out.stdout
+
+
 def test_sigkill_to_tandem_run_takes_its_sim_cell_and_daemons_with_it(tmp_path: Path) -> None:
     # SIGKILL gives the run no chance to stop its children: they must notice on their own (PR_SET_PDEATHSIG).
     cmd = [sys.executable, "-m", "tandem.cli", "run", str(TINY), "--cell", "sigkill", "--speed", str(SPEED)]
@@ -196,7 +205,9 @@ def test_sigkill_to_tandem_run_takes_its_sim_cell_and_daemons_with_it(tmp_path: 
         assert len(children) >= 3
         proc.kill()
         proc.wait(timeout=10)
-        assert wait_for(lambda: not _cell_processes("sigkill"), timeout=15.0), _cell_processes("sigkill")
+        # Each child's own shutdown (threads joined with 2 s timeouts, its Zenoh session closed on a dead
+        # router) took up to ~15 s once on a loaded clean-clone run: 30 s, and say who lingers if it is not met.
+        assert wait_for(lambda: not _cell_processes("sigkill"), timeout=30.0), _ps(_cell_processes("sigkill"))
     finally:
         proc.kill()
         proc.wait(timeout=10)
