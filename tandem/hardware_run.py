@@ -11,8 +11,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +38,7 @@ from tandem.lifetime import child_environment
 from tandem.lockstep import ROBOTS
 from tandem.sim_run import (
     RunSummary,
+    credentials_removed,
     daemon_command,
     nominal_pushes,
     run_coordinator,
@@ -133,16 +133,6 @@ def check_bus_plan(listen: Sequence[str], keys_dir: Path | None, insecure: bool)
     check_listen(listen, False, insecure, "Make the cell's certificates with `tandem keys DIR` and pass --keys DIR")
 
 
-@contextmanager
-def credentials_removed_if(credentials: RunCredentials | None) -> Iterator[None]:
-    """Delete `credentials`' files however the block ends (nothing to do for None)."""
-    try:
-        yield
-    finally:
-        if credentials is not None:
-            credentials.remove()
-
-
 def run_hardware(
     scenario: Scenario,
     scenario_path: Path,
@@ -174,7 +164,7 @@ def run_hardware(
     wall0 = time.monotonic()
     procs: list[subprocess.Popen[str]] = []
     with (
-        credentials_removed_if(plan.credentials),
+        credentials_removed(plan.credentials),
         sigterm_as_interrupt(),
         router(plan.listen, security=plan.router) as bus,
     ):

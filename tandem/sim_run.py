@@ -170,12 +170,13 @@ def _last_json(text: str) -> dict[str, Any]:
 
 
 @contextmanager
-def credentials_removed(credentials: RunCredentials) -> Iterator[RunCredentials]:
-    """`credentials`, whose files are deleted however the block ends."""
+def credentials_removed(credentials: RunCredentials | None) -> Iterator[None]:
+    """Delete `credentials`' files however the block ends (nothing to do for None: a run without them)."""
     try:
-        yield credentials
+        yield
     finally:
-        credentials.remove()
+        if credentials is not None:
+            credentials.remove()
 
 
 @contextmanager

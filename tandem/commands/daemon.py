@@ -118,12 +118,9 @@ def run(args: argparse.Namespace) -> int:
     if not args.connect and not args.listen:
         msg = "give --connect ENDPOINT (the coordinator's router) or --listen ENDPOINT"
         raise UsageError(msg)
-    from tandem.bus_security import SecurityError, check_listen
+    from tandem.bus_security import check_listen  # its SecurityError exits 2 like bad input (tandem.cli)
 
-    try:
-        check_listen(args.listen, args.keys is not None, args.insecure, "Pass --keys DIR (`tandem keys`)")
-    except SecurityError as err:
-        raise UsageError(str(err)) from err
+    check_listen(args.listen, args.keys is not None, args.insecure, "Pass --keys DIR (`tandem keys`)")
     # A daemon on a robot logs every event (its journal is the robot's record); `tandem run` passes `warning`.
     logging.getLogger().setLevel(min(logging.getLogger().level, getattr(logging, args.log_level.upper())))
     # A thread waiting for the GIL gets it after at most the switch interval: at CPython's 5 ms the frame

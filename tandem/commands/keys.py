@@ -40,7 +40,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 def run(args: argparse.Namespace) -> int:
     """Write the files; print what was made."""
-    from tandem.bus_security import IDENTITIES, SecurityError
+    from tandem.bus_security import IDENTITIES  # SecurityError (a file exists, …) exits 2 like bad input
     from tandem.cell_keys import make_cell_keys
 
     identities = tuple(args.identity) if args.identity else IDENTITIES
@@ -50,8 +50,6 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(msg)
     try:
         made = make_cell_keys(args.directory, identities, args.host, args.days, args.force)
-    except SecurityError as err:
-        raise UsageError(str(err)) from err
     except OSError as err:
         msg = f"{args.directory}: cannot write the keys ({err.strerror or err})"
         raise UsageError(msg) from err

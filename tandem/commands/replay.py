@@ -65,12 +65,9 @@ def run(args: argparse.Namespace) -> int:
         listen = tuple(args.listen) or (() if args.connect else field_default(HardwareSpec, "listen"))
         mode = "client" if args.connect and not args.listen else "router"
         if mode == "router":
-            from tandem.bus_security import SecurityError, check_listen
+            from tandem.bus_security import check_listen  # its SecurityError exits 2 like bad input (tandem.cli)
 
-            try:
-                check_listen(listen, False, args.insecure, "Re-publish on loopback (the default)")
-            except SecurityError as err:
-                raise UsageError(str(err)) from err
+            check_listen(listen, False, args.insecure, "Re-publish on loopback (the default)")
         with Bus(BusConfig(mode=mode, listen=listen, connect=tuple(args.connect), block=True)) as bus:
             sent = republish(args.file, bus.publish_raw, args.rate)
     except ReplayError as err:
