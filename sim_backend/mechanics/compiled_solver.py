@@ -37,6 +37,7 @@ import numba
 import numpy as np
 
 from geometry.linalg import F64
+from sim_backend.mechanics.allocator import keep_freed_outputs
 from sim_backend.mechanics.compiled_kernel import kernel, parallel_kernel
 from sim_backend.mechanics.contact_solver import (
     _K1,
@@ -56,6 +57,9 @@ from sim_backend.mechanics.contact_solver import (
 from sim_backend.mechanics.support_friction import REST_SPEED_M_S
 
 _REST2 = REST_SPEED_M_S**2
+# Every call allocates its outputs afresh (megabytes for a large batch): see `allocator` for why they must stay
+# in the process between calls.
+keep_freed_outputs()
 # Mode groups as bits, in slot order (contact_solver.ModeGroup).
 G_K4, G_K3, G_K2, G_K1, G_K0 = 1, 2, 4, 8, 16
 _GROUP_BITS = {
