@@ -90,7 +90,7 @@ def compiled_rates(problems: int = 2048, scalar_problems: int = 256, repeats: in
     }
 
 
-def compiled_batch_rates(problems: int = 4096, repeats: int = 5) -> dict[str, float]:
+def compiled_batch_rates(problems: int = 4096, repeats: int = 9) -> dict[str, float]:
     """Step-solves per second of the compiled solver on one batch (numba threads), against numpy's batch."""
     scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
     part = PartGeometry.from_spec(scenario.part)

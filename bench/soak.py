@@ -5,9 +5,13 @@ runs as a user runs it. Every 0.5 s the resident memory of each process of the c
 and coordinator, the sim cell, both daemons) is read from /proc. After a warm-up (the first quarter of the run:
 imports, compiled kernels, the plan, the first primitives), each process's memory must stay flat: its largest
 RSS in the last quarter at most 10 % above its median in the second quarter. The run must succeed with no
-control tick over its period and no dead-man stop, and its log must read back complete. Sim overruns (the
-simulated world more than 0.1 s of its clock behind: at 20x, any 5 ms the host takes the CPU away) are reported,
-not failed on: they are the simulator's, not a period the runtime missed.
+dead-man stop, its log must read back complete, and no control tick may run over its period (40 ms) except
+while the host itself stalled: a thread of this process wakes every 5 ms and counts the gaps longer than a
+control period in which it did not run (this machine's host takes its vCPUs away for 50–140 ms now and then, and
+a tick in progress then is late through no fault of the daemon's). Each such stall may make one tick of each
+daemon late; more late ticks than that fail the soak. Sim overruns (the simulated world more than 0.1 s of its
+clock behind: at 20x, any 5 ms the host takes the CPU away) are reported, not failed on: they are the
+simulator's, not a period the runtime missed.
 """
 
 from __future__ import annotations
@@ -18,15 +22,42 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
+
+from tandem.scenario_file import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "scenarios" / "warehouse.toml"
 SPEED = 20.0
 SAMPLE_S = 0.5
 GROWTH_LIMIT = 0.10
+PROBE_S = 0.005
+DAEMONS = 2
+
+
+class StallProbe(threading.Thread):
+    """Counts the gaps longer than `limit_s` in which a thread that sleeps `PROBE_S` at a time did not run."""
+
+    def __init__(self, limit_s: float) -> None:
+        super().__init__(name="stall-probe", daemon=True)
+        self.limit_s = limit_s
+        self.stalls: list[float] = []
+        self._halt = threading.Event()
+
+    def run(self) -> None:
+        last = time.monotonic()
+        while not self._halt.wait(PROBE_S):
+            now = time.monotonic()
+            if now - last - PROBE_S > self.limit_s:
+                self.stalls.append(now - last - PROBE_S)
+            last = now
+
+    def stop(self) -> None:
+        self._halt.set()
+        self.join(timeout=1.0)
 
 
 def _rss_kb(pid: int) -> int | None:
@@ -70,6 +101,9 @@ def soak() -> dict[str, Any]:
         log = Path(tmp) / "soak.mcap"
         cmd = [str(REPO / ".venv" / "bin" / "tandem"), "run", str(SCENARIO), "--speed", str(SPEED)]
         cmd += ["--log", str(log), "--json"]
+        period_s = 1.0 / load_scenario(SCENARIO).control.rate_hz
+        probe = StallProbe(period_s)
+        probe.start()
         started = time.monotonic()
         proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         series: dict[str, list[tuple[float, int]]] = {}
@@ -83,6 +117,7 @@ def soak() -> dict[str, Any]:
             time.sleep(SAMPLE_S)
         out, _ = proc.communicate()
         wall = time.monotonic() - started
+        probe.stop()
         summary = json.loads(out.strip().splitlines()[-1])
         info = subprocess.run(
             [str(REPO / ".venv" / "bin" / "tandem"), "logs", "info", str(log), "--json"],
@@ -107,6 +142,8 @@ def soak() -> dict[str, Any]:
         "soak_rss_growth_max": max(growth.values()) if growth else float("nan"),
         "soak_rss_mb_end": {n: s[-1][1] / 1024 for n, s in series.items()},
         "soak_late_ticks": late_ticks,
+        "soak_host_stalls": len(probe.stalls),
+        "soak_host_stall_max_ms": round(1e3 * max(probe.stalls, default=0.0), 1),
         "soak_sim_overruns": int(summary["sim_overruns"]),
         "soak_deadman_stops": sum(summary["deadman_stops"].values()),
         "soak_log_complete": bool(scan["complete"]) and not scan["damaged_chunks"],
@@ -115,7 +152,7 @@ def soak() -> dict[str, Any]:
     figures["soak_ok"] = (
         figures["soak_success"]
         and figures["soak_rss_growth_max"] < GROWTH_LIMIT
-        and late_ticks == 0
+        and late_ticks <= DAEMONS * len(probe.stalls)
         and figures["soak_deadman_stops"] == 0
         and figures["soak_log_complete"]
     )
@@ -123,7 +160,8 @@ def soak() -> dict[str, Any]:
     print(
         f"soak: {SCENARIO.name} at {SPEED:g}x, {figures['soak_sim_s']:.0f} s simulated in {wall:.0f} s; "
         f"success {figures['soak_success']}; RSS after warm-up {grown} (limit +{GROWTH_LIMIT * 100:.0f} %); "
-        f"{late_ticks} late ticks, {figures['soak_sim_overruns']} sim overruns, "
+        f"{late_ticks} late ticks ({len(probe.stalls)} host stalls over the {period_s * 1e3:.0f} ms period, "
+        f"longest {figures['soak_host_stall_max_ms']:.0f} ms), {figures['soak_sim_overruns']} sim overruns, "
         f"{figures['soak_deadman_stops']} dead-man stops; log complete {figures['soak_log_complete']} "
         f"({figures['soak_log_messages']} messages): {'OK' if figures['soak_ok'] else 'FAILED'}"
     )
