@@ -263,11 +263,11 @@ class PathTracker:
             tolerance = tol_rad if last else trk.heading_tolerance_rad
             if abs(need) <= tolerance:
                 return True, []
-            # The turns drift the part (a rotation primitive moves the COM as it turns): once it is more than half
-            # the tube from where the turn lands centred on the corner, push it back before turning again, while
-            # a push still fits in the tube; else turn, and push back only when no turn fits.
+            # The turns drift the part (a rotation primitive moves the COM as it turns): once the turn would land
+            # it more than half the tube across the next leg (`_landing_miss`), push it back before turning,
+            # while a push still fits in the tube; else turn, and push back only when no turn fits.
             target = self._turn_start(sensed, need, leg.start)
-            drift = math.inf if target is None else math.hypot(target[0] - sensed[0], target[1] - sensed[1])
+            drift = math.inf if target is None else self._landing_miss(sensed, target)
             task = self.scenario.task
             e_p = task.E_p_m if task is not None else math.inf
             if target is not None and drift > 0.5 * e_p:
@@ -285,6 +285,12 @@ class PathTracker:
         along = (sensed[0] - ax) * tx + (sensed[1] - ay) * ty
         cross = -(sensed[0] - ax) * ty + (sensed[1] - ay) * tx
         remaining = length - along
+        turn_start = self._next_turn_start(sensed)
+        if turn_start is not None:
+            # The turn that follows drifts the part (its box is not centred on the start): the leg ends where
+            # that turn must start to land centred on the corner, so the advance itself leaves the room a push
+            # back would otherwise have to make before the turn.
+            remaining = (turn_start[0] - sensed[0]) * tx + (turn_start[1] - sensed[1]) * ty
         finish = tol_m if last else trk.lateral_tolerance_m
         candidates: list[Action] = []
         head_err = wrap_angle(leg.end[2] - sensed[2])
@@ -310,6 +316,45 @@ class PathTracker:
             reasons.append(f"orient: {why}")
             return None
         return Action(name, got, "orient", self.leg, sensed, box)
+
+    def _landing_miss(self, sensed: Pose, target: tuple[float, float]) -> float:
+        """How far off the corner a turn from `sensed` lands, counting only what the next leg cannot absorb.
+
+        Turned from `sensed` instead of `target`, the part lands `sensed - target` off the corner. When a
+        translation leg follows, the part of that miss along it is covered by the leg's own advance (a turn
+        landing short or long of the corner only changes how far the next push goes); only the part across it
+        needs a push of its own.
+        """
+        dx, dy = sensed[0] - target[0], sensed[1] - target[1]
+        following = self.leg + 1
+        if following < len(self.legs) and self.legs[following].kind == "translate":
+            nxt = self.legs[following]
+            lx, ly = nxt.end[0] - nxt.start[0], nxt.end[1] - nxt.start[1]
+            length = math.hypot(lx, ly)
+            if length > 0.0:
+                along = (dx * lx + dy * ly) / length
+                if abs(along) < length:
+                    return abs(-dx * ly + dy * lx) / length
+        return math.hypot(dx, dy)
+
+    def _next_turn_start(self, sensed: Pose) -> tuple[float, float] | None:
+        """Where the turn after the current (translate) leg should start (`_turn_start`), or None when no turn
+        follows it or the turn is already within its tolerance from here."""
+        following = self.leg + 1
+        if following >= len(self.legs) or self.legs[following].kind != "rotate":
+            return None
+        turn = self.legs[following]
+        need = wrap_angle(turn.end[2] - sensed[2])
+        last = following == len(self.legs) - 1
+        task = self.scenario.task
+        tolerance = (
+            (task.goal_tolerance_rad if task is not None else 0.1) * self.scenario.tracking.stop_fraction
+            if last
+            else self.scenario.tracking.heading_tolerance_rad
+        )
+        if abs(need) <= tolerance:
+            return None
+        return self._turn_start(sensed, need, turn.start)
 
     def _turn_start(self, sensed: Pose, need: float, corner: Pose) -> tuple[float, float] | None:
         """Where the part should start the turn it needs so that the turn's box is centred on `corner` (None

@@ -186,3 +186,71 @@ def test_a_turn_whose_box_leaves_the_tube_is_preceded_by_a_push_that_recentres_t
     assert isinstance(second, Action)
     assert (second.mode, second.primitive) == ("orient", "theta+")
     assert _inside_tube(second, polyline, 0.2)
+
+
+def test_a_leg_before_a_turn_ends_where_the_turn_must_start_so_no_push_back_is_needed() -> None:
+    from tandem.scenario_file import load_scenario
+    from tests.conftest import REPO
+
+    # The synthesised θ+ drifts the part; the x+ leg that leads to its corner stops short by that drift.
+    synth = load_scenario(REPO / "scenarios" / "l_shape_synth.toml")
+    task = TaskSpec(
+        start=(0.0, 0.0, 0.0), goal=(1.0, 1.0, math.pi / 2), E_p_m=0.2, goal_tolerance_m=0.08, goal_tolerance_rad=0.14
+    )
+    # A lateral (and leg-finishing) tolerance of 2 cm, like the assembly layout's 3 cm: the drift must exceed it.
+    tracking = dataclasses.replace(synth.tracking, lateral_tolerance_m=0.02)
+    synth = dataclasses.replace(
+        synth, task=task, tracking=tracking, workspace=WorkspaceSpec(bounds_m=(-3, -3, 6, 6), obstacles=())
+    )
+    part = PartGeometry.from_spec(synth.part)
+    envelopes = {name: rotation_envelope(synth, name, 40, 0) for name in ("theta+", "theta-")}
+    states = ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (1.0, 0.0, math.pi / 2), (1.0, 1.0, math.pi / 2))
+    tracker = _tracker(synth, part, states, envelopes)
+    start = tracker._next_turn_start((0.0, 0.0, 0.0))
+    assert start is not None
+    turn_box = tracker._box("theta+", round(tracker._rotation_for(math.pi / 2)[1], 3))
+    assert turn_box is not None
+    # The turn's box centre, from the turn's start, lands on the corner.
+    centre_x, centre_y = 0.5 * (turn_box.x[0] + turn_box.x[1]), 0.5 * (turn_box.y[0] + turn_box.y[1])
+    assert start == pytest.approx((1.0 - centre_x, -centre_y), abs=1e-9)
+    assert abs(1.0 - start[0]) > 2 * tracking.lateral_tolerance_m  # the drift this test is about
+    first = tracker.decide((0.0, 0.0, 0.0))
+    assert isinstance(first, Action)
+    assert (first.mode, first.primitive) == ("advance", "x+")
+    assert first.distance_m <= start[0] + 1e-9
+    # Arrived there (within the lateral tolerance), the leg is done: the next action is the turn, not a push back.
+    arrived = (start[0], 0.0, 0.0)
+    turn = tracker.decide(arrived)
+    assert isinstance(turn, Action)
+    assert (turn.mode, turn.primitive) == ("orient", "theta+")
+
+
+def test_a_turn_that_would_land_short_along_the_next_leg_is_taken_without_a_push_back() -> None:
+    from tandem.scenario_file import load_scenario
+    from tests.conftest import REPO
+
+    synth = load_scenario(REPO / "scenarios" / "l_shape_synth.toml")
+    task = TaskSpec(
+        start=(1.0, 0.0, 0.0), goal=(1.0, 1.0, math.pi / 2), E_p_m=0.2, goal_tolerance_m=0.08, goal_tolerance_rad=0.14
+    )
+    synth = dataclasses.replace(synth, task=task, workspace=WorkspaceSpec(bounds_m=(-3, -3, 6, 6), obstacles=()))
+    part = PartGeometry.from_spec(synth.part)
+    envelopes = {name: rotation_envelope(synth, name, 40, 0) for name in ("theta+", "theta-")}
+    corner = ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (1.0, 0.0, math.pi / 2), (1.0, 1.0, math.pi / 2))
+    tracker = _tracker(synth, part, corner, envelopes)
+    tracker.leg = 1  # at the corner's turn
+    start = tracker._turn_start((0.0, 0.0, 0.0), math.pi / 2, corner[1])
+    assert start is not None
+    # 0.11 m behind where the turn must start, along the next leg (+y): more than E_p / 2 off, all of it along.
+    sensed = (start[0], start[1] - 0.11, 0.0)
+    assert tracker._landing_miss(sensed, start) == pytest.approx(0.0, abs=1e-12)
+    across = (start[0] + 0.11, start[1], 0.0)
+    assert tracker._landing_miss(across, start) == pytest.approx(0.11, abs=1e-12)
+    action = tracker.decide(sensed)
+    assert isinstance(action, Action)
+    assert (action.mode, action.primitive) == ("orient", "theta+")
+    pushed_back = _tracker(synth, part, corner, envelopes)
+    pushed_back.leg = 1
+    first = pushed_back.decide(across)
+    assert isinstance(first, Action)
+    assert first.mode == "recentre"
