@@ -190,9 +190,13 @@ class RunCredentials:
     passwords: dict[str, str]
 
     @classmethod
-    def create(cls, identities: Sequence[str] = IDENTITIES) -> RunCredentials:
-        """New random passwords (256 bits each) for `identities`."""
-        directory = Path(tempfile.mkdtemp(prefix="tandem-run-"))  # mkdtemp makes it 0700
+    def create(cls, identities: Sequence[str] = IDENTITIES, parent: Path | None = None) -> RunCredentials:
+        """New random passwords (256 bits each) for `identities`, in a new directory under `parent` (the
+        system's temporary directory by default); first removes what runs killed before their clean-up left
+        there (`remove_stale_runs`)."""
+        remove_stale_runs(parent)
+        directory = Path(tempfile.mkdtemp(prefix=RUN_DIR_PREFIX, dir=parent))  # mkdtemp makes it 0700
+        _write_private(directory / _OWNER, json.dumps(_process_identity(os.getpid())))
         passwords = {identity: secrets.token_urlsafe(32) for identity in identities}
         dictionary = directory / "users"
         _write_private(dictionary, "".join(f"{u}:{p}\n" for u, p in passwords.items()))
@@ -223,6 +227,53 @@ class RunCredentials:
         for path in self.directory.iterdir():
             path.unlink(missing_ok=True)
         self.directory.rmdir()
+
+
+RUN_DIR_PREFIX = "tandem-run-"
+_OWNER = "owner"
+
+
+def _process_identity(pid: int) -> dict[str, int] | None:
+    """A process as (pid, its start time in clock ticks since boot), so a reused pid is not mistaken for it;
+    None when no such process runs (or off Linux, where the start time is not read: then the pid alone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return {"pid": pid, "start": int(fields[19])}
+    except FileNotFoundError:
+        return None
+    except (OSError, IndexError, ValueError):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return None
+        except PermissionError:
+            pass
+        return {"pid": pid, "start": -1}
+
+
+def remove_stale_runs(parent: Path | None = None) -> list[Path]:
+    """Delete the credentials directories under `parent` whose run no longer exists (a `tandem run` killed
+    by SIGKILL cannot delete its own); returns them. Only this user's directories that name their owner are
+    touched; one whose owner cannot be read is left as it is."""
+    removed: list[Path] = []
+    base = Path(parent) if parent is not None else Path(tempfile.gettempdir())
+    for directory in base.glob(f"{RUN_DIR_PREFIX}*"):
+        try:
+            info = directory.lstat()
+            if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.getuid():
+                continue
+            owner = json.loads((directory / _OWNER).read_text(encoding="utf-8"))
+            pid, start = int(owner["pid"]), int(owner["start"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        alive = _process_identity(pid)
+        if alive is not None and (start < 0 or alive["start"] in (start, -1)):
+            continue
+        for path in directory.iterdir():
+            path.unlink(missing_ok=True)
+        directory.rmdir()
+        removed.append(directory)
+    return removed
 
 
 def _write_private(path: Path, text: str) -> None:

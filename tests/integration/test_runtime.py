@@ -23,7 +23,7 @@ from messages.control import WheelCommand
 from messages.runtime import EStop
 from messages.scenario import Scenario
 from tandem.bus import client
-from tandem.bus_security import BusSecurity
+from tandem.bus_security import RUN_DIR_PREFIX, BusSecurity, remove_stale_runs
 from tandem.scenario_file import load_scenario
 from tandem.sim_run import SIM_TRACKING_TIMEOUT_S, RunningCell, RunSummary, run_sim
 from tandem.task_model import TaskModel, prepare_task
@@ -199,7 +199,8 @@ def test_sigkill_to_tandem_run_takes_its_sim_cell_and_daemons_with_it(tmp_path: 
     # SIGKILL gives the run no chance to stop its children: they must notice on their own (PR_SET_PDEATHSIG).
     cmd = [sys.executable, "-m", "tandem.cli", "run", str(TINY), "--cell", "sigkill", "--speed", str(SPEED)]
     cmd += ["--no-log"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
+    env = {**os.environ, "TMPDIR": str(tmp_path)}  # the run's credentials directory goes here
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True, env=env)
     try:
         assert wait_for(lambda: len(_cell_processes("sigkill")) >= 4, timeout=90.0)
         children = [p for p in _cell_processes("sigkill") if p != proc.pid]
@@ -209,6 +210,11 @@ def test_sigkill_to_tandem_run_takes_its_sim_cell_and_daemons_with_it(tmp_path: 
         # Each child's own shutdown (threads joined with 2 s timeouts, its Zenoh session closed on a dead
         # router) took up to ~15 s once on a loaded clean-clone run: 30 s, and say who lingers if it is not met.
         assert wait_for(lambda: not _cell_processes("sigkill"), timeout=30.0), _ps(_cell_processes("sigkill"))
+        # The killed run could not delete its credentials; the next run's start does.
+        left = sorted(tmp_path.glob(f"{RUN_DIR_PREFIX}*"))
+        assert len(left) == 1
+        assert remove_stale_runs(tmp_path) == left
+        assert not left[0].exists()
     finally:
         proc.kill()
         proc.wait(timeout=10)
