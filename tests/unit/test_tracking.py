@@ -160,18 +160,31 @@ def test_a_model_violation_is_an_outcome_outside_the_box_grown_by_the_sensing_er
     assert violates(action, (1.0, 1.45, math.pi / 2 + 0.05 + tasked.errors.E_theta_rad + 0.01), tasked)
 
 
-def test_a_turn_whose_box_leaves_the_tube_is_preceded_by_a_push_that_recentres_the_part() -> None:
+def _synth_corner(
+    start: tuple[float, float, float], lateral_tolerance_m: float | None = None
+) -> tuple[Scenario, PartGeometry, dict[str, RotationEnvelope]]:
+    """The synthesised L (whose turns drift it) in an open room, tasked from `start` to a quarter turn at
+    (1, 1), with its rotations' envelopes."""
     from tandem.scenario_file import load_scenario
     from tests.conftest import REPO
 
-    # The synthesised θ+ turns about a point off the COM: from 0.15 m beside the corner its box leaves the tube.
     synth = load_scenario(REPO / "scenarios" / "l_shape_synth.toml")
     task = TaskSpec(
-        start=(1.0, 0.0, 0.0), goal=(1.0, 1.0, math.pi / 2), E_p_m=0.2, goal_tolerance_m=0.08, goal_tolerance_rad=0.14
+        start=start, goal=(1.0, 1.0, math.pi / 2), E_p_m=0.2, goal_tolerance_m=0.08, goal_tolerance_rad=0.14
     )
-    synth = dataclasses.replace(synth, task=task, workspace=WorkspaceSpec(bounds_m=(-3, -3, 6, 6), obstacles=()))
-    part = PartGeometry.from_spec(synth.part)
+    tracking = synth.tracking
+    if lateral_tolerance_m is not None:
+        tracking = dataclasses.replace(tracking, lateral_tolerance_m=lateral_tolerance_m)
+    synth = dataclasses.replace(
+        synth, task=task, tracking=tracking, workspace=WorkspaceSpec(bounds_m=(-3, -3, 6, 6), obstacles=())
+    )
     envelopes = {name: rotation_envelope(synth, name, 40, 0) for name in ("theta+", "theta-")}
+    return synth, PartGeometry.from_spec(synth.part), envelopes
+
+
+def test_a_turn_whose_box_leaves_the_tube_is_preceded_by_a_push_that_recentres_the_part() -> None:
+    # The synthesised θ+ turns about a point off the COM: from 0.15 m beside the corner its box leaves the tube.
+    synth, part, envelopes = _synth_corner((1.0, 0.0, 0.0))
     corner = ((1.0, 0.0, 0.0), (1.0, 0.0, math.pi / 2), (1.0, 1.0, math.pi / 2))
     sensed = (1.12, -0.09, 0.0)
     first = _tracker(synth, part, corner, envelopes).decide(sensed)
@@ -189,21 +202,10 @@ def test_a_turn_whose_box_leaves_the_tube_is_preceded_by_a_push_that_recentres_t
 
 
 def test_a_leg_before_a_turn_ends_where_the_turn_must_start_so_no_push_back_is_needed() -> None:
-    from tandem.scenario_file import load_scenario
-    from tests.conftest import REPO
-
-    # The synthesised θ+ drifts the part; the x+ leg that leads to its corner stops short by that drift.
-    synth = load_scenario(REPO / "scenarios" / "l_shape_synth.toml")
-    task = TaskSpec(
-        start=(0.0, 0.0, 0.0), goal=(1.0, 1.0, math.pi / 2), E_p_m=0.2, goal_tolerance_m=0.08, goal_tolerance_rad=0.14
-    )
-    # A lateral (and leg-finishing) tolerance of 2 cm, like the assembly layout's 3 cm: the drift must exceed it.
-    tracking = dataclasses.replace(synth.tracking, lateral_tolerance_m=0.02)
-    synth = dataclasses.replace(
-        synth, task=task, tracking=tracking, workspace=WorkspaceSpec(bounds_m=(-3, -3, 6, 6), obstacles=())
-    )
-    part = PartGeometry.from_spec(synth.part)
-    envelopes = {name: rotation_envelope(synth, name, 40, 0) for name in ("theta+", "theta-")}
+    # The synthesised θ+ drifts the part; the x+ leg that leads to its corner stops short by that drift. A
+    # lateral (and leg-finishing) tolerance of 2 cm, like the assembly layout's 3 cm: the drift must exceed it.
+    synth, part, envelopes = _synth_corner((0.0, 0.0, 0.0), lateral_tolerance_m=0.02)
+    tracking = synth.tracking
     states = ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (1.0, 0.0, math.pi / 2), (1.0, 1.0, math.pi / 2))
     tracker = _tracker(synth, part, states, envelopes)
     start = tracker._next_turn_start((0.0, 0.0, 0.0))
@@ -226,16 +228,7 @@ def test_a_leg_before_a_turn_ends_where_the_turn_must_start_so_no_push_back_is_n
 
 
 def test_a_turn_that_would_land_short_along_the_next_leg_is_taken_without_a_push_back() -> None:
-    from tandem.scenario_file import load_scenario
-    from tests.conftest import REPO
-
-    synth = load_scenario(REPO / "scenarios" / "l_shape_synth.toml")
-    task = TaskSpec(
-        start=(1.0, 0.0, 0.0), goal=(1.0, 1.0, math.pi / 2), E_p_m=0.2, goal_tolerance_m=0.08, goal_tolerance_rad=0.14
-    )
-    synth = dataclasses.replace(synth, task=task, workspace=WorkspaceSpec(bounds_m=(-3, -3, 6, 6), obstacles=()))
-    part = PartGeometry.from_spec(synth.part)
-    envelopes = {name: rotation_envelope(synth, name, 40, 0) for name in ("theta+", "theta-")}
+    synth, part, envelopes = _synth_corner((1.0, 0.0, 0.0))
     corner = ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (1.0, 0.0, math.pi / 2), (1.0, 1.0, math.pi / 2))
     tracker = _tracker(synth, part, corner, envelopes)
     tracker.leg = 1  # at the corner's turn
