@@ -1419,6 +1419,13 @@ def solve_contacts_compiled(
     finally:
         if parallel:
             _POOL.release()
+    return solutions_of((valid, distinct, twist, lam_n, lam_t, ln_min, ln_max, force_max, plane, truncated), modes)
+
+
+def solutions_of(outputs: tuple[Any, ...], modes: np.ndarray[Any, np.dtype[np.int8]]) -> ContactSolutions:
+    """`ContactSolutions` from the kernels' output arrays, in their order: valid, distinct, twist, λ_n, λ_t,
+    λ_n min, λ_n max, force_max, plane minimisers, truncated (`compiled_step` returns the same ten first)."""
+    valid, distinct, twist, lam_n, lam_t, ln_min, ln_max, force_max, plane, truncated = outputs
     return ContactSolutions(
         valid=valid,
         distinct=distinct,

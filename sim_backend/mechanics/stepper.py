@@ -28,6 +28,7 @@ from sim_backend.mechanics.compiled_solver import (
     closest_solution,
     group_bits,
     slot_modes,
+    solutions_of,
     solve_contacts_compiled,
 )
 from sim_backend.mechanics.compiled_step import (
@@ -404,21 +405,8 @@ def _persistent_compiled(
         prev_twist,
         _order(mode_group(previous.modes) if previous.modes is not None else None),
     )
-    valid, distinct, twist, lam_n, lam_t, ln_min, ln_max, force_max, plane, truncated, chosen, chosen_twist = out[:12]
-    solutions = ContactSolutions(
-        valid=valid,
-        distinct=distinct,
-        twist=twist,
-        lambda_n=lam_n,
-        lambda_t=lam_t,
-        lambda_n_min=ln_min,
-        lambda_n_max=ln_max,
-        force_max=force_max,
-        modes=modes,
-        truncated=truncated,
-        plane_twists=plane,
-    )
-    return ContactState(geometry, solutions, chosen, chosen_twist, complete=out[12] == ENUMERATED)
+    solutions = solutions_of(out[:10], modes)
+    return ContactState(geometry, solutions, out[10], out[11], complete=out[12] == ENUMERATED)
 
 
 _STEP_CONSTANTS: dict[StepSettings, tuple[F64, int, F64, NDArray[np.int8]]] = {}
