@@ -180,9 +180,9 @@ def verification(
     result: RolloutResult,
 ) -> Verification:
     """The robustness check's verdict on `result`, the rollout of all of a primitive's samples."""
-    d = _checked(scenario, primitive, max(1, result.cause.shape[0]), distance_m)
-    part, prim = scenario_primitive(scenario, primitive)
     samples = int(result.cause.shape[0])
+    d = _checked(scenario, primitive, max(1, samples), distance_m)
+    part, prim = scenario_primitive(scenario, primitive)
     ok = result.passed
     form = form or scenario.bounds.form
     try:

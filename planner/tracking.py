@@ -260,8 +260,7 @@ class PathTracker:
         last = self.leg == len(self.legs) - 1
         if leg.kind == "rotate":
             need = wrap_angle(leg.end[2] - sensed[2])
-            tolerance = tol_rad if last else trk.heading_tolerance_rad
-            if abs(need) <= tolerance:
+            if abs(need) <= self._turn_tolerance(self.leg, tol_rad):
                 return True, []
             # The turns drift the part (a rotation primitive moves the COM as it turns): once the turn would land
             # it more than half the tube across the next leg (`_landing_miss`), push it back before turning,
@@ -285,7 +284,7 @@ class PathTracker:
         along = (sensed[0] - ax) * tx + (sensed[1] - ay) * ty
         cross = -(sensed[0] - ax) * ty + (sensed[1] - ay) * tx
         remaining = length - along
-        turn_start = self._next_turn_start(sensed)
+        turn_start = self._next_turn_start(sensed, tol_rad)
         if turn_start is not None:
             # The turn that follows drifts the part (its box is not centred on the start): the leg ends where
             # that turn must start to land centred on the corner, so the advance itself leaves the room a push
@@ -337,22 +336,20 @@ class PathTracker:
                     return abs(-dx * ly + dy * lx) / length
         return math.hypot(dx, dy)
 
-    def _next_turn_start(self, sensed: Pose) -> tuple[float, float] | None:
+    def _turn_tolerance(self, index: int, tol_rad: float) -> float:
+        """The heading error at which rotate leg `index` is done: θ_tol, or `tol_rad` (the goal's) on the last."""
+        return tol_rad if index == len(self.legs) - 1 else self.scenario.tracking.heading_tolerance_rad
+
+    def _next_turn_start(self, sensed: Pose, tol_rad: float) -> tuple[float, float] | None:
         """Where the turn after the current (translate) leg should start (`_turn_start`), or None when no turn
-        follows it or the turn is already within its tolerance from here."""
+        follows it or the turn is already within its tolerance from here (`tol_rad`: the goal's, as `decide`
+        passes it)."""
         following = self.leg + 1
         if following >= len(self.legs) or self.legs[following].kind != "rotate":
             return None
         turn = self.legs[following]
         need = wrap_angle(turn.end[2] - sensed[2])
-        last = following == len(self.legs) - 1
-        task = self.scenario.task
-        tolerance = (
-            (task.goal_tolerance_rad if task is not None else 0.1) * self.scenario.tracking.stop_fraction
-            if last
-            else self.scenario.tracking.heading_tolerance_rad
-        )
-        if abs(need) <= tolerance:
+        if abs(need) <= self._turn_tolerance(following, tol_rad):
             return None
         return self._turn_start(sensed, need, turn.start)
 

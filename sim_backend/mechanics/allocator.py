@@ -19,6 +19,7 @@ import ctypes
 import logging
 import os
 import sys
+from collections.abc import Mapping
 
 _log = logging.getLogger(__name__)
 M_TRIM_THRESHOLD = -1
@@ -28,7 +29,7 @@ TRIM_THRESHOLD_BYTES = 64 << 20
 _DONE: list[bool] = []
 
 
-def user_tuned_malloc(environ: dict[str, str] | os._Environ[str] = os.environ) -> bool:
+def user_tuned_malloc(environ: Mapping[str, str] = os.environ) -> bool:
     """Whether the environment already sets glibc malloc's thresholds."""
     tunables = environ.get("GLIBC_TUNABLES", "")
     if "glibc.malloc." in tunables:

@@ -208,7 +208,9 @@ def test_a_leg_before_a_turn_ends_where_the_turn_must_start_so_no_push_back_is_n
     tracking = synth.tracking
     states = ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (1.0, 0.0, math.pi / 2), (1.0, 1.0, math.pi / 2))
     tracker = _tracker(synth, part, states, envelopes)
-    start = tracker._next_turn_start((0.0, 0.0, 0.0))
+    assert synth.task is not None
+    goal_tol = synth.task.goal_tolerance_rad * tracking.stop_fraction
+    start = tracker._next_turn_start((0.0, 0.0, 0.0), goal_tol)
     assert start is not None
     turn_box = tracker._box("theta+", round(tracker._rotation_for(math.pi / 2)[1], 3))
     assert turn_box is not None
