@@ -3,11 +3,17 @@
 The run passes its pid to each child in `TANDEM_PARENT_PID`; the child asks Linux to send it SIGTERM when that
 process dies (`prctl(PR_SET_PDEATHSIG)`), which it handles like any SIGTERM: the daemon stops its base. Off
 Linux, a thread polls the parent instead. A process started by hand (no variable) is left alone.
+
+A shutdown that hangs would still outlive the run (a clean-clone test run once saw a sim cell linger past 30 s
+after its run was SIGKILLed). So a thread also watches the parent: once it is gone, the process has
+`ORPHAN_GRACE_S` to end on its own, the time its SIGTERM handling takes even on a loaded machine (up to ~15 s
+measured). After that, it writes every thread's stack to stderr (where the shutdown hung) and exits at once.
 """
 
 from __future__ import annotations
 
 import ctypes
+import faulthandler
 import logging
 import os
 import signal
@@ -18,6 +24,7 @@ import time
 PARENT_ENV = "TANDEM_PARENT_PID"
 _PR_SET_PDEATHSIG = 1
 _POLL_S = 0.5
+ORPHAN_GRACE_S = 20.0
 
 _log = logging.getLogger(__name__)
 
@@ -27,8 +34,9 @@ def child_environment() -> dict[str, str]:
     return {**os.environ, PARENT_ENV: str(os.getpid())}
 
 
-def die_with_parent() -> None:
-    """When started by a run: receive SIGTERM as soon as that run is gone (call after installing the handler)."""
+def die_with_parent(grace_s: float = ORPHAN_GRACE_S) -> None:
+    """When started by a run: receive SIGTERM as soon as that run is gone (call after installing the handler),
+    and exit at the latest `grace_s` later."""
     text = os.environ.get(PARENT_ENV)
     if not text:
         return
@@ -37,18 +45,27 @@ def die_with_parent() -> None:
     except ValueError:
         _log.warning("ignoring %s=%r: not a process id", PARENT_ENV, text)
         return
+    signalled = False
     if sys.platform.startswith("linux"):
         libc = ctypes.CDLL(None, use_errno=True)
-        if libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) == 0:
-            # The run may have died before the request: then no signal will ever come.
-            if os.getppid() != parent:
-                os.kill(os.getpid(), signal.SIGTERM)
-            return
-        _log.warning("prctl(PR_SET_PDEATHSIG) failed (errno %d): watching the parent instead", ctypes.get_errno())
-    threading.Thread(target=_watch, args=(parent,), name="parent-watch", daemon=True).start()
+        signalled = libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) == 0
+        if not signalled:
+            _log.warning("prctl(PR_SET_PDEATHSIG) failed (errno %d): watching the parent instead", ctypes.get_errno())
+        elif os.getppid() != parent:
+            # The run died before the request: then no signal will ever come.
+            os.kill(os.getpid(), signal.SIGTERM)
+    args = (parent, not signalled, grace_s)
+    threading.Thread(target=_watch, args=args, name="parent-watch", daemon=True).start()
 
 
-def _watch(parent: int) -> None:
+def _watch(parent: int, send_sigterm: bool, grace_s: float) -> None:
     while os.getppid() == parent:
         time.sleep(_POLL_S)
-    os.kill(os.getpid(), signal.SIGTERM)
+    if send_sigterm:
+        os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(grace_s)
+    _log.error(
+        "the run that started this process (pid %d) is gone and it did not end in %.0f s: exiting", parent, grace_s
+    )
+    faulthandler.dump_traceback(all_threads=True)
+    os._exit(1)
