@@ -1,7 +1,8 @@
-# Tandem: every target builds and reuses .venv/ in the repo root.
+# Tandem: every target builds and reuses .venv/ in the repo root, installed from uv.lock and nothing else.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
+UV     := $(VENV)/bin/uv
 STAMP  := $(VENV)/.tandem-installed
 # numba caches the compiled mechanics next to their sources; compile them once here, not in every test worker.
 KERNELS := $(VENV)/.tandem-kernels
@@ -10,17 +11,32 @@ DEMO_SPEED ?= 20
 # loadgroup keeps each xdist_group on one worker: the tests of the one recorded run share it (tests/conftest.py).
 PYTEST_WORKERS ?= 2
 XDIST  := -n $(PYTEST_WORKERS) --dist loadgroup
+# uv never fetches an interpreter (pyproject.toml says so too); the venv's own Python is the one it installs into.
+export UV_PYTHON_DOWNLOADS := never
+export UV_PYTHON := $(abspath $(PY))
 
-.PHONY: setup demo test test-fast lint typecheck bench soak clean
+.PHONY: setup lock demo test test-fast lint typecheck bench soak clean
 
 setup: $(STAMP) $(KERNELS)
 
-# Re-install only when the project definition changes; the install is editable, so code edits need nothing.
-$(STAMP): pyproject.toml
-	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "tandem needs Python >= 3.11, found " + sys.version.split()[0])'
+# Install exactly uv.lock: the venv, then uv at its locked version and hashes, then `uv sync --frozen` (every
+# package at its locked version and hash, the project editable, anything else removed). Re-runs only when the
+# lock or the project definition changes; code edits need nothing.
+$(STAMP): pyproject.toml uv.lock
+	@$(PYTHON) -c 'import sys; v = sys.version_info[:2]; sys.exit(0 if (3, 11) <= v < (3, 14) else "tandem needs Python 3.11 to 3.13 (the lock serves these), found " + sys.version.split()[0])'
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	@$(PY) tools/lock.py bootstrap > $(VENV)/uv-requirement.txt
+	@test -x $(UV) && $(UV) --version | grep -qF "$$(cut -d' ' -f1 $(VENV)/uv-requirement.txt | cut -d= -f3)" || \
+	    $(PY) -m pip install --quiet --disable-pip-version-check --no-deps --require-hashes -r $(VENV)/uv-requirement.txt
+	$(UV) sync --frozen --quiet
 	@touch $(STAMP)
+
+# Re-resolve every package to its newest release (on purpose, never by accident); then `make test` and commit
+# pyproject.toml and uv.lock together.
+lock:
+	@test -x $(UV) || $(MAKE) --no-print-directory $(STAMP)
+	$(UV) lock --upgrade
+	@echo "uv.lock re-resolved: run make test, then commit uv.lock (and pyproject.toml) together"
 
 $(KERNELS): $(STAMP) $(wildcard sim_backend/mechanics/compiled_*.py) planner/phi_check.py
 	$(PY) -m tandem.warm_cache
@@ -38,7 +54,10 @@ test: setup lint typecheck
 test-fast: setup
 	$(PY) -m pytest -q $(XDIST) -m "not slow" tests/unit tests/oracle
 
+# Lint includes the install: pyproject.toml must match uv.lock (uv lock --check) and the venv must be the lock.
 lint: setup
+	$(UV) lock --check --quiet
+	$(PY) tools/lock.py check-venv
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/lint-imports --no-cache --no-logo

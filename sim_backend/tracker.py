@@ -9,6 +9,7 @@ bounds E_t, E_θ of the paper. Bodies drop out of frames with `dropout_probabili
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 
@@ -54,7 +55,7 @@ class SimTracker:
     def _refill(self) -> list[float]:
         # Drawn in blocks: one generator call per block instead of four per body and frame. random(4 B) draws
         # the values random((B, 4)) does, in row order.
-        self._draws = self._rng.random(4 * self._BLOCK).tolist()
+        self._draws = cast(list[float], self._rng.random(4 * self._BLOCK).tolist())
         self._used = 0
         return self._draws
 

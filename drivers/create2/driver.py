@@ -12,7 +12,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from typing import ClassVar, Protocol, Self
+from typing import ClassVar, Protocol, Self, get_args
 
 import serial  # type: ignore[import-untyped]  # pyserial ships no type stubs
 
@@ -162,7 +162,8 @@ class Create2Driver(DifferentialBase):
         Raises:
             ValueError: unknown mode, or `deadman_s` not > 0.
         """
-        if mode not in ("safe", "full"):
+        # Checked at run time too: a mode read from a scenario file reaches here untyped.
+        if mode not in get_args(BaseMode):
             msg = f"mode must be 'safe' or 'full', got {mode!r}"
             raise ValueError(msg)
         if not (deadman_s > 0.0 and math.isfinite(deadman_s)):

@@ -753,7 +753,7 @@ def _solve_k1(p: ContactProblem, s: SolverSettings, warm_start: F64 | None) -> t
     p0 = support_velocities(x0 * unscale, a)
 
     def to_xi(beta: F64) -> F64:
-        return (x0 + beta[..., 0:1] * e1 + beta[..., 1:2] * e2v) * unscale
+        return cast(F64, (x0 + beta[..., 0:1] * e1 + beta[..., 1:2] * e2v) * unscale)
 
     beta0, have = _pivot_start(p0, Q, fw)
     if warm_start is not None:

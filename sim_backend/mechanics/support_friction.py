@@ -80,7 +80,7 @@ def support_velocities(twist: F64, a: F64) -> F64:
 
 def scaled_speed2(twist: F64, length: F64 | float) -> F64:
     """|ξ̃|² = v_x² + v_y² + (L ω)² [m²/s²]."""
-    return twist[..., 0] ** 2 + twist[..., 1] ** 2 + (np.asarray(length) * twist[..., 2]) ** 2
+    return cast(F64, twist[..., 0] ** 2 + twist[..., 1] ** 2 + (np.asarray(length) * twist[..., 2]) ** 2)
 
 
 def _speeds(u: F64, twist: F64, eps: float, length: F64 | float) -> F64:

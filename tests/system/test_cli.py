@@ -42,7 +42,7 @@ def test_contact_reports_three_solutions_of_a_recorded_state() -> None:
     modes = sorted(tuple(s["modes"]) for s in out["solutions"])
     assert modes == [("sep", "slp"), ("sln", "slp"), ("sln", "stick")]
     twists = np.array([s["twist"] for s in out["solutions"]])
-    assert len({tuple(np.round(t, 6)) for t in twists}) == 3
+    assert len({tuple(round(float(v), 6) for v in t) for t in twists}) == 3
 
 
 def test_contact_solutions_agree_with_the_oracle_on_the_recorded_state() -> None:
