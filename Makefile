@@ -39,7 +39,7 @@ lock:
 	@echo "uv.lock re-resolved: run make test, then commit uv.lock (and pyproject.toml) together"
 
 $(KERNELS): $(STAMP) $(wildcard sim_backend/mechanics/compiled_*.py) planner/phi_check.py
-	$(PY) -m tandem.warm_cache
+	$(PY) -m tandem.compute.warm_cache
 	@touch $(KERNELS)
 
 # The main job: the L-shape assembly task end to end through the runtime (Zenoh, daemons, ptys) in the sim backend.

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from bench.reference import numpy_mechanics
-from tandem.lockstep import run_trial
-from tandem.scenario_file import load_scenario
+from tandem.config.scenario_file import load_scenario
+from tandem.lockstep.simulation import run_trial
 
 REPO = Path(__file__).resolve().parents[1]
 

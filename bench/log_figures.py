@@ -120,10 +120,10 @@ def recorder_ratio(messages: Recorded) -> dict[str, float]:
 
 def recorded_run(path: Path) -> None:
     """Record a real sim run of the tiny task to `path`."""
-    from tandem.run_log import open_recorder
-    from tandem.scenario_file import load_scenario
-    from tandem.sim_run import run_sim
-    from tandem.task_model import prepare_task
+    from tandem.config.scenario_file import load_scenario
+    from tandem.run.log import open_recorder
+    from tandem.run.sim import run_sim
+    from tandem.task.model import prepare_task
 
     scenario = load_scenario(TINY)
     model = prepare_task(scenario, 0)

@@ -28,7 +28,7 @@ from geometry.part import PartGeometry
 from planner.contact_samples import random_problems, stack_problems
 from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
 from sim_backend.mechanics.contact_solver import solve_contacts
-from tandem.scenario_file import load_scenario
+from tandem.config.scenario_file import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 

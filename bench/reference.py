@@ -41,7 +41,7 @@ def numpy_mechanics() -> Iterator[None]:
 PATCH_CODE = (
     "import sys\n"
     "from bench.reference import numpy_mechanics\n"
-    "from tandem.cli import main\n"
+    "from tandem.cli.main import main\n"
     "with numpy_mechanics():\n"
     "    code = main()\n"
     "sys.exit(code)\n"

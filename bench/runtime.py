@@ -38,8 +38,8 @@ from messages.keys import CellKeys
 from messages.runtime import BaseStatus
 from messages.tracker import BodyPose, TrackerFrame
 from sim_backend.create2_emulator import Create2Emulator
-from tandem.bus import Bus, router
-from tandem.sim_run import daemon_command
+from tandem.bus.session import Bus, router
+from tandem.run.sim import daemon_command
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "tests" / "data" / "tiny_task.toml"

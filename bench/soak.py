@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from tandem.scenario_file import load_scenario
+from tandem.config.scenario_file import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "scenarios" / "warehouse.toml"

@@ -23,9 +23,9 @@ from bench.reference import numpy_mechanics
 from geometry.part import PartGeometry
 from planner.path_planning import PlannerName, _solve, correction_footprint, plan_path
 from planner.workspace import WorkspaceChecker
-from tandem.scenario_file import load_scenario
-from tandem.task import run_task
-from tandem.task_model import prepare_task
+from tandem.config.scenario_file import load_scenario
+from tandem.lockstep.trials import run_task
+from tandem.task.model import prepare_task
 
 REPO = Path(__file__).resolve().parents[1]
 ASSEMBLY = REPO / "scenarios" / "assembly.toml"

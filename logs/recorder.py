@@ -48,7 +48,7 @@ _log = logging.getLogger(__name__)
 
 
 class CellSubscriber(Protocol):
-    """What the recorder needs of a bus session (`tandem.bus.Bus`; the shell owns the sessions)."""
+    """What the recorder needs of a bus session (`tandem.bus.session.Bus`; the shell owns the sessions)."""
 
     def subscribe_raw(self, key: str, callback: Callable[[Any], None]) -> None:
         """Every sample on `key`."""

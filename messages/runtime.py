@@ -82,7 +82,7 @@ class BaseStatus:
         reconnects: serial reconnections.
         loop_ticks: control ticks timed since the daemon started.
         loop_p50_ms, loop_p99_ms, loop_max_ms: the daemon's own time per tick, from the tracker frame reaching
-            it to the command's bytes written to the base [ms] (`tandem.loop_stats`).
+            it to the command's bytes written to the base [ms] (`tandem.cell.loop_stats`).
         loop_late: ticks whose own time exceeded the control period.
         protocol: the base protocol the daemon drives (`drivers.registry`, e.g. `create2`).
         rejected: what the daemon refused since it started: bus messages it could not decode (malformed,

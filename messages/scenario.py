@@ -1,6 +1,6 @@
 """Scenario: the typed description of one cell (part, robots, uncertainty, Φ thresholds, primitives, task).
 
-A scenario is loaded from TOML by the runtime (`tandem.scenario_file`) and handed to the libraries as these
+A scenario is loaded from TOML by the runtime (`tandem.config.scenario_file`) and handed to the libraries as these
 frozen dataclasses; libraries never see dicts. It is also written verbatim into every run log, which is why
 it lives in `messages`.
 

@@ -10,7 +10,7 @@ import pytest
 
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
-from tandem.scenario_file import load_scenario
+from tandem.config.scenario_file import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "scenarios" / "l_shape.toml"

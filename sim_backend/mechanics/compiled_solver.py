@@ -1323,7 +1323,7 @@ _ONE_THREAD: list[bool] = []
 def use_one_thread() -> None:
     """Solve every batch of this process on the calling thread.
 
-    For processes that share the cores with as many others (the workers of `tandem.work_pool`): there numba's
+    For processes that share the cores with as many others (the workers of `tandem.compute.work_pool`): there numba's
     threads only contend with the other processes (measured: `verify` of all six primitives at 1000 samples
     7.4–8.4 s with one thread per worker process, 8.5–10.0 s with two). Idempotent.
     """

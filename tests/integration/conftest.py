@@ -8,11 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from tandem.bus import Bus, router
-from tandem.run_log import open_recorder
-from tandem.scenario_file import load_scenario
-from tandem.sim_run import RunningCell, RunSummary, run_sim
-from tandem.task_model import prepare_task
+from tandem.bus.session import Bus, router
+from tandem.config.scenario_file import load_scenario
+from tandem.run.log import open_recorder
+from tandem.run.sim import RunningCell, RunSummary, run_sim
+from tandem.task.model import prepare_task
 from tests.integration.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[2]

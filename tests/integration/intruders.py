@@ -12,9 +12,9 @@ import threading
 import time
 
 from messages.control import Schedule
-from tandem.bus import BusOpenError, client
-from tandem.bus_security import BusSecurity
-from tandem.sim_run import RunningCell
+from tandem.bus.security import BusSecurity
+from tandem.bus.session import BusOpenError, client
+from tandem.run.sim import RunningCell
 
 FORGED_DISTANCE_M = 1.5
 

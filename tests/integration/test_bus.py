@@ -15,7 +15,7 @@ import pytest
 from messages.control import WheelCommand
 from messages.keys import CellKeys
 from messages.tracker import BodyPose, TrackerFrame
-from tandem.bus import Bus, client
+from tandem.bus.session import Bus, client
 from tests.integration.waiting import wait_for
 
 KEYS = CellKeys("test")
@@ -70,7 +70,7 @@ def test_deep_nesting_and_oversized_payloads_never_escape_a_subscriber(hub: Bus)
 
 def test_a_killed_process_liveliness_token_vanishes_fast(hub: Bus) -> None:
     code = (
-        "import sys, time; from tandem.bus import client; c = client(sys.argv[1:]); "
+        "import sys, time; from tandem.bus.session import client; c = client(sys.argv[1:]); "
         "c.declare_token('tandem/test/robot/r9/alive'); print('up', flush=True); time.sleep(60)"
     )
     seen: list[tuple[bool, float]] = []

@@ -20,10 +20,10 @@ from messages.control import Event, Schedule
 from messages.keys import CellKeys
 from messages.runtime import EStop
 from messages.tracker import BodyPose, TrackerFrame
-from tandem.bus import Bus, BusConfig, BusOpenError, client, router
-from tandem.bus_security import IDENTITIES, BusSecurity, Credentials, RunCredentials, cell_access_control
-from tandem.cell_keys import tls_files
-from tandem.cli import main
+from tandem.bus.certificates import tls_files
+from tandem.bus.security import IDENTITIES, BusSecurity, Credentials, RunCredentials, cell_access_control
+from tandem.bus.session import Bus, BusConfig, BusOpenError, client, router
+from tandem.cli.main import main
 from tests.integration.waiting import wait_for
 
 KEYS = CellKeys("sec")

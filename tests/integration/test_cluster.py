@@ -25,8 +25,8 @@ from typing import Any
 
 import pytest
 
-from tandem import work_pool
-from tandem.cli import main
+from tandem.cli.main import main
+from tandem.compute import work_pool
 
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -261,9 +261,9 @@ def test_the_work_items_pickle_by_reference() -> None:
 
     from messages.scenario import ContactSpec, PrimitiveSpec
     from planner.synthesis import evaluate_candidate
-    from tandem.commands import rollout, trials, verify
-    from tandem.scenario_file import load_scenario
-    from tandem.task_model import prepare_task
+    from tandem.cli.commands import rollout, trials, verify
+    from tandem.config.scenario_file import load_scenario
+    from tandem.task.model import prepare_task
 
     scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
     task = load_scenario(REPO / "tests" / "data" / "tiny_task.toml")

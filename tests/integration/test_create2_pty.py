@@ -22,7 +22,7 @@ from drivers.create2.oi import MM_PER_COUNT, Opcode
 from drivers.errors import NotConnectedError, PortLostError, PortOpenError
 from geometry.units import NS
 from sim_backend.create2_emulator import Create2Emulator, OIMode
-from tandem.cli import main
+from tandem.cli.main import main
 
 pytestmark = pytest.mark.timeout(30)
 

@@ -18,7 +18,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from logs.mcap_walk import MAGIC, WalkReport, walk
 from logs.reader import NotMcapError, recover, scan_log
-from tandem.cli import main
+from tandem.cli.main import main
 
 MESSAGES = 600
 

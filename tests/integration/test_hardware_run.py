@@ -15,10 +15,10 @@ from typing import Any
 
 from messages.runtime import EStop
 from sim_backend.create2_emulator import Create2Emulator, OIMode
-from tandem.cell_keys import make_cell_keys
-from tandem.hardware_run import run_hardware
-from tandem.scenario_file import load_scenario
-from tandem.task_model import prepare_task
+from tandem.bus.certificates import make_cell_keys
+from tandem.config.scenario_file import load_scenario
+from tandem.run.hardware import run_hardware
+from tandem.task.model import prepare_task
 from tests.integration.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[2]

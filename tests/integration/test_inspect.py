@@ -18,9 +18,9 @@ from logs.replay import load_run
 from logs.rerun_export import export, live
 from messages.codec import from_dict
 from messages.registry import MESSAGE_TYPES
-from tandem.cli_common import UsageError
-from tandem.commands import inspect
-from tandem.sim_run import RunSummary
+from tandem.cli.commands import inspect
+from tandem.errors import UsageError
+from tandem.run.sim import RunSummary
 from tests.integration.conftest import JUNK_FRAMES
 
 RERUN = Path(sys.executable).parent / "rerun"

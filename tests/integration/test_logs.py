@@ -15,9 +15,9 @@ from mcap.writer import Writer
 
 from logs.reader import scan_log
 from logs.replay import check, load_run, log_messages, republish
-from tandem.bus import client, router
-from tandem.cli import main
-from tandem.sim_run import RunSummary
+from tandem.bus.session import client, router
+from tandem.cli.main import main
+from tandem.run.sim import RunSummary
 from tests.integration.waiting import wait_for
 
 

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 from sim_backend.create2_emulator import Create2Emulator
-from tandem.bus import router
-from tandem.sim_run import daemon_command
+from tandem.bus.session import router
+from tandem.run.sim import daemon_command
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = REPO / "tests" / "data" / "tiny_task.toml"
@@ -21,7 +21,7 @@ SCHED_FIFO = 1  # the policy field of /proc/<pid>/task/<tid>/stat
 
 def _permitted() -> bool:
     """This user may use SCHED_FIFO and lock its memory (asked in a throw-away process)."""
-    probe = "from tandem.realtime import make_realtime; make_realtime(1)"
+    probe = "from tandem.cell.realtime import make_realtime; make_realtime(1)"
     return subprocess.run([sys.executable, "-c", probe], capture_output=True, check=False, cwd=REPO).returncode == 0
 
 

@@ -22,11 +22,11 @@ from logs.reader import scan_log
 from messages.control import WheelCommand
 from messages.runtime import EStop
 from messages.scenario import Scenario
-from tandem.bus import client
-from tandem.bus_security import RUN_DIR_PREFIX, BusSecurity, remove_stale_runs
-from tandem.scenario_file import load_scenario
-from tandem.sim_run import SIM_TRACKING_TIMEOUT_S, RunningCell, RunSummary, run_sim
-from tandem.task_model import TaskModel, prepare_task
+from tandem.bus.security import RUN_DIR_PREFIX, BusSecurity, remove_stale_runs
+from tandem.bus.session import client
+from tandem.config.scenario_file import load_scenario
+from tandem.run.sim import SIM_TRACKING_TIMEOUT_S, RunningCell, RunSummary, run_sim
+from tandem.task.model import TaskModel, prepare_task
 from tests.integration.intruders import FORGED_DISTANCE_M, Intruders
 from tests.integration.waiting import wait_for
 

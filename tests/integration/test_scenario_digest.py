@@ -23,11 +23,11 @@ from messages.scenario_digest import SHORT, ScenarioDigest, scenario_digest
 from messages.stop_reason import StopReason
 from messages.tracker import BodyPose, TrackerFrame
 from sim_backend.create2_emulator import Create2Emulator
-from tandem.bus import Bus, client
-from tandem.config_digest import DigestCheck, DigestState, serve_scenario_digest
-from tandem.daemon import DaemonSettings, RobotDaemon
-from tandem.scenario_file import load_scenario
-from tandem.sim_run import daemon_command, sim_cell_command
+from tandem.bus.config_digest import DigestCheck, DigestState, serve_scenario_digest
+from tandem.bus.session import Bus, client
+from tandem.cell.daemon import DaemonSettings, RobotDaemon
+from tandem.config.scenario_file import load_scenario
+from tandem.run.sim import daemon_command, sim_cell_command
 from tests.integration.waiting import wait_for
 
 pytestmark = pytest.mark.timeout(60)

@@ -25,12 +25,12 @@ from messages.runtime import BaseState, BaseStatus
 from messages.scenario import Scenario
 from messages.stop_reason import StopReason
 from messages.tracker import BodyPose, TrackerFrame
-from tandem.bus import Bus, client, router
-from tandem.coordinator import Coordinator
-from tandem.scenario_file import load_scenario
-from tandem.task import run_task
-from tandem.task_loop import Decision, LoopResult
-from tandem.task_model import TaskModel, prepare_task
+from tandem.bus.session import Bus, client, router
+from tandem.cell.coordinator import Coordinator
+from tandem.config.scenario_file import load_scenario
+from tandem.lockstep.trials import run_task
+from tandem.task.loop import Decision, LoopResult
+from tandem.task.model import TaskModel, prepare_task
 from tests.integration.conftest import TINY
 from tests.integration.waiting import wait_for
 

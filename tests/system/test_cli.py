@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tandem.commands.contact import build_contact_problem, read_contact_input, solve_input
-from tandem.scenario_file import load_scenario
+from tandem.cli.commands.contact import build_contact_problem, read_contact_input, solve_input
+from tandem.config.scenario_file import load_scenario
 from tests.conftest import REPO, SCENARIO
 from tests.oracle.fb_solver import OracleProblem
 from tests.oracle.fb_solver import solve as oracle_solve

@@ -16,8 +16,8 @@ from planner.bounds import reachable_box
 from planner.primitives import scenario_primitive
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
-from tandem.lockstep import BODIES, run_trial
-from tandem.scenario_file import load_scenario
+from tandem.config.scenario_file import load_scenario
+from tandem.lockstep.simulation import BODIES, run_trial
 from tests.conftest import REPO, SCENARIO
 
 

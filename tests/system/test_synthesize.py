@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from tandem.cli import main
-from tandem.scenario_file import load_scenario
+from tandem.cli.main import main
+from tandem.config.scenario_file import load_scenario
 from tests.conftest import REPO
 
 L_SHAPE = str(REPO / "scenarios" / "l_shape.toml")

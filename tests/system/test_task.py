@@ -14,9 +14,9 @@ from messages.scenario import Scenario, TaskSpec, WorkspaceSpec
 from planner.path_planning import PartPath
 from planner.rotation_envelope import RotationEnvelope, rotation_envelope
 from planner.tracking import distance_to_polyline
-from tandem.cli import main
-from tandem.task import run_task
-from tandem.task_model import TaskModel
+from tandem.cli.main import main
+from tandem.lockstep.trials import run_task
+from tandem.task.model import TaskModel
 from tests.conftest import REPO
 
 SHORT = REPO / "tests" / "data" / "short_task.toml"

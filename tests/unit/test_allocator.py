@@ -18,7 +18,7 @@ from pathlib import Path
 from geometry.part import PartGeometry
 from planner.contact_samples import random_problems, stack_problems
 from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
-from tandem.scenario_file import load_scenario
+from tandem.config.scenario_file import load_scenario
 scenario = load_scenario(Path("scenarios/l_shape.toml"))
 part = PartGeometry.from_spec(scenario.part)
 batch = stack_problems(random_problems(scenario, part, 2048, seed=7, velocity_error_m_s=0.01))

@@ -11,7 +11,7 @@ from messages.scenario import Scenario
 from planner.bounds import BoundsError, reachable_box, switching_cycles
 from planner.primitives import scenario_primitive
 from planner.robustness import rollout_nominal
-from tandem.scenario_file import load_scenario
+from tandem.config.scenario_file import load_scenario
 from tests.conftest import SCENARIO
 
 

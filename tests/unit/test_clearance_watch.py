@@ -9,7 +9,7 @@ import numpy as np
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.workspace import ClearanceWatch, Footprint, WorkspaceChecker
-from tandem.scenario_file import load_scenario
+from tandem.config.scenario_file import load_scenario
 from tests.conftest import REPO
 
 

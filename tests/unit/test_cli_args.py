@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from tandem.cli import COMMANDS, build_parser, main
-from tandem.cli_common import DEFAULT_SCENARIO, TASK_SCENARIO
+from tandem.cli.main import COMMANDS, build_parser, main
+from tandem.cli.options import DEFAULT_SCENARIO, TASK_SCENARIO
 from tests.conftest import REPO
 
 TINY = str(REPO / "tests" / "data" / "tiny_task.toml")
@@ -32,7 +32,7 @@ SCENARIO_COMMANDS: dict[str, tuple[tuple[str, ...], bool, str | None]] = {
     "daemon": (("--robot", "r1", "--port", "/dev/null", "--connect", "tcp/127.0.0.1:7447"), True, None),
     "sim-cell": (("--connect", "tcp/127.0.0.1:7447"), True, None),
 }
-# `tandem run` still declares its own positional (tandem/commands/run.py); it joins once that file calls
+# `tandem run` still declares its own positional (tandem/cli/commands/run.py); it joins once that file calls
 # add_scenario_options. Strict xfail: the day it passes, this mark has to go.
 PENDING: dict[str, str] = {}
 
@@ -193,15 +193,15 @@ def test_a_named_command_imports_only_its_own_module() -> None:
     # In a fresh interpreter: this one has imported every command already.
     probe = (
         "import sys\n"
-        "from tandem.cli import main\n"
+        "from tandem.cli.main import main\n"
         "assert main(['scenario', 'scenarios/l_shape.toml', '--json']) == 0\n"
-        "print(sorted(m for m in sys.modules if m.startswith('tandem.commands.')))\n"
+        "print(sorted(m for m in sys.modules if m.startswith('tandem.cli.commands.')))\n"
         "print('numba' in sys.modules, 'zenoh' in sys.modules)\n"
     )
     out = subprocess.run(
         [sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=120, check=True
     ).stdout.splitlines()
-    assert out[-2:] == ["['tandem.commands.scenario']", "False False"]
+    assert out[-2:] == ["['tandem.cli.commands.scenario']", "False False"]
 
 
 def test_every_command_is_listed_in_the_full_parser(capsys: pytest.CaptureFixture[str]) -> None:

@@ -16,7 +16,7 @@ from messages.registry import MESSAGE_TYPES
 from messages.runtime import BaseState, BaseStatus, BodyState, Estimate, EStop, Plan, PlannedPush
 from messages.scenario import Scenario
 from messages.tracker import BodyPose, TrackerFrame
-from tandem.scenario_file import load_scenario
+from tandem.config.scenario_file import load_scenario
 
 FRAME = TrackerFrame(t_ns=123, seq=4, bodies=(BodyPose("part", 1.0, 2.0, 0.5), BodyPose("r1", -1.0, 0.25, 3.0)))
 SCHEDULE = Schedule(

@@ -23,7 +23,7 @@ from sim_backend.mechanics.contact_solver import (
     SolverSettings,
     solve_contacts,
 )
-from tandem.commands.contact import build_contact_problem, read_contact_input
+from tandem.cli.commands.contact import build_contact_problem, read_contact_input
 from tests.unit.test_contact_solver import RESIDUAL_TOL, residuals
 
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -185,7 +185,7 @@ def test_a_closed_loop_world_steps_bit_identically_with_either_solver(
     """
     import sim_backend.world as world_module
     from sim_backend.mechanics import stepper
-    from tandem.lockstep import run_trial
+    from tandem.lockstep.simulation import run_trial
 
     def reference(p: ContactProblem, s: SolverSettings, w: F64 | None, g: frozenset[ModeGroup]) -> ContactSolutions:
         return solve_contacts(p, s, w, g)

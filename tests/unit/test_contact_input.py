@@ -10,8 +10,8 @@ from typing import Any
 
 import pytest
 
-from tandem.cli_common import UsageError
-from tandem.commands.contact import MAX_POLYGON_VERTICES, read_contact_input
+from tandem.cli.commands.contact import MAX_POLYGON_VERTICES, read_contact_input
+from tandem.errors import UsageError
 from tests.conftest import REPO
 
 GOOD = json.loads((REPO / "tests" / "data" / "theta_plus_three_solutions.json").read_text())

@@ -15,7 +15,7 @@ REPO = Path(__file__).resolve().parents[2]
 # The child ignores SIGTERM (a shutdown that hangs) and waits forever; its run is the intermediate process.
 _CHILD = """
 import signal, time
-from tandem.lifetime import die_with_parent
+from tandem.cell.lifetime import die_with_parent
 signal.signal(signal.SIGTERM, lambda *_: None)
 die_with_parent(grace_s=1.0)
 print("ready", flush=True)
@@ -23,7 +23,7 @@ time.sleep(600)
 """
 _RUN = """
 import os, subprocess, sys, time
-from tandem.lifetime import child_environment
+from tandem.cell.lifetime import child_environment
 child = subprocess.Popen([sys.executable, "-c", sys.argv[1]], env=child_environment(), stdout=subprocess.PIPE,
                          text=True)
 assert child.stdout is not None and child.stdout.readline().strip() == "ready"

@@ -25,7 +25,7 @@ from messages.scenario import Scenario
 from planner.primitives import scenario_primitive
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
-from tandem.lockstep import BODIES, parking_poses
+from tandem.lockstep.simulation import BODIES, parking_poses
 from tests.unit.lockstep_reference import (
     ReferenceBodyFilter,
     ReferenceSimTracker,

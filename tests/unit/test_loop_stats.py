@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from tandem.loop_stats import BIN_NS, LoopStats
+from tandem.cell.loop_stats import BIN_NS, LoopStats
 
 
 def test_percentiles_match_numpy_within_one_bin() -> None:

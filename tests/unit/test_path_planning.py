@@ -21,7 +21,7 @@ from planner.path_planning import (
     rotation_cost,
 )
 from planner.workspace import WorkspaceChecker
-from tandem.scenario_file import load_scenario
+from tandem.config.scenario_file import load_scenario
 from tests.conftest import REPO
 
 ASSEMBLY = REPO / "scenarios" / "assembly.toml"
@@ -96,7 +96,7 @@ def test_a_closed_doorway_ends_with_no_path(assembly: Scenario) -> None:
 def test_no_ompl_object_outlives_the_call() -> None:
     # nanobind reports instances still alive at interpreter exit on stderr ("leaked …").
     code = (
-        "from tandem.scenario_file import load_scenario; from planner.path_planning import plan_path; "
+        "from tandem.config.scenario_file import load_scenario; from planner.path_planning import plan_path; "
         f"plan_path(load_scenario({str(ASSEMBLY)!r}), 0)"
     )
     done = subprocess.run(

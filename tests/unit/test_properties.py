@@ -25,9 +25,9 @@ from messages.control import Schedule, WheelCommand
 from messages.registry import MESSAGE_TYPES
 from messages.runtime import EStop
 from messages.tracker import BodyPose, TrackerFrame
-from tandem.cli_common import UsageError
-from tandem.commands.contact import read_contact_input
-from tandem.scenario_file import ScenarioError, load_scenario
+from tandem.cli.commands.contact import read_contact_input
+from tandem.config.scenario_file import ScenarioError, load_scenario
+from tandem.errors import UsageError
 from tests.conftest import REPO
 
 FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -26,7 +26,7 @@ from messages.runtime import BaseState, BaseStatus
 from messages.scenario import HardwareSpec, Scenario
 from messages.stop_reason import StopReason, estop_reason
 from messages.tracker import BodyPose, TrackerFrame
-from tandem.scenario_file import load_scenario
+from tandem.config.scenario_file import load_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = REPO / "tests" / "data" / "tiny_task.toml"

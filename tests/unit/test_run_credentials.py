@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tandem.bus_security import RUN_DIR_PREFIX, RunCredentials, _process_identity, remove_stale_runs
+from tandem.bus.security import RUN_DIR_PREFIX, RunCredentials, _process_identity, remove_stale_runs
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="process start times from /proc")
 

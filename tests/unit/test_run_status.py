@@ -5,8 +5,8 @@ from __future__ import annotations
 import io
 
 from messages.control import Event
-from tandem.run_status import EventTally, StatusLine, status_text
-from tandem.task_loop import Progress
+from tandem.cli.run_status import EventTally, StatusLine, status_text
+from tandem.task.loop import Progress
 
 
 class _Terminal(io.StringIO):

@@ -11,8 +11,8 @@ from typing import Any, cast
 import pytest
 
 from messages.scenario import MechanicsSpec, PhiSpec, field_default
-from tandem import scenario_file
-from tandem.scenario_file import ScenarioError, load_scenario, parse_override
+from tandem.config import scenario_file
+from tandem.config.scenario_file import ScenarioError, load_scenario, parse_override
 from tests.conftest import SCENARIO
 
 TEXT = SCENARIO.read_text(encoding="utf-8")

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from tandem.run_log import default_log_path
-from tandem.scenario_file import MAX_SCENARIO_BYTES, ScenarioError, load_scenario
+from tandem.config.scenario_file import MAX_SCENARIO_BYTES, ScenarioError, load_scenario
+from tandem.run.log import default_log_path
 from tests.conftest import REPO
 
 L_SHAPE = REPO / "scenarios" / "l_shape.toml"

@@ -15,7 +15,7 @@ from geometry.units import NS
 from messages.control import Schedule, SegmentKind
 from messages.scenario import Scenario
 from planner.primitives import scenario_primitive
-from tandem.lockstep import parking_poses
+from tandem.lockstep.simulation import parking_poses
 
 PRIMS = ["x+", "y+", "x-", "y-", "theta+", "theta-"]
 

@@ -24,9 +24,9 @@ from planner.synthesis import (
     synthesize_motion,
     translation_candidates,
 )
-from tandem.scenario_file import load_scenario
-from tandem.synthesis_file import carried_overrides, synthesized_scenario_text
-from tandem.work_pool import map_items
+from tandem.compute.work_pool import map_items
+from tandem.config.scenario_file import load_scenario
+from tandem.config.synthesis_file import carried_overrides, synthesized_scenario_text
 from tests.conftest import REPO
 
 TINY = SearchSettings(stages=(Stage(8, 3), Stage(16, 1)), screen=6)

@@ -165,7 +165,7 @@ def _synth_corner(
 ) -> tuple[Scenario, PartGeometry, dict[str, RotationEnvelope]]:
     """The synthesised L (whose turns drift it) in an open room, tasked from `start` to a quarter turn at
     (1, 1), with its rotations' envelopes."""
-    from tandem.scenario_file import load_scenario
+    from tandem.config.scenario_file import load_scenario
     from tests.conftest import REPO
 
     synth = load_scenario(REPO / "scenarios" / "l_shape_synth.toml")

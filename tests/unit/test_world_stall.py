@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 from messages.scenario import Scenario
-from tandem.lockstep import run_trial
+from tandem.lockstep.simulation import run_trial
 
 
 def _with_limit(scenario: Scenario, limit_N: float) -> Scenario:

@@ -1,0 +1,317 @@
+"""The coordinator: the bus as a `Cell` of the task loop, what `tandem run` runs (sim backend or hardware).
+
+It senses through the tracker frames on the bus (time is the cell clock they carry), hands each robot daemon
+its schedule, and waits on the cell clock. Every decision is the `TaskLoop`'s (`tandem.task.loop`), the same
+loop `tandem trials` runs in the lockstep world. What only the bus adds is the faults: a robot's liveliness
+token gone, the tracker silent, an e-stop, a robot reporting a stop during a primitive. Any of them sends an
+e-stop at once, so both robots stop, and ends the task `aborted: …`.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from estimator.cell_estimator import CellEstimator, filter_limits
+from geometry.se2 import Pose
+from geometry.units import NS
+from messages.control import Event, Schedule
+from messages.keys import CellKeys
+from messages.runtime import BaseState, BaseStatus, BodyState, Estimate, EStop, Plan, PlannedPush
+from messages.scenario import Scenario
+from messages.stop_reason import StopReason, estop_reason
+from messages.tracker import TrackerFrame
+from tandem.bus.config_digest import DigestServer, serve_scenario_digest
+from tandem.bus.security import COORDINATOR
+from tandem.bus.session import Bus
+from tandem.lockstep.simulation import BODIES, ROBOTS
+from tandem.task.loop import SENSE_MARGIN_S, LoopResult, Progress, TaskAbortedError, TaskLoop
+from tandem.task.model import TaskModel
+
+_log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CoordinatorSettings:
+    """Fault limits.
+
+    Attributes:
+        tracker_timeout_s: no tracker frame for this long (wall clock) aborts [s].
+        start_timeout_s: waiting this long for robots and tracker at the start aborts [s].
+        start_delay_s: schedules start this long after they are sent (cell clock) [s].
+        frame_jump_s: a tracker frame may be stamped at most this far ahead of the cell clock, plus what the wall
+            clock allows since the last frame, in cell time [s].
+        max_clock_rate: the fastest the cell clock runs against the wall clock (a sim cell's `--speed`; 1 on
+            hardware): with `frame_jump_s`, what a frame's stamp may be ahead of the last one.
+    """
+
+    tracker_timeout_s: float = 1.0
+    start_timeout_s: float = 30.0
+    start_delay_s: float = 0.3
+    frame_jump_s: float = 1.0
+    max_clock_rate: float = 100.0
+
+
+class Coordinator:
+    """Runs one task over the bus."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        model: TaskModel,
+        bus: Bus,
+        keys: CellKeys,
+        settings: CoordinatorSettings | None = None,
+        wall: Callable[[], float] = time.monotonic,
+        pushes: tuple[PlannedPush, ...] = (),
+        progress: Callable[[Progress], None] | None = None,
+    ) -> None:
+        """A coordinator for `scenario` along `model`'s path.
+
+        Args:
+            scenario: the resolved scenario.
+            model: the planned path and rotation envelopes.
+            bus: this process's session.
+            keys: the cell's keys.
+            settings: fault limits.
+            wall: the wall clock, for the tracker timeout [s].
+            pushes: the nominal plan it publishes.
+            progress: the task loop's progress reports (for a status line).
+        """
+        self.pushes = pushes
+        self.scenario = scenario
+        self.model = model
+        self.bus = bus
+        self.keys = keys
+        self.settings = settings or CoordinatorSettings()
+        self.wall = wall
+        self.estimator = CellEstimator(BODIES, filter_limits(scenario))
+        self._cond = threading.Condition()
+        self._t_ns = -1
+        # A frame wakes the waiting task loop only once the cell clock reaches what it waits for: a wake-up per
+        # frame (100 a sim second) cost the coordinator's process most of a core at high --speed. The waits time
+        # out every 50 ms regardless, so the tracker timeout is checked as before; faults notify at once.
+        self._wake_ns = 0
+        self._last_frame_wall = wall()
+        self.rejected_frames = 0  # tracker frames stamped implausibly far ahead (see CoordinatorSettings)
+        self._alive: dict[str, bool] = dict.fromkeys(ROBOTS, False)
+        self._fault = ""
+        self.last_status: dict[str, BaseStatus] = {}  # each robot's newest, for the run's summary
+        self._active = False
+        self._stopped_for = ""
+        self._digest: DigestServer | None = None
+        self.events: list[Event] = []
+        self.progress = progress
+
+    def start(self) -> None:
+        """Subscribe, declare the coordinator's liveliness token and serve the scenario digest."""
+        k = self.keys
+        self.bus.subscribe(k.tracker_frame, TrackerFrame, lambda _k, f: self._on_frame(f))
+        self.bus.subscribe(k.estop, EStop, lambda key, e: self._on_estop(CellKeys.estop_identity(key), e))
+        for rid in ROBOTS:
+            self.bus.watch_liveliness(k.robot(rid, "alive"), functools.partial(self._on_alive_key, rid))
+            self.bus.subscribe(k.robot(rid, "status"), BaseStatus, lambda _k, s: self._on_status(s))
+        self.bus.declare_token(k.coordinator_alive)
+        # Daemons and the sim cell move only once their own resolved scenario matches this one.
+        self._digest = serve_scenario_digest(self.bus, k, self.scenario)
+
+    def stop(self) -> None:
+        """Stop serving the scenario digest (closing the bus does too)."""
+        if self._digest is not None:
+            self._digest.stop()
+
+    # -- inputs ------------------------------------------------------------------------------------------
+
+    def _on_frame(self, frame: TrackerFrame) -> None:
+        with self._cond:
+            if self._t_ns >= 0:
+                # The cell clock only moves forward: one frame stamped far ahead would leave every later one
+                # "older" and freeze the task. A stamp further ahead than the wall clock allows is refused.
+                elapsed = max(0.0, self.wall() - self._last_frame_wall)
+                allowed = self.settings.frame_jump_s + elapsed * self.settings.max_clock_rate
+                if frame.t_ns > self._t_ns + round(allowed * NS):
+                    self.rejected_frames += 1
+                    level = logging.WARNING if self.rejected_frames == 1 else logging.DEBUG
+                    ahead = (frame.t_ns - self._t_ns) / NS
+                    _log.log(
+                        level, "tracker frame %d refused: stamped %.3f s ahead of the cell clock", frame.seq, ahead
+                    )
+                    return
+            self.estimator.update(frame)
+            self._t_ns = max(self._t_ns, frame.t_ns)
+            self._last_frame_wall = self.wall()
+            if self._t_ns >= self._wake_ns:
+                self._cond.notify_all()
+
+    def _on_estop(self, identity: str, estop: EStop) -> None:
+        # The key names the sender (the router admits only that identity there); the payload's `source` is a
+        # claim nobody checks, so it is not what the stop records.
+        if identity != COORDINATOR:
+            self._set_fault(estop_reason(identity, estop.reason))
+
+    def _on_alive_key(self, robot: str, _key: str, alive: bool) -> None:
+        self._on_alive(robot, alive)
+
+    def _on_alive(self, robot: str, alive: bool) -> None:
+        with self._cond:
+            was = self._alive[robot]
+            self._alive[robot] = alive
+            self._cond.notify_all()
+        if was and not alive:
+            self._set_fault(f"robot {robot} lost")
+
+    def rejected(self) -> int:
+        """What this process refused: tracker frames stamped implausibly and undecodable bus messages."""
+        return self.rejected_frames + sum(sum(d.rejected.values()) for d in self.bus.decoders)
+
+    def _on_status(self, status: BaseStatus) -> None:
+        self.last_status[status.robot] = status
+        if status.state in (BaseState.STOPPED, BaseState.DISCONNECTED) and self._active:
+            if StopReason.of(status.reason) is StopReason.ESTOP:
+                # The robot obeyed someone's e-stop, whose own message may reach us after this status: the e-stop
+                # ("e-stop from <source>: <reason>") is the cause, whichever path brought it first.
+                self._set_fault(status.reason)
+            elif StopReason.of(status.reason) is StopReason.PARTNER_LOST:
+                # The robot stopped because its partner's liveliness token went: the partner's loss is the cause,
+                # whether its token or this status reaches us first.
+                partner = next(r for r in ROBOTS if r != status.robot)
+                self._set_fault(f"robot {partner} lost")
+            else:
+                self._set_fault(f"robot {status.robot} stopped: {status.reason}")
+
+    def _set_fault(self, reason: str) -> None:
+        with self._cond:
+            if not self._fault:
+                self._fault = reason
+            self._cond.notify_all()
+
+    # -- waiting -----------------------------------------------------------------------------------------
+
+    def _check(self) -> None:
+        silent = self.wall() - self._last_frame_wall
+        if not self._fault and silent > self.settings.tracker_timeout_s:
+            self._fault = f"no tracker frame for {silent:.1f} s"
+        if self._fault:
+            self._stop_robots(self._fault)
+            raise TaskAbortedError(self._fault)
+
+    def _stop_robots(self, reason: str) -> None:
+        """E-stop both robots, once per fault, before anything else happens."""
+        if self._stopped_for != reason:
+            self._stopped_for = reason
+            self.bus.publish(self.keys.estop_from(COORDINATOR), EStop(max(self._t_ns, 0), COORDINATOR, reason))
+
+    def wait_for_cell(self) -> None:
+        """Wait until both robots are alive and every body has been seen."""
+        deadline = self.wall() + self.settings.start_timeout_s
+        with self._cond:
+            while True:
+                if self._fault:
+                    self._stop_robots(self._fault)
+                    raise TaskAbortedError(self._fault)
+                ready = all(self._alive.values()) and self._t_ns >= 0
+                if ready and all(self.estimator.estimate(b, self._t_ns) is not None for b in BODIES):
+                    return
+                if self.wall() > deadline:
+                    missing = [r for r, a in self._alive.items() if not a]
+                    msg = f"cell not ready after {self.settings.start_timeout_s:g} s (robots missing: {missing})"
+                    self._stop_robots(msg)
+                    raise TaskAbortedError(msg)
+                self._cond.wait(0.05)
+
+    def wait_until(self, t_ns: int) -> int:
+        """Block until the cell clock reaches `t_ns`; returns the cell time then."""
+        with self._cond:
+            self._wake_ns = t_ns
+            try:
+                while self._t_ns < t_ns:
+                    self._check()
+                    self._cond.wait(0.05)
+            finally:
+                self._wake_ns = 0  # wait_for_cell, and any other waiter, hears every frame again
+            self._check()
+            return self._t_ns
+
+    def now(self) -> int:
+        """Cell time of the newest frame [ns]."""
+        with self._cond:
+            return self._t_ns
+
+    # -- the Cell of the task loop ------------------------------------------------------------------------
+
+    @property
+    def start_delay_ns(self) -> int:
+        """Schedules start this long after they are sent, so both daemons have them [ns]."""
+        return round(self.settings.start_delay_s * NS)
+
+    def now_ns(self) -> int:
+        """Cell time of the newest frame [ns]."""
+        return max(self.now(), 0)
+
+    def sense_part(self, window_s: float) -> Pose | None:
+        """Wait the window (and a margin) of cell time, publish the estimate, return the part's averaged pose."""
+        t = self.wait_until(self.now() + round((window_s + SENSE_MARGIN_S) * NS))
+        with self._cond:
+            est = self.estimator.sense("part", t, window_s)
+            bodies = [(b, self.estimator.estimate(b, t)) for b in BODIES]
+        states = tuple(
+            BodyState(name, e.x_m, e.y_m, e.theta_rad, e.vx_m_s, e.vy_m_s, e.omega_rad_s, e.age_s, e.stale)
+            for name, e in bodies
+            if e is not None
+        )
+        self.bus.publish(self.keys.estimate, Estimate(t, states))
+        return None if est is None else (est.x_m, est.y_m, est.theta_rad)
+
+    def robot_poses(self) -> tuple[Pose, Pose] | None:
+        """The newest robot estimates."""
+        t = self.now()
+        with self._cond:
+            ests = [self.estimator.estimate(r, t) for r in ROBOTS]
+        if ests[0] is None or ests[1] is None:
+            return None
+        return (ests[0].x_m, ests[0].y_m, ests[0].theta_rad), (ests[1].x_m, ests[1].y_m, ests[1].theta_rad)
+
+    def execute(self, schedules: Sequence[Schedule], until_ns: int) -> None:
+        """Publish each robot's schedule; wait for the cell clock, a robot's stop meanwhile is a fault."""
+        self._active = True
+        try:
+            for sch in schedules:
+                self.bus.publish(self.keys.robot(sch.robot, "schedule"), sch)
+            self.wait_until(until_ns)
+        finally:
+            self._active = False
+
+    def publish(self, kind: str, detail: str) -> None:
+        """An event of the task, on the bus and in `events`."""
+        self._event(kind, detail)
+
+    # -- the task ----------------------------------------------------------------------------------------
+
+    def publish_plan(self) -> None:
+        """Publish the part's path and the nominal pushes."""
+        path = self.model.path
+        self.bus.publish(
+            self.keys.plan,
+            Plan(max(self.now(), 0), self.scenario.name, path.states, self.pushes, path.planning_time_s),
+        )
+
+    def run(self) -> LoopResult:
+        """Wait for the cell, publish the plan, run the task loop; never raises for a fault (`aborted: …`)."""
+        loop = TaskLoop(self.scenario, self.model, self, planned=len(self.pushes), progress=self.progress)
+        try:
+            self.wait_for_cell()
+        except TaskAbortedError as err:
+            self._event("abort", str(err))
+            return LoopResult(outcome=f"aborted: {err}")
+        self.publish_plan()
+        return loop.run()
+
+    def _event(self, kind: str, detail: str) -> None:
+        e = Event(max(self.now(), 0), "coordinator", kind, detail)
+        self.events.append(e)
+        _log.info("coordinator %s: %s", kind, detail)
+        self.bus.publish(self.keys.events_from(COORDINATOR), e)

@@ -1,0 +1,167 @@
+"""`tandem run [SCENARIO]` (or `--scenario FILE`): the main job, the assembly task through the whole runtime."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from tandem.cell.loop_stats import loop_line
+from tandem.cli.options import (
+    TASK_SCENARIO,
+    add_cell_option,
+    add_json_option,
+    add_scenario_options,
+    emit_json,
+    new_file,
+    non_negative_int,
+    positive_number,
+    scenario_path,
+)
+from tandem.cli.run_status import EventTally, StatusLine
+from tandem.cli.task_progress import envelope_progress
+from tandem.config.scenario_file import load_scenario
+from tandem.errors import UsageError
+from tandem.run.log import default_log_path, open_recorder
+from tandem.task.model import prepare_task
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register `tandem run`."""
+    p = sub.add_parser("run", help="run the task end to end: coordinator, robot daemons, bases, tracker over Zenoh")
+    add_scenario_options(p, positional=True, default=TASK_SCENARIO, set_example="task.E_p_m=0.2")
+    p.add_argument("--backend", choices=("sim", "hardware"), default="sim", help="simulated or real cell")
+    p.add_argument("--speed", type=positive_number, default=4.0, help="sim clock rate against real time (default: 4)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the plan and of the simulated world")
+    add_cell_option(p, "sim cell name: keys live under tandem/<cell>/ (hardware: [hardware].cell)")
+    p.add_argument(
+        "--log",
+        type=new_file,
+        default=None,
+        metavar="PATH",
+        help="MCAP log file (default: runs/<UTC time>-<scenario>.mcap)",
+    )
+    p.add_argument(
+        "--keys",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="hardware: the cell's certificates (`tandem keys DIR`): every process proves its identity (mTLS)",
+    )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="hardware: allow an unauthenticated bus on a non-loopback endpoint (an isolated network only)",
+    )
+    p.add_argument("--no-log", action="store_true", help="do not record the run")
+    p.add_argument("--rerun", type=Path, default=None, metavar="OUT.rrd", help="stream the run into a Rerun recording")
+    p.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        default=argparse.SUPPRESS,  # so that `tandem -v run` keeps the global flag
+        help="log every event of every process (the daemons' full log) instead of the status line",
+    )
+    add_json_option(p)
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Plan, run, print the summary; exit 0 on success, 1 when the task failed."""
+    from tandem.run.hardware import run_hardware
+    from tandem.run.sim import run_sim
+
+    path = scenario_path(args)
+    scenario = load_scenario(path, args.overrides)
+    if args.backend == "hardware" and scenario.hardware is None:
+        msg = f"{path}: --backend hardware needs a [hardware] section (cell, ports, listen, tracker)"
+        raise UsageError(msg)
+    if args.backend == "hardware" and scenario.hardware is not None:
+        from tandem.run.hardware import check_bus_plan
+
+        check_bus_plan(scenario.hardware.listen, args.keys, args.insecure)  # before seconds of planning
+    if args.backend == "sim" and (args.keys is not None or args.insecure):
+        msg = "--keys and --insecure are for --backend hardware (a sim run's bus admits its own processes only)"
+        raise UsageError(msg)
+    with envelope_progress(enabled=not args.json) as progress:
+        model = prepare_task(scenario, args.seed, progress)
+    recorder = None
+    if not args.no_log:
+        log_path = args.log or default_log_path(scenario)
+        try:
+            recorder = open_recorder(log_path, scenario, args.seed, args.backend, args.speed, sys.argv)
+        except FileExistsError as err:
+            msg = f"--log {log_path}: the file exists; not overwriting it"
+            raise UsageError(msg) from err
+    verbose = bool(getattr(args, "verbose", False))
+    if verbose:
+        logging.getLogger().setLevel(min(logging.getLogger().level, logging.INFO))
+    tally = EventTally()
+    taps: list[Any] = [tally]
+    if args.rerun is not None:
+        from tandem.cli.rerun_live import RerunTap  # rerun-sdk costs 0.3 s to import: only when asked for
+
+        taps.append(RerunTap(args.rerun, scenario))
+    # With -v the log is the display; a status line would be torn by the log lines between its updates.
+    status = StatusLine(enabled=not (verbose or args.json))
+    level = "info" if verbose else "warning"
+    summary: Any = None  # a RunSummary once the run returns
+    try:
+        if args.backend == "hardware":
+            summary = run_hardware(
+                scenario,
+                path,
+                args.overrides,
+                model,
+                args.seed,
+                recorder=recorder,
+                taps=taps,
+                progress=status,
+                daemon_log_level=level,
+                keys_dir=args.keys,
+                insecure=args.insecure,
+            )
+        else:
+            summary = run_sim(
+                scenario,
+                path,
+                args.overrides,
+                model,
+                args.seed,
+                args.speed,
+                args.cell,
+                progress=status,
+                recorder=recorder,
+                taps=taps,
+                daemon_log_level=level,
+            )
+        summary.events = tally.counts()
+    finally:
+        status.close()
+        if recorder is not None:
+            # The run's summary goes into the log it describes (`tandem logs info` shows it); an interrupted
+            # run has none.
+            recorder.close(None if summary is None else summary.to_json())
+        for tap in taps:
+            tap.close()
+    assert summary is not None
+    s = summary
+    print(
+        f"{scenario.name}: {'success' if s.success else 'FAILED'} ({s.outcome}); final error "
+        f"{s.final_error_m * 100:.1f} cm, {s.final_error_deg:.1f}°; {s.primitives} primitives; "
+        f"{s.duration_s:.0f} s wall, {s.sim_time_s:.0f} s sim; obstacle contact: {s.obstacle_contact}; "
+        f"log: {s.log or 'none'}",
+        file=sys.stdout,
+    )
+    for rid, loop in s.control_loop.items():
+        print(loop_line(rid, loop, "tracker frame in → wheel command written"), file=sys.stdout)
+    for line in tally.lines():
+        print(line, file=sys.stdout)
+    refused = ", ".join(f"{who} {n}" for who, n in s.rejected.items() if n)
+    if refused:
+        print(f"rejected messages: {refused} (malformed, oversized, implausible or refused schedules)", file=sys.stdout)
+    if args.json:
+        emit_json(s.to_json())
+    return 0 if s.success else 1

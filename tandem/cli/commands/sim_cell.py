@@ -1,0 +1,135 @@
+"""`tandem sim-cell SCENARIO --connect ENDPOINT`: the simulated cell as its own process (used by `tandem run`).
+
+Prints one JSON line with the emulated bases' serial devices as soon as they exist, runs the world until SIGTERM
+or Ctrl-C, then prints one JSON line with what only the simulation knows (the true part pose, obstacle contact).
+SIGUSR1 silences the tracker (the world goes on), SIGUSR2 brings it back: how tests make the tracker fail;
+SIGHUP unplugs r1's serial cable (its emulator closes; the simulated base keeps its last command, as a real
+Create 2 does).
+
+The world runs only on the cell's scenario: before printing the ports the cell waits for the coordinator's
+scenario digest (`tandem.bus.config_digest`) and compares it with its own; on a mismatch it publishes an event
+and exits with an error naming both digests, so `tandem run` fails at once instead of simulating another cell.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+import time
+from types import FrameType
+
+from messages.control import Event
+from messages.keys import CellKeys
+from messages.scenario_digest import ScenarioDigest
+from tandem.bus.config_digest import DigestCheck, DigestState, watch_scenario_digest
+from tandem.bus.security import SIM
+from tandem.bus.session import Bus, BusConfig, client_security
+from tandem.cell.lifetime import die_with_parent
+from tandem.cell.sim_cell import SimHost
+from tandem.cli.options import (
+    add_cell_option,
+    add_scenario_options,
+    emit_json,
+    endpoint,
+    non_negative_int,
+    positive_number,
+    scenario_from_args,
+)
+from tandem.errors import UsageError
+
+_log = logging.getLogger(__name__)
+
+WAIT_NOTICE_S = 5.0
+"""After waiting this long for the coordinator's scenario digest, say so on stderr [s]."""
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register `tandem sim-cell`."""
+    p = sub.add_parser("sim-cell", help="the simulated world, tracker and emulated bases on the bus")
+    add_scenario_options(p, positional=True, default=None)
+    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the simulated world")
+    p.add_argument("--speed", type=positive_number, default=1.0, help="sim clock rate against real time")
+    add_cell_option(p)
+    p.add_argument(
+        "--connect", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="Zenoh router endpoint"
+    )
+    p.set_defaults(run=run)
+
+
+def _wait_for_digest(check: DigestCheck, done: threading.Event, key: str) -> DigestState:
+    """The digest verdict, or PENDING when told to stop before one came."""
+    started = time.monotonic()
+    noticed = False
+    while not done.is_set():
+        state = check.wait(0.1)
+        if state is not DigestState.PENDING:
+            return state
+        if not noticed and time.monotonic() - started > WAIT_NOTICE_S:
+            noticed = True
+            _log.warning("sim cell: still waiting for the coordinator's scenario digest on %s", key)
+    return DigestState.PENDING
+
+
+def run(args: argparse.Namespace) -> int:
+    """Serve the cell until told to stop.
+
+    Raises:
+        UsageError: bad arguments, or a scenario that is not the coordinator's.
+    """
+    scenario = scenario_from_args(args)
+    if not args.connect:
+        msg = "give --connect ENDPOINT (the coordinator's router)"
+        raise UsageError(msg)
+    done = threading.Event()
+    keys = CellKeys(args.cell)
+    with Bus(BusConfig(mode="client", connect=tuple(args.connect), security=client_security("sim"))) as bus:
+        try:
+            host = SimHost(scenario, args.seed, bus, keys, args.speed)
+        except ValueError as err:
+            raise UsageError(str(err)) from err
+        check = DigestCheck(scenario, "sim cell")
+
+        def on_digest(received: ScenarioDigest) -> None:
+            check.offer(received)
+
+        def on_stop(_sig: int, _frame: FrameType | None) -> None:
+            done.set()
+
+        def on_tracker(sig: int, _frame: FrameType | None) -> None:
+            host.tracker_enabled = sig == signal.SIGUSR2
+
+        signal.signal(signal.SIGTERM, on_stop)
+        signal.signal(signal.SIGINT, on_stop)
+        signal.signal(signal.SIGUSR1, on_tracker)
+        signal.signal(signal.SIGUSR2, on_tracker)
+        signal.signal(signal.SIGHUP, lambda _sig, _frame: host.emulators[0].close())
+        die_with_parent()  # a SIGKILLed `tandem run` still ends its simulated cell
+        watch_scenario_digest(bus, keys, on_digest)
+        verdict = _wait_for_digest(check, done, keys.scenario)
+        if verdict is not DigestState.CONFIRMED:
+            host.close()
+            if verdict is DigestState.PENDING:
+                return 0  # stopped before the coordinator answered: nothing ran
+            bus.publish(keys.events_from(SIM), Event(0, "sim_cell", "scenario_mismatch", check.mismatch))
+            time.sleep(0.1)  # the event leaves before the session closes
+            raise UsageError(check.mismatch)
+        emit_json({"ports": host.ports})
+        bus.declare_token(CellKeys(args.cell).tracker_alive)
+        host.start()
+        try:
+            done.wait()
+        finally:
+            host.close()
+        truth = host.truth()
+        emit_json(
+            {
+                "t_ns": truth.t_ns,
+                "part": list(truth.part),
+                "obstacle_contact": truth.obstacle_contact,
+                "contact": host.contact,
+                "overruns": host.overruns,
+            }
+        )
+    return 0

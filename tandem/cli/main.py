@@ -1,0 +1,121 @@
+"""The `tandem` command line.
+
+Every command that prints results takes `--json`: one JSON object on the last line of stdout beside the
+human-readable form. Bad input ends with `tandem: error: …` on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+from tandem import __version__
+from tandem.config.scenario_file import ScenarioError
+from tandem.errors import UsageError
+
+# Command name → its module under tandem.cli.commands, in the order `tandem --help` lists them.
+COMMANDS: dict[str, str] = {
+    "verify": "verify",
+    "synthesize": "synthesize",
+    "bounds": "bounds",
+    "rollout": "rollout",
+    "contact": "contact",
+    "scenario": "scenario",
+    "plan": "plan",
+    "trials": "trials",
+    "run": "run",
+    "daemon": "daemon",
+    "sim-cell": "sim_cell",
+    "drive": "drive",
+    "tracker": "tracker",
+    "logs": "logs",
+    "replay": "replay",
+    "inspect": "inspect",
+    "keys": "keys",
+}
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser of every subcommand, or of command `only` alone.
+
+    The command modules import what their commands need (numba's kernels, scipy, Zenoh): a command line that
+    names its command builds that command's parser only, so `tandem verify` does not pay for `tandem run`'s
+    imports (a quarter of a second).
+    """
+    parser = argparse.ArgumentParser(
+        prog="tandem",
+        description="Cooperative two-robot push manipulation with robust motion primitives.",
+    )
+    parser.add_argument("--version", action="version", version=f"tandem {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages to stderr")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, module in COMMANDS.items():
+        if only is None or name == only:
+            importlib.import_module(f"tandem.cli.commands.{module}").add_parser(sub)
+    return parser
+
+
+def _named_command(argv: Sequence[str]) -> str | None:
+    # The first word that is not an option names the command (the top-level options take no value).
+    first = next((a for a in argv if not a.startswith("-")), None)
+    return first if first in COMMANDS else None
+
+
+def _infeasible_errors() -> tuple[type[BaseException], ...]:
+    # Only a module that was imported can have raised its error: looked up here, their imports stay off start-up.
+    found = []
+    for module, name in (("executor.sequencer", "PlanningError"), ("planner.path_planning", "PathPlanningError")):
+        loaded = sys.modules.get(module)
+        if loaded is not None:
+            found.append(getattr(loaded, name))
+    return tuple(found)
+
+
+def _refused_errors() -> tuple[type[BaseException], ...]:
+    # Credentials, certificates, a bus or a log file that cannot be used: the user's to fix, like bad input.
+    found = []
+    refused = (
+        ("tandem.bus.security", "SecurityError"),
+        ("tandem.bus.session", "BusOpenError"),
+        ("logs.mcap_walk", "NotMcapError"),
+    )
+    for module, name in refused:
+        loaded = sys.modules.get(module)
+        if loaded is not None:
+            found.append(getattr(loaded, name))
+    return tuple(found)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the `tandem` console script."""
+    words = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_named_command(words))
+    args = parser.parse_args(words)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        return int(args.run(args))
+    except (UsageError, ScenarioError) as err:
+        print(f"tandem: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("tandem: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:
+        if isinstance(err, _infeasible_errors()):
+            print(f"tandem: infeasible: {err}", file=sys.stderr)
+            return 2
+        if isinstance(err, _refused_errors()):
+            print(f"tandem: error: {err}", file=sys.stderr)
+            return 2
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

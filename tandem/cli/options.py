@@ -1,0 +1,452 @@
+"""Shared pieces of the `tandem` subcommands: scenario options, argument checks, output, errors, progress bars.
+
+Arguments are checked while the command line is parsed (the `type=` functions here), so a bad value ends with
+argparse's usage message and exit status 2 before a command starts any work.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, TextIO
+
+from messages.keys import CellKeys
+from messages.scenario import PrimitiveSpec, Scenario
+from tandem.config.scenario_file import load_scenario, parse_override, shortened
+from tandem.errors import UsageError
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_SCENARIO = "scenarios/l_shape.toml"
+"""The reference scenario: the default of every command that does not need a task."""
+TASK_SCENARIO = "scenarios/assembly.toml"
+"""The reference task (`tandem run`'s default; `plan` and `trials` ask for theirs)."""
+SIM_CELL = "sim"
+"""The cell name (key prefix `tandem/<cell>/`) of the runtime's processes when none is given."""
+
+_POSITIONAL = "SCENARIO"
+_OPTION = "--scenario"
+_GIVEN = "_scenario_given"  # namespace attribute: {form: file} of the forms given so far
+_ABSENT = object()  # the positional's value when it is not on the command line
+
+
+def _same_file(a: str, b: str) -> bool:
+    return resolve_path(a).resolve() == resolve_path(b).resolve()
+
+
+class _ScenarioAction(argparse.Action):
+    """Stores the scenario file given as `--scenario FILE` or as the positional SCENARIO (same dest).
+
+    Both forms may be given when they name the same file; two different files, a file that does not exist,
+    or (when there is no default) neither form are usage errors.
+    """
+
+    def __init__(self, *args: Any, needed: bool = False, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.needed = needed
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: str | Sequence[Any] | None,
+        option_string: str | None = None,
+    ) -> None:
+        given: dict[str, str] = dict(getattr(namespace, _GIVEN, {}))
+        if values is _ABSENT:
+            # argparse calls an absent optional positional once, after the options it follows, so by now every
+            # --scenario has been seen (scenario_from_args checks again in case that ever changes).
+            if self.needed and not given:
+                parser.error(f"a scenario is needed: give it as {_POSITIONAL} or as {_OPTION} FILE")
+            return
+        assert isinstance(values, str)
+        form = _OPTION if option_string else _POSITIONAL
+        if not resolve_path(values).is_file():
+            parser.error(f"argument {form}: {values}: expected a readable TOML file, found no such file")
+        other = given.get(_POSITIONAL if option_string else _OPTION)
+        if other is not None and not _same_file(other, values):
+            first, second = (other, values) if option_string else (values, other)
+            parser.error(
+                f"two different scenarios: {_POSITIONAL} {first} and {_OPTION} {second}; give one (or the same file)"
+            )
+        given[form] = values
+        setattr(namespace, _GIVEN, given)
+        setattr(namespace, self.dest, values)
+
+
+def add_scenario_options(
+    parser: argparse.ArgumentParser,
+    *,
+    positional: bool = False,
+    default: str | None = DEFAULT_SCENARIO,
+    set_example: str = "phi.t_max_N=6",
+) -> None:
+    """The scenario a command reads: `--scenario FILE`, optionally the positional SCENARIO, and `--set`.
+
+    Every scenario-reading command calls this once, so `--scenario FILE` means the same everywhere. The result
+    is `args.scenario` (the file as given, or `default`) and `args.overrides` (the `--set` texts).
+
+    Args:
+        parser: the command's parser.
+        positional: also accept the file as a positional SCENARIO (an alias of `--scenario`; giving both is
+            allowed only when they name the same file).
+        default: the file when none is given; None: one is needed (a usage error without it).
+        set_example: the `--set` example in the help.
+    """
+    needed = default is None
+    where = "needed" if needed else f"default: {default}"
+    also = f"; or give it as {_POSITIONAL}" if positional else ""
+    parser.add_argument(
+        _OPTION,
+        dest="scenario",
+        action=_ScenarioAction,
+        default=default,
+        required=needed and not positional,
+        metavar="FILE",
+        help=f"scenario TOML file ({where}{also})",
+    )
+    if positional:
+        parser.add_argument(
+            "scenario",
+            nargs="?",
+            action=_ScenarioAction,
+            needed=needed,
+            default=_ABSENT,
+            metavar=_POSITIONAL,
+            help=f"scenario TOML file, the same as {_OPTION} FILE",
+        )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        type=override,
+        default=[],
+        metavar="KEY.PATH=VALUE",
+        help=f"override a scenario value, e.g. --set {set_example} (repeatable)",
+    )
+
+
+def override(text: str) -> str:
+    """An argparse type: a `--set` text of the form KEY.PATH=VALUE (returned as given).
+
+    Raises:
+        argparse.ArgumentTypeError: no '=' or an empty key.
+    """
+    try:
+        parse_override(text)
+    except ValueError as err:
+        # A value too deeply nested to parse says so; anything else is the wrong shape.
+        reason = (
+            str(err) if isinstance(err.__cause__, RecursionError) else "expected KEY.PATH=VALUE (e.g. phi.t_max_N=6)"
+        )
+        msg = f"{reason}, found {shortened(text)!r}"
+        raise argparse.ArgumentTypeError(msg) from err
+    return text
+
+
+def int_at_least(lo: int) -> Callable[[str], int]:
+    """An argparse type: an integer ≥ `lo`."""
+
+    def check(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = lo - 1
+        if value < lo:
+            msg = f"expected an integer ≥ {lo}, found {text!r}"
+            raise argparse.ArgumentTypeError(msg)
+        return value
+
+    check.__name__ = f"integer ≥ {lo}"
+    return check
+
+
+positive_int = int_at_least(1)
+"""An argparse type: a count (samples, trials, runs, jobs, frames): an integer ≥ 1."""
+
+non_negative_int = int_at_least(0)
+"""An argparse type: an integer ≥ 0, e.g. a random seed (numpy's SeedSequence takes no negative one)."""
+
+
+def positive_number(text: str) -> float:
+    """An argparse type: a finite number > 0.
+
+    Raises:
+        argparse.ArgumentTypeError: anything else.
+    """
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0.0):
+        msg = f"expected a number > 0, found {text!r}"
+        raise argparse.ArgumentTypeError(msg)
+    return value
+
+
+def add_keys_option(parser: argparse.ArgumentParser) -> None:
+    """`--keys DIR`: the cell's certificates (`tandem keys`); this process connects with its identity's."""
+    parser.add_argument(
+        "--keys",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="the cell's certificates (`tandem keys DIR`): connect over tls/ with this process's identity",
+    )
+
+
+def add_cell_option(parser: argparse.ArgumentParser, help_text: str | None = None) -> None:
+    """`--cell NAME`: the cell whose keys (`tandem/<cell>/…`) a process uses, checked as it parses."""
+    parser.add_argument(
+        "--cell",
+        type=cell_name,
+        default=SIM_CELL,
+        help=help_text or f"cell name: keys live under tandem/<cell>/ (default: {SIM_CELL})",
+    )
+
+
+def existing_file(text: str) -> Path:
+    """An argparse type: a file that exists.
+
+    Raises:
+        argparse.ArgumentTypeError: no such file.
+    """
+    path = Path(text)
+    if not path.is_file():
+        # A FIFO or a device would block the read: only a regular file is accepted.
+        msg = f"{path}: not a regular file" if path.exists() else f"{path}: no such file"
+        raise argparse.ArgumentTypeError(msg)
+    return path
+
+
+def new_file(text: str) -> Path:
+    """An argparse type: a file to write that does not exist yet (never overwritten).
+
+    Raises:
+        argparse.ArgumentTypeError: the path exists.
+    """
+    path = Path(text)
+    if path.exists():
+        msg = f"{path}: exists; not overwriting it"
+        raise argparse.ArgumentTypeError(msg)
+    return path
+
+
+def figure_file(text: str) -> Path:
+    """An argparse type: an image to draw, named with a suffix matplotlib writes (`.png` …) or none (PNG).
+
+    Raises:
+        argparse.ArgumentTypeError: an unknown suffix, or a directory.
+    """
+    from matplotlib.backend_bases import FigureCanvasBase  # only when a figure is asked for
+
+    path = Path(text)
+    kinds = FigureCanvasBase.get_supported_filetypes()
+    suffix = path.suffix.lower().lstrip(".")
+    if path.is_dir() or (suffix and suffix not in kinds):
+        known = ", ".join(f".{k}" for k in sorted(kinds))
+        msg = f"expected an image file name ending in one of {known}, found {text!r}"
+        raise argparse.ArgumentTypeError(msg)
+    return path
+
+
+def cell_name(text: str) -> str:
+    """An argparse type: a cell name (one key chunk of letters, digits, `_` or `-`).
+
+    Raises:
+        argparse.ArgumentTypeError: anything else.
+    """
+    try:
+        CellKeys(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from err
+    return text
+
+
+_ENDPOINT = re.compile(r"^[a-z][a-z0-9+-]*/\S+$")
+
+
+def endpoint(text: str) -> str:
+    """An argparse type: a Zenoh endpoint PROTOCOL/ADDRESS, e.g. `tcp/127.0.0.1:7447`.
+
+    Raises:
+        argparse.ArgumentTypeError: anything else.
+    """
+    if not _ENDPOINT.match(text):
+        msg = f"expected a Zenoh endpoint PROTOCOL/ADDRESS like tcp/127.0.0.1:7447, found {text!r}"
+        raise argparse.ArgumentTypeError(msg)
+    return text
+
+
+def key_value(text: str) -> tuple[str, str]:
+    """An argparse type: KEY=VALUE with a non-empty key (split at the first '=').
+
+    Raises:
+        argparse.ArgumentTypeError: no '=' or an empty key.
+    """
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        msg = f"expected KEY=VALUE, found {text!r}"
+        raise argparse.ArgumentTypeError(msg)
+    return key, value
+
+
+def add_primitive_arguments(parser: argparse.ArgumentParser) -> None:
+    """The positional primitive name and `--distance D`."""
+    parser.add_argument("primitive", help="primitive name (x+ y+ x- y- theta+ theta-)")
+    add_distance_option(parser)
+
+
+def add_distance_option(parser: argparse.ArgumentParser) -> None:
+    """`--distance D`: robot travel [m], > 0."""
+    parser.add_argument(
+        "--distance",
+        type=positive_number,
+        default=None,
+        metavar="D",
+        help="robot travel [m] (default: the primitive's)",
+    )
+
+
+def primitive_distance(scenario: Scenario, name: str, distance: float | None) -> tuple[PrimitiveSpec, float]:
+    """The primitive called `name` and the robot travel to use (its default when `distance` is None).
+
+    Raises:
+        UsageError: unknown primitive (the valid names listed) or a distance that is not > 0.
+    """
+    try:
+        prim = scenario.primitive(name)
+    except KeyError as err:
+        raise UsageError(str(err.args[0])) from err
+    d = prim.distance_m if distance is None else distance
+    if not (d > 0.0 and math.isfinite(d)):
+        msg = f"--distance must be > 0 m, got {d}"
+        raise UsageError(msg)
+    return prim, d
+
+
+def add_jobs_option(parser: argparse.ArgumentParser | argparse._MutuallyExclusiveGroup) -> None:
+    """`--jobs J`: parallel processes, ≥ 1 (None: one per core)."""
+    parser.add_argument(
+        "--jobs", type=positive_int, default=None, metavar="J", help="parallel processes (default: one per core)"
+    )
+
+
+DASK_PORT = 8786
+"""The Dask scheduler's usual port, used when a `--cluster` address gives none."""
+_DASK_ADDRESS = re.compile(
+    r"^tcp://(?P<host>[A-Za-z0-9](?:[A-Za-z0-9.-]*[A-Za-z0-9])?|\[[0-9A-Fa-f:.]+\])(?::(?P<port>\d+))?$"
+)
+
+
+def cluster_address(text: str) -> str:
+    """An argparse type: a Dask scheduler address `tcp://HOST[:PORT]` (port 1–65535, default 8786), with its port.
+
+    Raises:
+        argparse.ArgumentTypeError: anything else.
+    """
+    m = _DASK_ADDRESS.match(text)
+    port = int(m["port"]) if m and m["port"] is not None else DASK_PORT
+    if m is None or not 1 <= port <= 65535:
+        msg = f"expected a Dask scheduler address tcp://HOST:PORT like tcp://10.0.0.5:8786, found {text!r}"
+        raise argparse.ArgumentTypeError(msg)
+    return f"tcp://{m['host']}:{port}"
+
+
+def add_work_options(parser: argparse.ArgumentParser) -> None:
+    """`--jobs J` (local processes) or `--cluster tcp://HOST:PORT` (a Dask scheduler's workers), not both."""
+    where = parser.add_mutually_exclusive_group()
+    add_jobs_option(where)
+    where.add_argument(
+        "--cluster",
+        type=cluster_address,
+        default=None,
+        metavar="ADDRESS",
+        help="run the work items on the workers of this Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: locally)",
+    )
+
+
+def add_json_option(parser: argparse.ArgumentParser) -> None:
+    """`--json`: one JSON object on the last line of stdout."""
+    parser.add_argument("--json", action="store_true", help="print one JSON object on the last line of stdout")
+
+
+def resolve_path(name: str) -> Path:
+    """A path as given, or relative to the repository root when it does not exist from here."""
+    p = Path(name)
+    if p.exists() or p.is_absolute():
+        return p
+    alt = REPO_ROOT / p
+    return alt if alt.exists() else p
+
+
+def require_file(path: Path) -> None:
+    """Refuse a path that is not an existing file (a `UsageError` naming it)."""
+    if not path.is_file():
+        msg = f"{path}: no such file"
+        raise UsageError(msg)
+
+
+def scenario_path(args: argparse.Namespace) -> Path:
+    """The scenario file of `add_scenario_options`, resolved (`resolve_path`).
+
+    Raises:
+        UsageError: none was given and there is no default.
+    """
+    if not isinstance(args.scenario, str):
+        msg = f"a scenario is needed: give it as {_POSITIONAL} or as {_OPTION} FILE"
+        raise UsageError(msg)
+    return resolve_path(args.scenario)
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    """Load the scenario of `add_scenario_options` with its `--set` overrides.
+
+    Raises:
+        UsageError: no scenario was given and there is no default.
+        ScenarioError: the file or an override has problems (all of them listed).
+    """
+    return load_scenario(scenario_path(args), args.overrides)
+
+
+def _finite(value: Any) -> Any:
+    """JSON has no inf or NaN: write them as null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def emit_json(obj: dict[str, Any], stream: TextIO | None = None) -> None:
+    """Write `obj` as one line of strict JSON (inf and NaN become null)."""
+    out = stream or sys.stdout
+    out.write(json.dumps(_finite(obj), allow_nan=False, separators=(",", ":")) + "\n")
+    out.flush()
+
+
+@contextmanager
+def progress_bar(total: int, desc: str, enabled: bool = True) -> Iterator[Any]:
+    """A tqdm bar on stderr that shows only on a terminal; yields a callback progress(done, total)."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=desc, unit="step", leave=False, disable=None if enabled else True, file=sys.stderr)
+    last = [0]
+
+    def update(done: int, steps: int) -> None:
+        if steps != bar.total:
+            bar.total = steps
+        bar.update(done - last[0])
+        last[0] = done
+
+    try:
+        yield update
+    finally:
+        bar.close()

@@ -1,0 +1,1 @@
+"""Reading outside input: scenario files (TOML, `extends`, `--set` overrides), synthesis output files."""
