@@ -15,7 +15,7 @@ XDIST  := -n $(PYTEST_WORKERS) --dist loadgroup
 export UV_PYTHON_DOWNLOADS := never
 export UV_PYTHON := $(abspath $(PY))
 
-.PHONY: setup lock demo test test-fast lint typecheck bench soak clean
+.PHONY: setup lock demo test test-fast lint typecheck bench soak wheel wheel-check clean
 
 setup: $(STAMP) $(KERNELS)
 
@@ -44,7 +44,7 @@ $(KERNELS): $(STAMP) $(wildcard sim_backend/mechanics/compiled_*.py) planner/phi
 
 # The main job: the L-shape assembly task end to end through the runtime (Zenoh, daemons, ptys) in the sim backend.
 demo: setup
-	$(VENV)/bin/tandem run scenarios/assembly.toml --speed $(DEMO_SPEED)
+	$(VENV)/bin/tandem run assembly --speed $(DEMO_SPEED)
 
 # The whole gate: lint (with the import contracts), mypy --strict, then every test.
 test: setup lint typecheck
@@ -71,6 +71,15 @@ bench: setup
 # A long simulated task at high speed (also part of `make bench`): memory flat, no missed period, log complete.
 soak: setup
 	$(PY) bench/soak.py
+
+# The wheel (dist/), built with the venv's locked setuptools; wheel-check installs it into a fresh venv and runs
+# Tandem from outside the repository with site-packages read-only (docs/install.md).
+wheel: setup
+	$(PY) -m build --wheel --no-isolation --outdir dist .
+	@rm -rf build
+
+wheel-check: setup
+	$(PY) tools/wheel_check.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

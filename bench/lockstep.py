@@ -17,6 +17,7 @@ from typing import Any
 
 from bench.reference import numpy_mechanics
 from tandem.config.scenario_file import load_scenario
+from tandem.config.shipped import SHIPPED_DIR
 from tandem.lockstep.simulation import run_trial
 
 REPO = Path(__file__).resolve().parents[1]
@@ -27,7 +28,7 @@ def sim_speed(repeats: int = 5, reference: bool = False) -> dict[str, float]:
 
     With `reference`, on the numpy reference mechanics (`bench.reference`); the trial must come out the same.
     """
-    scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
+    scenario = load_scenario(SHIPPED_DIR / "l_shape.toml")
     best = math.inf
     sim_s = 0.0
     final = None

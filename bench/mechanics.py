@@ -29,6 +29,7 @@ from planner.contact_samples import random_problems, stack_problems
 from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
 from sim_backend.mechanics.contact_solver import solve_contacts
 from tandem.config.scenario_file import load_scenario
+from tandem.config.shipped import SHIPPED_DIR
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -48,7 +49,7 @@ def solver_rates(problems: int = 2048, scalar_problems: int = 128, repeats: int 
 
     Both paths solve the same problems and must find identical solution sets.
     """
-    scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
+    scenario = load_scenario(SHIPPED_DIR / "l_shape.toml")
     part = PartGeometry.from_spec(scenario.part)
     singles = random_problems(scenario, part, problems, seed=2024, velocity_error_m_s=0.01)
     batch = stack_problems(singles)
@@ -72,7 +73,7 @@ def compiled_rates(problems: int = 2048, scalar_problems: int = 256, repeats: in
 
     Both are measured here on the same problems, after asserting identical solution sets and twists.
     """
-    scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
+    scenario = load_scenario(SHIPPED_DIR / "l_shape.toml")
     part = PartGeometry.from_spec(scenario.part)
     singles = random_problems(scenario, part, problems, seed=2024, velocity_error_m_s=0.01)
     for b, p in enumerate(singles[:scalar_problems]):
@@ -92,7 +93,7 @@ def compiled_rates(problems: int = 2048, scalar_problems: int = 256, repeats: in
 
 def compiled_batch_rates(problems: int = 4096, repeats: int = 9) -> dict[str, float]:
     """Step-solves per second of the compiled solver on one batch (numba threads), against numpy's batch."""
-    scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
+    scenario = load_scenario(SHIPPED_DIR / "l_shape.toml")
     part = PartGeometry.from_spec(scenario.part)
     batch = stack_problems(random_problems(scenario, part, problems, seed=2025, velocity_error_m_s=0.01))
     ref, got = solve_contacts(batch), solve_contacts_compiled(batch)
@@ -113,8 +114,8 @@ def compile_seconds() -> dict[str, float]:
     cold compile a clean clone pays once) and again with the cache that run left (every later process)."""
     code = (
         "import time\n"
-        "from bench.mechanics import REPO, random_problems, load_scenario, PartGeometry, stack_problems\n"
-        "sc = load_scenario(REPO / 'scenarios' / 'l_shape.toml')\n"
+        "from bench.mechanics import random_problems, load_scenario, PartGeometry, stack_problems\n"
+        "sc = load_scenario('l_shape')\n"
         "ps = random_problems(sc, PartGeometry.from_spec(sc.part), 256, seed=1, velocity_error_m_s=0.01)\n"
         "t = time.perf_counter()\n"
         "from sim_backend.mechanics.compiled_solver import solve_contacts_compiled\n"

@@ -1,6 +1,6 @@
 """Soak: one long simulated task at high speed through the whole runtime, watched for leaks and missed periods.
 
-`tandem run scenarios/warehouse.toml --speed 20` (the longest shipped task: the part crosses the warehouse)
+`tandem run warehouse --speed 20` (the longest shipped task: the part crosses the warehouse)
 runs as a user runs it. Every 0.5 s the resident memory of each process of the cell (the run with its router
 and coordinator, the sim cell, both daemons) is read from /proc. After a warm-up (the first quarter of the run:
 imports, compiled kernels, the plan, the first primitives), each process's memory must stay flat: its largest
@@ -28,9 +28,10 @@ from pathlib import Path
 from typing import Any
 
 from tandem.config.scenario_file import load_scenario
+from tandem.config.shipped import SHIPPED_DIR
 
 REPO = Path(__file__).resolve().parents[1]
-SCENARIO = REPO / "scenarios" / "warehouse.toml"
+SCENARIO = SHIPPED_DIR / "warehouse.toml"
 SPEED = 20.0
 SAMPLE_S = 0.5
 GROWTH_LIMIT = 0.10

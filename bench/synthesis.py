@@ -23,7 +23,7 @@ def run() -> dict[str, Any]:
     """All figures of this benchmark."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "l_shape_synth.toml"
-        cmd = [sys.executable, "-m", "tandem.cli", "synthesize", "scenarios/l_shape.toml", "--out", str(out), "--json"]
+        cmd = [sys.executable, "-m", "tandem.cli", "synthesize", "l_shape", "--out", str(out), "--json"]
         started = time.perf_counter()
         proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=True)
         wall = time.perf_counter() - started

@@ -1,6 +1,6 @@
 """The assembly task: planning time over 20 seeds, and whole simulated runs per minute.
 
-Planning: `plan_path` for `scenarios/assembly.toml` with seeds 0–19 (median and max), against one bare
+Planning: `plan_path` for `tandem/scenarios/assembly.toml` with seeds 0–19 (median and max), against one bare
 RRTConnect solve of the same request measured in the same run (the ratio is what the best-of-attempts,
 orientation smoothing and checks cost on top of OMPL). Runs: the first two runs of seed 0, one after the
 other in this process (rotation envelopes and the path prepared once, outside the timing), as runs per minute
@@ -24,11 +24,12 @@ from geometry.part import PartGeometry
 from planner.path_planning import PlannerName, _solve, correction_footprint, plan_path
 from planner.workspace import WorkspaceChecker
 from tandem.config.scenario_file import load_scenario
+from tandem.config.shipped import SHIPPED_DIR
 from tandem.lockstep.trials import run_task
 from tandem.task.model import prepare_task
 
 REPO = Path(__file__).resolve().parents[1]
-ASSEMBLY = REPO / "scenarios" / "assembly.toml"
+ASSEMBLY = SHIPPED_DIR / "assembly.toml"
 
 
 def planning(seeds: int = 20) -> dict[str, float]:
@@ -89,7 +90,7 @@ def runs(n: int = 2, reference: bool = False) -> dict[str, float]:
 
 
 def trials_command(n: int = 20) -> dict[str, float]:
-    """`tandem trials scenarios/assembly.toml --n N --jobs 2` as a user runs it: runs per minute of its wall time
+    """`tandem trials assembly --n N --jobs 2` as a user runs it: runs per minute of its wall time
     (start-up, the path and rotation envelopes prepared in each process, both cores)."""
     args = ["trials", str(ASSEMBLY), "--n", str(n), "--seed", "0", "--jobs", "2", "--json"]
     started = time.perf_counter()

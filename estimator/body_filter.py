@@ -12,6 +12,7 @@ import math
 import operator
 from dataclasses import dataclass
 
+from geometry.linalg import sum_in_order
 from geometry.se2 import wrap_angle
 from geometry.units import NS
 from messages.control import Event
@@ -226,15 +227,15 @@ class BodyFilter:
         n = len(tw)
         if n < 2:
             return 0.0, 0.0, 0.0
-        tm = sum(tw) / n
+        tm = sum(tw) / n  # integers [ns]: exact on every Python
         ts = [(t - tm) / NS for t in tw]
-        # sum() adds left to right from 0 as the generator sums did; map(mul) forms the same products.
-        den = sum(map(operator.mul, ts, ts))
+        # Added left to right from 0 on every Python (geometry.linalg.sum_in_order); map(mul) forms the products.
+        den = sum_in_order(map(operator.mul, ts, ts))
         if den <= 0.0:
             return 0.0, 0.0, 0.0
-        vx = sum(map(operator.mul, ts, xw)) / den
-        vy = sum(map(operator.mul, ts, yw)) / den
-        om = sum(map(operator.mul, ts, thw)) / den
+        vx = sum_in_order(map(operator.mul, ts, xw)) / den
+        vy = sum_in_order(map(operator.mul, ts, yw)) / den
+        om = sum_in_order(map(operator.mul, ts, thw)) / den
         return vx, vy, om
 
     def estimate(self, t_ns: int) -> BodyEstimate | None:
@@ -275,9 +276,9 @@ class BodyFilter:
         return BodyEstimate(
             self.name,
             t0,
-            sum(xw) / n,
-            sum(yw) / n,
-            sum(thw) / n,
+            sum_in_order(xw) / n,
+            sum_in_order(yw) / n,
+            sum_in_order(thw) / n,
             vx,
             vy,
             om,

@@ -7,12 +7,25 @@ systems instead.
 
 from __future__ import annotations
 
+import functools
+import operator
+from collections.abc import Iterable
 from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 F64 = NDArray[np.float64]
+
+
+def sum_in_order(values: Iterable[float]) -> float:
+    """The floats added one by one, left to right, in double precision: the same bits on every Python.
+
+    The built-in `sum()` of floats is compensated (Neumaier) from Python 3.12 on and naive before, so a core
+    that sums with it computes other bits on 3.12 than on 3.11, and a trial's decisions diverge from there.
+    This is 3.11's `sum()`, on every interpreter the lock serves.
+    """
+    return float(functools.reduce(operator.add, values, 0.0))
 
 
 def cross3(a: F64, b: F64) -> F64:

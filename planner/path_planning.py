@@ -26,7 +26,7 @@ from enum import StrEnum
 import numpy as np
 from shapely.geometry import Polygon
 
-from geometry.linalg import F64
+from geometry.linalg import F64, sum_in_order
 from geometry.part import PartGeometry
 from geometry.se2 import Pose, wrap_angle
 from messages.scenario import Scenario
@@ -122,9 +122,7 @@ class PartPath:
 
     def length_m(self) -> float:
         """Length of the positional path [m]."""
-        return float(
-            sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(self.states, self.states[1:], strict=False))
-        )
+        return sum_in_order(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(self.states))
 
 
 def planning_footprint(scenario: Scenario, part: PartGeometry) -> Footprint:
@@ -267,7 +265,7 @@ def check_path(checker: WorkspaceChecker, footprint: Footprint, states: tuple[Po
 
 
 def _cost(states: tuple[Pose, ...]) -> float:
-    length = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(states))
+    length = sum_in_order(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(states))
     return length + rotation_cost(states)
 
 

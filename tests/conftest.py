@@ -11,9 +11,10 @@ import pytest
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from tandem.config.scenario_file import load_scenario
+from tandem.config.shipped import SHIPPED_DIR
 
 REPO = Path(__file__).resolve().parents[1]
-SCENARIO = REPO / "scenarios" / "l_shape.toml"
+SCENARIO = SHIPPED_DIR / "l_shape.toml"
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

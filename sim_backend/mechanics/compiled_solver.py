@@ -37,7 +37,6 @@ import numba
 import numpy as np
 
 from geometry.linalg import F64
-from sim_backend.mechanics.allocator import keep_freed_outputs
 from sim_backend.mechanics.compiled_kernel import kernel, parallel_kernel
 from sim_backend.mechanics.contact_solver import (
     _K1,
@@ -57,9 +56,8 @@ from sim_backend.mechanics.contact_solver import (
 from sim_backend.mechanics.support_friction import REST_SPEED_M_S
 
 _REST2 = REST_SPEED_M_S**2
-# Every call allocates its outputs afresh (megabytes for a large batch): see `allocator` for why they must stay
-# in the process between calls.
-keep_freed_outputs()
+# Every call allocates its outputs afresh (megabytes for a large batch): the shell keeps glibc from handing them
+# back to the kernel between calls (tandem.compute.allocator), a process-wide setting this module never makes.
 # Mode groups as bits, in slot order (contact_solver.ModeGroup).
 G_K4, G_K3, G_K2, G_K1, G_K0 = 1, 2, 4, 8, 16
 _GROUP_BITS = {
@@ -1313,28 +1311,22 @@ PARALLEL_MIN_BATCH = 64
 # numba's default (workqueue) thread pool must not be entered by two threads at once: a second caller (e.g. a
 # Dask worker with several threads) solves on its own thread instead.
 _POOL = threading.Lock()
-# Nor is it fork-safe: a process forked from one whose pool ran (a worker of `work_pool`) solves serially.
-_POOL_PID: list[int] = []
 
 
-_ONE_THREAD: list[bool] = []
+class _ForkGuard:
+    """numba's workqueue pool is not fork-safe either: a process forked from one whose pool ran (a worker of
+    `tandem.compute.work_pool`) solves serially. Remembers the process that first asked."""
+
+    def __init__(self) -> None:
+        self.owner_pid: int | None = None
+
+    def usable(self) -> bool:
+        if self.owner_pid is None:
+            self.owner_pid = os.getpid()
+        return self.owner_pid == os.getpid()
 
 
-def use_one_thread() -> None:
-    """Solve every batch of this process on the calling thread.
-
-    For processes that share the cores with as many others (the workers of `tandem.compute.work_pool`): there numba's
-    threads only contend with the other processes (measured: `verify` of all six primitives at 1000 samples
-    7.4–8.4 s with one thread per worker process, 8.5–10.0 s with two). Idempotent.
-    """
-    if not _ONE_THREAD:
-        _ONE_THREAD.append(True)
-
-
-def _pool_usable() -> bool:
-    if not _POOL_PID:
-        _POOL_PID.append(os.getpid())
-    return _POOL_PID[0] == os.getpid()
+_FORK_GUARD = _ForkGuard()
 
 
 @functools.cache
@@ -1358,7 +1350,8 @@ def solve_contacts_compiled(
     slots, in the same order: the solutions, which slot of them is lowest, and their merging (only among the
     solved groups) are the same.
     Each problem is solved by compiled scalar code (`settings.chunk` plays no part); a batch of at least
-    `PARALLEL_MIN_BATCH` problems is split over numba's threads unless `use_one_thread` was called.
+    `PARALLEL_MIN_BATCH` problems is split over numba's threads, as many as `numba.get_num_threads()` gives this
+    thread (the shell sets 1 for work-pool workers: `tandem.compute.process_settings.one_thread_per_process`).
     """
     B = problem.batch
     modes = slot_modes(settings.max_roots_per_mode)
@@ -1376,8 +1369,8 @@ def solve_contacts_compiled(
     has_warm = warm_start is not None
     warm = np.ascontiguousarray(warm_start, dtype=np.float64) if warm_start is not None else plane
     f64 = np.ascontiguousarray
-    threads = numba.get_num_threads() if B >= PARALLEL_MIN_BATCH and not _ONE_THREAD else 1
-    parallel = threads > 1 and _pool_usable() and _POOL.acquire(blocking=False)
+    threads = numba.get_num_threads() if B >= PARALLEL_MIN_BATCH else 1
+    parallel = threads > 1 and _FORK_GUARD.usable() and _POOL.acquire(blocking=False)
     try:
         args = (
             f64(problem.normal_rows, dtype=np.float64),

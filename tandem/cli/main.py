@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from tandem import __version__
+from tandem.compute.process_settings import configure_process
 from tandem.config.scenario_file import ScenarioError
 from tandem.errors import UsageError
 
@@ -92,6 +93,7 @@ def _refused_errors() -> tuple[type[BaseException], ...]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `tandem` console script."""
     words = sys.argv[1:] if argv is None else list(argv)
+    configure_process()  # before any command imports the compiled kernels
     parser = build_parser(_named_command(words))
     args = parser.parse_args(words)
     logging.basicConfig(

@@ -19,12 +19,12 @@ from typing import Any, TextIO
 from messages.keys import CellKeys
 from messages.scenario import PrimitiveSpec, Scenario
 from tandem.config.scenario_file import load_scenario, parse_override, shortened
+from tandem.config.shipped import resolve_scenario, shipped_names
 from tandem.errors import UsageError
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_SCENARIO = "scenarios/l_shape.toml"
+DEFAULT_SCENARIO = "l_shape"
 """The reference scenario: the default of every command that does not need a task."""
-TASK_SCENARIO = "scenarios/assembly.toml"
+TASK_SCENARIO = "assembly"
 """The reference task (`tandem run`'s default; `plan` and `trials` ask for theirs)."""
 SIM_CELL = "sim"
 """The cell name (key prefix `tandem/<cell>/`) of the runtime's processes when none is given."""
@@ -36,7 +36,7 @@ _ABSENT = object()  # the positional's value when it is not on the command line
 
 
 def _same_file(a: str, b: str) -> bool:
-    return resolve_path(a).resolve() == resolve_path(b).resolve()
+    return resolve_scenario(a).resolve() == resolve_scenario(b).resolve()
 
 
 class _ScenarioAction(argparse.Action):
@@ -66,8 +66,11 @@ class _ScenarioAction(argparse.Action):
             return
         assert isinstance(values, str)
         form = _OPTION if option_string else _POSITIONAL
-        if not resolve_path(values).is_file():
-            parser.error(f"argument {form}: {values}: expected a readable TOML file, found no such file")
+        if not resolve_scenario(values).is_file():
+            parser.error(
+                f"argument {form}: {values}: expected a readable TOML file or the name of a shipped scenario "
+                f"({', '.join(shipped_names())}), found no such file"
+            )
         other = given.get(_POSITIONAL if option_string else _OPTION)
         if other is not None and not _same_file(other, values):
             first, second = (other, values) if option_string else (values, other)
@@ -108,7 +111,7 @@ def add_scenario_options(
         default=default,
         required=needed and not positional,
         metavar="FILE",
-        help=f"scenario TOML file ({where}{also})",
+        help=f"scenario TOML file or shipped scenario name ({where}{also})",
     )
     if positional:
         parser.add_argument(
@@ -118,7 +121,7 @@ def add_scenario_options(
             needed=needed,
             default=_ABSENT,
             metavar=_POSITIONAL,
-            help=f"scenario TOML file, the same as {_OPTION} FILE",
+            help=f"scenario TOML file or shipped scenario name, the same as {_OPTION} FILE",
         )
     parser.add_argument(
         "--set",
@@ -376,15 +379,6 @@ def add_json_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object on the last line of stdout")
 
 
-def resolve_path(name: str) -> Path:
-    """A path as given, or relative to the repository root when it does not exist from here."""
-    p = Path(name)
-    if p.exists() or p.is_absolute():
-        return p
-    alt = REPO_ROOT / p
-    return alt if alt.exists() else p
-
-
 def require_file(path: Path) -> None:
     """Refuse a path that is not an existing file (a `UsageError` naming it)."""
     if not path.is_file():
@@ -401,7 +395,7 @@ def scenario_path(args: argparse.Namespace) -> Path:
     if not isinstance(args.scenario, str):
         msg = f"a scenario is needed: give it as {_POSITIONAL} or as {_OPTION} FILE"
         raise UsageError(msg)
-    return resolve_path(args.scenario)
+    return resolve_scenario(args.scenario)
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:

@@ -10,11 +10,10 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
 from messages.scenario import Scenario
-
-REPO = Path(__file__).resolve().parents[2]
+from tandem.compute.process_settings import configure_process
+from tandem.config.shipped import SHIPPED_DIR
 
 
 def load_world_kernels(scenario: Scenario) -> None:
@@ -26,11 +25,12 @@ def load_world_kernels(scenario: Scenario) -> None:
 
 def main() -> int:
     """Compile (or load) every kernel; prints how long that took."""
+    configure_process()
     started = time.perf_counter()
     from planner.robustness import verify_primitive
     from tandem.config.scenario_file import load_scenario
 
-    scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
+    scenario = load_scenario(SHIPPED_DIR / "l_shape.toml")
     verify_primitive(scenario, "x+", 128, seed=0, distance_m=0.02)  # a batch: the threaded kernels
     load_world_kernels(scenario)  # one world: the single-problem kernels
     print(f"numba kernels compiled or loaded from the cache in {time.perf_counter() - started:.1f} s")

@@ -20,6 +20,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from typing import Any, TypeVar
 
+from tandem.compute.process_settings import one_thread_per_process
 from tandem.errors import UsageError
 
 T = TypeVar("T")
@@ -84,9 +85,7 @@ def map_items(
 
 def _one_thread() -> None:
     # A worker process shares the cores with the others: the compiled solver's own threads would only contend.
-    from sim_backend.mechanics.compiled_solver import use_one_thread
-
-    use_one_thread()
+    one_thread_per_process()
 
 
 def _on_one_thread(fn: Callable[[T], R], item: T) -> R:

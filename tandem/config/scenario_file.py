@@ -49,6 +49,7 @@ from messages.scenario import (
     field_default,
 )
 from sim_backend.mechanics.support_friction import support_loads
+from tandem.config.shipped import resolve_scenario, shipped_scenario
 
 SCHEMA_VERSION = 1
 _NAME_RE = re.compile(r"^[A-Za-z0-9_+.][A-Za-z0-9_+.-]*$")
@@ -969,7 +970,7 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def _resolve_extends(p: Path, raw: dict[str, Any], seen: tuple[Path, ...] = ()) -> dict[str, Any]:
-    """Merge the chain of `extends = "FILE"` (relative to the extending file) under `raw`."""
+    """Merge the chain of `extends = "FILE"` (relative to the extending file, else a shipped name) under `raw`."""
     parent = raw.pop("extends", None)
     if parent is None:
         return raw
@@ -977,6 +978,11 @@ def _resolve_extends(p: Path, raw: dict[str, Any], seen: tuple[Path, ...] = ()) 
     if not isinstance(parent, str):
         raise ScenarioError(where, [Problem(where, "extends", "a file name (string)", repr(parent))])
     base_path = (p.parent / parent).resolve()
+    if not base_path.exists() or base_path in seen:
+        # A copied lab file says `extends = "assembly.toml"` far from the shipped files, or a local assembly.toml
+        # extends "assembly.toml": the shipped one of that name (a file that exists, and is not the extending
+        # file itself, always wins).
+        base_path = (shipped_scenario(parent) or base_path).resolve()
     if base_path in seen:
         chain = " → ".join(str(x) for x in (*seen, base_path))
         raise ScenarioError(where, [Problem(where, "extends", "a chain without cycles", f"<{chain}>")])
@@ -987,17 +993,18 @@ def _resolve_extends(p: Path, raw: dict[str, Any], seen: tuple[Path, ...] = ()) 
 def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
     """Read, override and validate a scenario file.
 
-    A file may start from another with `extends = "OTHER.toml"` (relative to it): its tables are merged key by
-    key over the other's, arrays and values replace.
+    A file may start from another with `extends = "OTHER.toml"` (relative to it; when no such file exists, the
+    shipped scenario of that name, e.g. `extends = "assembly"`): its tables are merged key by key over the
+    other's, arrays and values replace.
 
     Args:
-        path: the TOML file.
+        path: the TOML file, or the name of a shipped scenario (`assembly`).
         overrides: `key.path=value` strings applied before validation.
 
     Raises:
         ScenarioError: the file is missing, not TOML, or has problems (all of them are listed).
     """
-    p = Path(path)
+    p = resolve_scenario(path)
     where = str(path)
     raw, text = _read_toml(p)
     raw = _resolve_extends(p.resolve(), raw, (p.resolve(),))

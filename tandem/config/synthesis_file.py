@@ -16,6 +16,7 @@ from pathlib import Path
 from messages.scenario import PrimitiveSpec, Scenario
 from planner.synthesis import MotionResult
 from tandem.config.scenario_file import parse_override
+from tandem.config.shipped import is_shipped
 
 
 def toml_value(value: object) -> str:
@@ -95,7 +96,8 @@ def synthesized_scenario_text(
 
     Args:
         scenario: the input scenario (its primitives fill the motions not synthesised).
-        source: the input file (the output `extends` it, by a path relative to the output's directory).
+        source: the input file (the output `extends` it, by a path relative to the output's directory; a shipped
+            scenario by its name unless the output lies beside it).
         out: where the text will be written.
         results: the synthesised motions.
         overrides: the `--set` texts the search ran with (written as dotted keys, so the file means the same).
@@ -104,6 +106,9 @@ def synthesized_scenario_text(
     """
     chosen = {r.motion: r.chosen.spec for r in results if r.chosen is not None}
     base = os.path.relpath(source.resolve(), out.resolve().parent)
+    if is_shipped(source) and not is_shipped(out):
+        # Written outside the package: by name, so the file keeps working when Tandem is reinstalled elsewhere.
+        base = source.stem
     lines = [
         f"# Robust primitives for {scenario.name}, synthesised by `tandem synthesize` (seed {seed}, {samples} samples",
         "# per candidate in the last round). Check them with a seed the search did not use:",

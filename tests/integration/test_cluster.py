@@ -27,6 +27,7 @@ import pytest
 
 from tandem.cli.main import main
 from tandem.compute import work_pool
+from tandem.config.shipped import SHIPPED_DIR
 
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -265,7 +266,7 @@ def test_the_work_items_pickle_by_reference() -> None:
     from tandem.config.scenario_file import load_scenario
     from tandem.task.model import prepare_task
 
-    scenario = load_scenario(REPO / "scenarios" / "l_shape.toml")
+    scenario = load_scenario(SHIPPED_DIR / "l_shape.toml")
     task = load_scenario(REPO / "tests" / "data" / "tiny_task.toml")
     items: list[functools.partial[Any]] = [
         functools.partial(verify._rollout_item, scenario, 8, 0, None),

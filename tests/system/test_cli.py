@@ -14,6 +14,7 @@ import pytest
 
 from tandem.cli.commands.contact import build_contact_problem, read_contact_input, solve_input
 from tandem.config.scenario_file import load_scenario
+from tandem.config.shipped import SHIPPED_DIR
 from tests.conftest import REPO, SCENARIO
 from tests.oracle.fb_solver import OracleProblem
 from tests.oracle.fb_solver import solve as oracle_solve
@@ -178,7 +179,7 @@ def test_the_scenario_given_as_option_or_positional_gives_the_same_result() -> N
     assert plans[0] == plans[1]
     assert plans[0]["nominal_outcome"] == "goal"
     assert plans[0]["path_length_m"] == pytest.approx(0.8)  # start 9.3 → staging 9.5 → goal 10.1, straight
-    reference = str(REPO / "scenarios" / "l_shape.toml")
+    reference = str(SHIPPED_DIR / "l_shape.toml")
     box = last_json(tandem("bounds", "x+", "--distance", "1", "--form", "printed", "--scenario", reference, "--json"))
     assert box == last_json(tandem("bounds", "x+", "--distance", "1", "--form", "printed", "--json"))
     assert box["x"] == pytest.approx([0.96, 1.04])

@@ -10,9 +10,9 @@ import pytest
 
 from tandem.cli.main import main
 from tandem.config.scenario_file import load_scenario
-from tests.conftest import REPO
+from tandem.config.shipped import SHIPPED_DIR
 
-L_SHAPE = str(REPO / "scenarios" / "l_shape.toml")
+L_SHAPE = str(SHIPPED_DIR / "l_shape.toml")
 
 
 @pytest.mark.slow
@@ -74,13 +74,13 @@ def test_unknown_motions_are_a_usage_error(capsys: pytest.CaptureFixture[str], t
 def test_a_part_without_primitives_loads_and_every_command_that_needs_them_says_how_to_make_them(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    t_shape = str(REPO / "scenarios" / "t_shape.toml")
+    t_shape = str(SHIPPED_DIR / "t_shape.toml")
     assert load_scenario(t_shape).primitives == ()
     assert main(["verify", "--scenario", t_shape]) == 2
     assert "has no primitives to verify: make them with `tandem synthesize`" in capsys.readouterr().err
     assert main(["plan", t_shape]) == 2
     assert "has no translation primitive" in capsys.readouterr().err
     # Its synthesised scenario has them all, and the part is the T's.
-    synth = load_scenario(REPO / "scenarios" / "t_shape_synth.toml")
+    synth = load_scenario(SHIPPED_DIR / "t_shape_synth.toml")
     assert [p.name for p in synth.primitives] == ["x+", "y+", "x-", "y-", "theta+", "theta-"]
     assert len(synth.part.vertices_m) == 8

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from sim_backend.mechanics.allocator import user_tuned_malloc
+from tandem.compute.allocator import user_tuned_malloc
 
 REPO = Path(__file__).resolve().parents[2]
 _FAULTS_PER_SOLVE = """
@@ -18,8 +18,10 @@ from pathlib import Path
 from geometry.part import PartGeometry
 from planner.contact_samples import random_problems, stack_problems
 from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
+from tandem.compute.process_settings import configure_process
 from tandem.config.scenario_file import load_scenario
-scenario = load_scenario(Path("scenarios/l_shape.toml"))
+configure_process()  # what every tandem command does first
+scenario = load_scenario("l_shape")
 part = PartGeometry.from_spec(scenario.part)
 batch = stack_problems(random_problems(scenario, part, 2048, seed=7, velocity_error_m_s=0.01))
 solve_contacts_compiled(batch)

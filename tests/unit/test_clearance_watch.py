@@ -10,11 +10,11 @@ from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.workspace import ClearanceWatch, Footprint, WorkspaceChecker
 from tandem.config.scenario_file import load_scenario
-from tests.conftest import REPO
+from tandem.config.shipped import SHIPPED_DIR
 
 
 def test_every_answer_equals_the_full_check_along_paths_that_graze_and_cross_obstacles(part: PartGeometry) -> None:
-    scenario: Scenario = load_scenario(REPO / "scenarios" / "assembly.toml")
+    scenario: Scenario = load_scenario(SHIPPED_DIR / "assembly.toml")
     assert scenario.workspace is not None
     checker = WorkspaceChecker(scenario.workspace)
     bare = Footprint(part.vertices, part.circumradius_m)

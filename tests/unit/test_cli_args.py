@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -106,9 +107,29 @@ def test_a_scenario_that_does_not_exist_is_refused_at_parse_time(
 ) -> None:
     missing = tmp_path / "none.toml"
     line = refused(["bounds", "x+", "--scenario", str(missing)], capsys)
-    assert f"argument --scenario: {missing}: expected a readable TOML file, found no such file" in line
+    expected = "expected a readable TOML file or the name of a shipped scenario (assembly, assembly_synth,"
+    assert f"argument --scenario: {missing}: {expected}" in line
+    assert line.endswith("warehouse_synth), found no such file")
     line = refused(["plan", str(missing)], capsys)
-    assert f"argument SCENARIO: {missing}: expected a readable TOML file, found no such file" in line
+    assert f"argument SCENARIO: {missing}: {expected}" in line
+    line = refused(["plan", "assembl"], capsys)
+    assert f"argument SCENARIO: assembl: {expected}" in line
+
+
+def test_a_shipped_scenario_is_found_by_name_from_any_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 21 §2: `tandem plan assembly` from outside the repository reads the shipped file."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["scenario", "assembly", "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert shown["scenario"]["name"] == "assembly"
+    assert main(["scenario", "--scenario", "t_shape_synth.toml", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["scenario"]["name"] == "t_shape_synth"
+    # A file of that name in the working directory wins over the shipped one.
+    (tmp_path / "assembly").write_text('extends = "assembly"\nname = "local_assembly"\n')
+    assert main(["scenario", "assembly", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["scenario"]["name"] == "local_assembly"
 
 
 @pytest.mark.parametrize(
@@ -194,7 +215,7 @@ def test_a_named_command_imports_only_its_own_module() -> None:
     probe = (
         "import sys\n"
         "from tandem.cli.main import main\n"
-        "assert main(['scenario', 'scenarios/l_shape.toml', '--json']) == 0\n"
+        "assert main(['scenario', 'l_shape', '--json']) == 0\n"
         "print(sorted(m for m in sys.modules if m.startswith('tandem.cli.commands.')))\n"
         "print('numba' in sys.modules, 'zenoh' in sys.modules)\n"
     )

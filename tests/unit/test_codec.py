@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -17,6 +16,7 @@ from messages.runtime import BaseState, BaseStatus, BodyState, Estimate, EStop, 
 from messages.scenario import Scenario
 from messages.tracker import BodyPose, TrackerFrame
 from tandem.config.scenario_file import load_scenario
+from tandem.config.shipped import SHIPPED_DIR
 
 FRAME = TrackerFrame(t_ns=123, seq=4, bodies=(BodyPose("part", 1.0, 2.0, 0.5), BodyPose("r1", -1.0, 0.25, 3.0)))
 SCHEDULE = Schedule(
@@ -147,7 +147,7 @@ def test_every_registered_type_is_a_versioned_frozen_message() -> None:
 
 def test_a_scenario_survives_the_manifest_round_trip() -> None:
     # The run manifest stores the resolved scenario as JSON; replay rebuilds it with the same codec.
-    scenario = load_scenario(Path(__file__).parents[2] / "scenarios" / "lab_hardware.toml")
+    scenario = load_scenario(SHIPPED_DIR / "lab_hardware.toml")
     assert build(Scenario, json.loads(json.dumps(scenario.to_dict()))) == scenario
 
 

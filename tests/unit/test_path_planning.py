@@ -22,10 +22,11 @@ from planner.path_planning import (
 )
 from planner.workspace import WorkspaceChecker
 from tandem.config.scenario_file import load_scenario
+from tandem.config.shipped import SHIPPED_DIR
 from tests.conftest import REPO
 
-ASSEMBLY = REPO / "scenarios" / "assembly.toml"
-WAREHOUSE = REPO / "scenarios" / "warehouse.toml"
+ASSEMBLY = SHIPPED_DIR / "assembly.toml"
+WAREHOUSE = SHIPPED_DIR / "warehouse.toml"
 
 
 @pytest.fixture(scope="module")

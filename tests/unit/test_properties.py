@@ -27,11 +27,12 @@ from messages.runtime import EStop
 from messages.tracker import BodyPose, TrackerFrame
 from tandem.cli.commands.contact import read_contact_input
 from tandem.config.scenario_file import ScenarioError, load_scenario
+from tandem.config.shipped import SHIPPED_DIR
 from tandem.errors import UsageError
 from tests.conftest import REPO
 
 FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-L_SHAPE = REPO / "scenarios" / "l_shape.toml"
+L_SHAPE = SHIPPED_DIR / "l_shape.toml"
 
 # JSON-like values, nested a few levels deep, with the odd huge or non-finite number.
 scalars = (

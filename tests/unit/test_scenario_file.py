@@ -13,6 +13,7 @@ import pytest
 from messages.scenario import MechanicsSpec, PhiSpec, field_default
 from tandem.config import scenario_file
 from tandem.config.scenario_file import ScenarioError, load_scenario, parse_override
+from tandem.config.shipped import SHIPPED_DIR
 from tests.conftest import SCENARIO
 
 TEXT = SCENARIO.read_text(encoding="utf-8")
@@ -158,7 +159,7 @@ def test_override_values_split_at_the_first_equals_sign() -> None:
 
 
 def test_the_hardware_example_names_ports_tracker_and_endpoints() -> None:
-    hw = load_scenario(Path(__file__).parents[2] / "scenarios" / "lab_hardware.toml").hardware
+    hw = load_scenario(SHIPPED_DIR / "lab_hardware.toml").hardware
     assert hw is not None
     assert hw.cell == "lab"
     assert dict(hw.ports) == {"r1": "/dev/ttyUSB0", "r2": "/dev/ttyUSB1"}
@@ -169,7 +170,7 @@ def test_the_hardware_example_names_ports_tracker_and_endpoints() -> None:
 
 
 def test_a_bad_hardware_section_is_reported_field_by_field(tmp_path: Path) -> None:
-    base = Path(__file__).parents[2] / "scenarios" / "assembly.toml"
+    base = SHIPPED_DIR / "assembly.toml"
     text = (
         f'extends = "{base}"\n[hardware]\ncell = "lab/1"\nports = {{ r3 = "/dev/ttyUSB0" }}\nlisten = []\n'
         'realtime = 120\n[hardware.tracker]\nhost = "x"\n'

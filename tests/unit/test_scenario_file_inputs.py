@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 
 from tandem.config.scenario_file import MAX_SCENARIO_BYTES, ScenarioError, load_scenario
+from tandem.config.shipped import SHIPPED_DIR
 from tandem.run.log import default_log_path
-from tests.conftest import REPO
 
-L_SHAPE = REPO / "scenarios" / "l_shape.toml"
+L_SHAPE = SHIPPED_DIR / "l_shape.toml"
 
 
 def test_a_fifo_is_refused_without_blocking(tmp_path: Path) -> None:
@@ -85,7 +85,7 @@ def test_arrays_nested_too_deeply_are_a_syntax_error_not_a_recursion_error(tmp_p
 )
 def test_every_physical_field_has_a_plausible_range(override: str, field: str, expected: str) -> None:
     """An absurd magnitude is refused by name, with the range, not accepted and blamed on the mechanics later."""
-    scenario = REPO / "scenarios" / "assembly.toml"
+    scenario = SHIPPED_DIR / "assembly.toml"
     with pytest.raises(ScenarioError) as err:
         load_scenario(scenario, [override])
     text = str(err.value)

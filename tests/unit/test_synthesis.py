@@ -26,8 +26,8 @@ from planner.synthesis import (
 )
 from tandem.compute.work_pool import map_items
 from tandem.config.scenario_file import load_scenario
+from tandem.config.shipped import SHIPPED_DIR
 from tandem.config.synthesis_file import carried_overrides, synthesized_scenario_text
-from tests.conftest import REPO
 
 TINY = SearchSettings(stages=(Stage(8, 3), Stage(16, 1)), screen=6)
 
@@ -114,7 +114,7 @@ def test_the_written_scenario_reads_back_the_chosen_primitives_bit_for_bit(
     scenario: Scenario, part: PartGeometry, tmp_path: Path
 ) -> None:
     results = [synthesize_motion(scenario, part, m, 1, TINY, _mapper(1)) for m in ("y-", "theta+")]
-    source = REPO / "scenarios" / "l_shape.toml"
+    source = SHIPPED_DIR / "l_shape.toml"
     out = tmp_path / "synth.toml"
     overrides = ["phi.t_max_N=6", 'description="tuned"']
     out.write_text(synthesized_scenario_text(scenario, source, out, results, overrides, 1, 16))

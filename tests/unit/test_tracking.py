@@ -17,6 +17,7 @@ from planner.path_planning import PartPath
 from planner.rotation_envelope import RotationEnvelope, rotation_envelope
 from planner.tracking import Action, Done, PathTracker, Stuck, box_corners, distance_to_polyline, violates
 from planner.workspace import WorkspaceChecker
+from tandem.config.shipped import SHIPPED_DIR
 
 
 @pytest.fixture(scope="module")
@@ -166,9 +167,8 @@ def _synth_corner(
     """The synthesised L (whose turns drift it) in an open room, tasked from `start` to a quarter turn at
     (1, 1), with its rotations' envelopes."""
     from tandem.config.scenario_file import load_scenario
-    from tests.conftest import REPO
 
-    synth = load_scenario(REPO / "scenarios" / "l_shape_synth.toml")
+    synth = load_scenario(SHIPPED_DIR / "l_shape_synth.toml")
     task = TaskSpec(
         start=start, goal=(1.0, 1.0, math.pi / 2), E_p_m=0.2, goal_tolerance_m=0.08, goal_tolerance_rad=0.14
     )

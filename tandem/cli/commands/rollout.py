@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from geometry.linalg import sum_in_order
 from messages.scenario import Scenario
 from planner.bounds import BoundsError, Box, reachable_box
 from planner.primitives import scenario_primitive
@@ -104,7 +105,7 @@ def summarize(results: list[TrialResult], box: Box | None, bounds_error: str | N
     """The `--json` summary of a set of trials."""
     records = [r.to_json() for r in results]
     inside = [r.inside for r in results if r.inside is not None]
-    sim = sum(r.sim_time_s for r in results)
+    sim = sum_in_order(r.sim_time_s for r in results)
     return {
         "trials": len(results),
         "inside_rate": (sum(inside) / len(inside)) if inside else None,

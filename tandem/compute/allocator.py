@@ -1,4 +1,4 @@
-"""Keep the solver's freed output arrays in the process instead of handing them back to the kernel (glibc).
+"""Keep the contact solver's freed output arrays in the process instead of handing them back to the kernel (glibc).
 
 A batch of B contact problems returns about 5 kB of arrays per problem (20 MB at B = 4096), allocated afresh
 by every call. glibc serves allocations that large with `mmap` and unmaps them on free, or trims the heap
@@ -16,6 +16,7 @@ is left alone.
 from __future__ import annotations
 
 import ctypes
+import functools
 import logging
 import os
 import sys
@@ -26,7 +27,6 @@ M_TRIM_THRESHOLD = -1
 M_MMAP_THRESHOLD = -3
 MMAP_THRESHOLD_BYTES = 32 << 20
 TRIM_THRESHOLD_BYTES = 64 << 20
-_DONE: list[bool] = []
 
 
 def user_tuned_malloc(environ: Mapping[str, str] = os.environ) -> bool:
@@ -37,13 +37,12 @@ def user_tuned_malloc(environ: Mapping[str, str] = os.environ) -> bool:
     return any(name in environ for name in ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "MALLOC_TOP_PAD_"))
 
 
+@functools.cache  # once per process: the thresholds are the process's
 def keep_freed_outputs() -> bool:
     """Set glibc's mmap and trim thresholds once per process; True when they are (now or before) set by us.
 
     False, with nothing changed, off Linux, off glibc, or when the user tuned malloc through the environment.
     """
-    if _DONE:
-        return _DONE[0]
     applied = False
     if sys.platform.startswith("linux") and not user_tuned_malloc():
         try:
@@ -59,5 +58,4 @@ def keep_freed_outputs() -> bool:
             )
             if not applied:
                 _log.warning("glibc refused the malloc thresholds; large solver batches will page-fault")
-    _DONE.append(applied)
     return applied

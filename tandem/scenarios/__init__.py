@@ -1,0 +1,1 @@
+"""The scenarios Tandem ships (TOML data, not code): commands take them by name, e.g. `tandem plan assembly`."""
