@@ -28,6 +28,7 @@ import numpy as np
 from shapely.geometry import Point, Polygon
 from shapely.geometry.polygon import orient
 
+from executor.errors import PlanningError
 from executor.profile import Trapezoid
 from geometry.linalg import F64
 from geometry.part import PartGeometry
@@ -37,10 +38,6 @@ from messages.control import Event, Schedule, Segment, SegmentKind
 from messages.scenario import ControlSpec, Scenario
 from planner.primitives import PrimitiveGeometry
 from planner.workspace import WorkspaceChecker
-
-
-class PlanningError(ValueError):
-    """No schedule satisfies the constraints (a transition would touch the part, a speed is infeasible …)."""
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,8 @@ from mcap.records import (
 )
 from mcap.stream_reader import breakup_chunk
 
+from logs.errors import NotMcapError
+
 MAGIC = b"\x89MCAP0\r\n"
 _HEAD = 9  # opcode (1) + length (8)
 _FOOTER_LEN = _HEAD + 20  # summary start (8), summary offset start (8), summary CRC (4)
@@ -64,10 +66,6 @@ _READERS: dict[int, Any] = {
     Opcode.DATA_END: DataEnd,
 }
 _COMPRESSIONS = (b"", b"zstd", b"lz4")
-
-
-class NotMcapError(ValueError):
-    """The file is not an MCAP file (empty, text, another format)."""
 
 
 @dataclass

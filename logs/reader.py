@@ -17,7 +17,8 @@ from typing import Any
 from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from logs.mcap_walk import NotMcapError, WalkReport, walk
+from logs.errors import NotMcapError
+from logs.mcap_walk import WalkReport, walk
 from messages.runtime import loop_figures
 
 

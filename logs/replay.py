@@ -30,6 +30,7 @@ from mcap.records import Channel, Message
 from drivers.registry import DEFAULT_PROTOCOL, UnknownProtocolError, base_class
 from estimator.cell_estimator import CellEstimator, filter_limits
 from executor.robot_controller import RobotController, follower_gains
+from logs.errors import ReplayError
 from logs.reader import LogScan, records
 from messages.codec import MessageError, build, from_dict
 from messages.control import Schedule, WheelCommand
@@ -39,10 +40,6 @@ from messages.tracker import TrackerFrame
 
 Quantizer = Callable[[float, float], tuple[float, float]]
 """(left, right) [m/s] → what the base sends for them [m/s]."""
-
-
-class ReplayError(ValueError):
-    """The log cannot be replayed (no manifest, no frames …)."""
 
 
 @dataclass

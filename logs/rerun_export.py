@@ -54,7 +54,8 @@ from messages.registry import MESSAGE_TYPES
 from messages.runtime import ContactForces, EStop, Liveliness, Plan
 from messages.scenario import Scenario
 from messages.tracker import BodyPose, TrackerFrame
-from planner.bounds import BoundsError, reachable_box
+from planner.bounds import reachable_box
+from planner.errors import BoundsError
 from planner.primitives import PrimitiveGeometry, scenario_primitive
 from planner.tracking import box_corners
 

@@ -36,11 +36,8 @@ from numpy.typing import NDArray
 from geometry.linalg import F64, cross2, rot2
 from geometry.part import PartGeometry
 from messages.scenario import BoundsForm, Scenario
+from planner.errors import BoundsError
 from planner.primitives import PrimitiveGeometry
-
-
-class BoundsError(ValueError):
-    """A bound that cannot be evaluated for this primitive's geometry."""
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ from geometry.linalg import F64, sum_in_order
 from geometry.part import PartGeometry
 from geometry.se2 import Pose, wrap_angle
 from messages.scenario import Scenario
+from planner.errors import PathPlanningError
 from planner.workspace import Footprint, WorkspaceChecker, angle_steps
 
 
@@ -38,10 +39,6 @@ class PlannerName(StrEnum):
 
     RRTCONNECT = "rrtconnect"
     PRM = "prm"
-
-
-class PathPlanningError(ValueError):
-    """An infeasible request: start or goal in collision, outside the workspace, or no path in time."""
 
 
 def edge_orientation(a: Pose, b: Pose) -> float:

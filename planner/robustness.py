@@ -19,7 +19,8 @@ from scipy.special import betaincinv
 
 from geometry.linalg import F64
 from messages.scenario import BoundsForm, Scenario
-from planner.bounds import BoundsError, Box, reachable_box
+from planner.bounds import Box, reachable_box
+from planner.errors import BoundsError
 from planner.primitives import scenario_primitive
 from planner.rollout import CAUSES, ProgressFn, RolloutResult, simulate_primitive
 from planner.uncertainty import draw_uncertainty, nominal_uncertainty

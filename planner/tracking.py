@@ -27,7 +27,8 @@ from geometry.linalg import F64
 from geometry.part import PartGeometry
 from geometry.se2 import Pose, compose, relative, wrap_angle
 from messages.scenario import Scenario
-from planner.bounds import BoundsError, Box, nominal_rotation, reachable_box
+from planner.bounds import Box, nominal_rotation, reachable_box
+from planner.errors import BoundsError
 from planner.path_planning import Leg, PartPath
 from planner.primitives import PrimitiveGeometry, primitive_geometry
 from planner.rotation_envelope import RotationEnvelope

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from messages.keys import CellKeys
+from tandem.errors import UsageError
 
 CREDENTIALS_ENV = "TANDEM_BUS_CREDENTIALS"
 """Environment variable naming a child's credentials file (JSON {"user", "password"}, mode 0600)."""
@@ -45,7 +46,7 @@ ROBOT_LEAVES = ("cmd", "status", "serial")
 """What daemon rX publishes under `robot/rX/` (besides its liveliness token)."""
 
 
-class SecurityError(ValueError):
+class SecurityError(UsageError, ValueError):
     """Credentials or certificates that cannot be used (missing, unreadable, too open, malformed)."""
 
 

@@ -25,6 +25,7 @@ import zenoh
 
 from messages.codec import Decoder, Versioned, encode
 from tandem.bus.security import KEYS_ENV, BusSecurity, SecurityError, credentials_from_environment
+from tandem.errors import UsageError
 
 _log = logging.getLogger(__name__)
 M = TypeVar("M", bound=Versioned)
@@ -291,7 +292,7 @@ def client_security(identity: str | None = None, keys_dir: Path | None = None) -
     return BusSecurity(tls=tls_files(directory, identity))
 
 
-class BusOpenError(RuntimeError):
+class BusOpenError(UsageError, RuntimeError):
     """The session could not be opened (no router reachable, credentials refused, an endpoint taken)."""
 
 

@@ -15,6 +15,8 @@ import logging
 import os
 import sys
 
+from tandem.errors import UsageError
+
 _log = logging.getLogger(__name__)
 MCL_CURRENT = 1
 MCL_FUTURE = 2
@@ -24,7 +26,7 @@ _HOW_TO = (
 )
 
 
-class RealtimeError(RuntimeError):
+class RealtimeError(UsageError, RuntimeError):
     """Real-time scheduling was asked for and could not be had."""
 
 

@@ -12,9 +12,10 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from logs.errors import LogError
+from planner.errors import InfeasibleError
 from tandem import __version__
 from tandem.compute.process_settings import configure_process
-from tandem.config.scenario_file import ScenarioError
 from tandem.errors import UsageError
 
 # Command name → its module under tandem.cli.commands, in the order `tandem --help` lists them.
@@ -65,29 +66,13 @@ def _named_command(argv: Sequence[str]) -> str | None:
     return first if first in COMMANDS else None
 
 
-def _infeasible_errors() -> tuple[type[BaseException], ...]:
-    # Only a module that was imported can have raised its error: looked up here, their imports stay off start-up.
-    found = []
-    for module, name in (("executor.sequencer", "PlanningError"), ("planner.path_planning", "PathPlanningError")):
-        loaded = sys.modules.get(module)
-        if loaded is not None:
-            found.append(getattr(loaded, name))
-    return tuple(found)
-
-
-def _refused_errors() -> tuple[type[BaseException], ...]:
-    # Credentials, certificates, a bus or a log file that cannot be used: the user's to fix, like bad input.
-    found = []
-    refused = (
-        ("tandem.bus.security", "SecurityError"),
-        ("tandem.bus.session", "BusOpenError"),
-        ("logs.mcap_walk", "NotMcapError"),
-    )
-    for module, name in refused:
-        loaded = sys.modules.get(module)
-        if loaded is not None:
-            found.append(getattr(loaded, name))
-    return tuple(found)
+# Error classes → (how the message starts, exit status). Each package has one base (or one for requests that
+# have no answer); the small modules that define them import nothing heavy, so start-up stays fast.
+EXIT_CODES: tuple[tuple[type[BaseException], str, int], ...] = (
+    (UsageError, "error", 2),  # tandem's own: bad input, a scenario, credentials, a bus that cannot open
+    (InfeasibleError, "infeasible", 2),  # the planner's and the executor's: no path, no schedule
+    (LogError, "error", 2),  # a log the user named that is not MCAP or cannot be replayed
+)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -103,19 +88,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     try:
         return int(args.run(args))
-    except (UsageError, ScenarioError) as err:
-        print(f"tandem: error: {err}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("tandem: interrupted", file=sys.stderr)
         return 130
     except Exception as err:
-        if isinstance(err, _infeasible_errors()):
-            print(f"tandem: infeasible: {err}", file=sys.stderr)
-            return 2
-        if isinstance(err, _refused_errors()):
-            print(f"tandem: error: {err}", file=sys.stderr)
-            return 2
+        for cls, kind, status in EXIT_CODES:
+            if isinstance(err, cls):
+                print(f"tandem: {kind}: {err}", file=sys.stderr)
+                return status
         raise
 
 

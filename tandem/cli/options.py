@@ -18,6 +18,7 @@ from typing import Any, TextIO
 
 from messages.keys import CellKeys
 from messages.scenario import PrimitiveSpec, Scenario
+from tandem.config.rules import count_problem
 from tandem.config.scenario_file import load_scenario, parse_override, shortened
 from tandem.config.shipped import resolve_scenario, shipped_names
 from tandem.errors import UsageError
@@ -152,8 +153,8 @@ def override(text: str) -> str:
     return text
 
 
-def int_at_least(lo: int) -> Callable[[str], int]:
-    """An argparse type: an integer ≥ `lo`."""
+def int_at_least(lo: int, most: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer ≥ `lo` (and ≤ `most`)."""
 
     def check(text: str) -> int:
         try:
@@ -163,6 +164,9 @@ def int_at_least(lo: int) -> Callable[[str], int]:
         if value < lo:
             msg = f"expected an integer ≥ {lo}, found {text!r}"
             raise argparse.ArgumentTypeError(msg)
+        if most is not None and value > most:
+            msg = f"expected at most {most:,}, found {value:,}"
+            raise argparse.ArgumentTypeError(msg)
         return value
 
     check.__name__ = f"integer ≥ {lo}"
@@ -171,6 +175,18 @@ def int_at_least(lo: int) -> Callable[[str], int]:
 
 positive_int = int_at_least(1)
 """An argparse type: a count (samples, trials, runs, jobs, frames): an integer ≥ 1."""
+
+
+def sample_count(text: str) -> int:
+    """An argparse type: a count of Monte Carlo samples, trials or runs (1 to `rules.MAX_SAMPLES`)."""
+    value = positive_int(text)
+    problem = count_problem(value)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return value
+
+
+sample_count.__name__ = "sample count"
 
 non_negative_int = int_at_least(0)
 """An argparse type: an integer ≥ 0, e.g. a random seed (numpy's SeedSequence takes no negative one)."""
@@ -190,6 +206,20 @@ def positive_number(text: str) -> float:
         msg = f"expected a number > 0, found {text!r}"
         raise argparse.ArgumentTypeError(msg)
     return value
+
+
+def positive_number_at_most(most: float) -> Callable[[str], float]:
+    """An argparse type: a finite number > 0 and ≤ `most`."""
+
+    def check(text: str) -> float:
+        value = positive_number(text)
+        if value > most:
+            msg = f"expected a number ≤ {most:g}, found {text!r}"
+            raise argparse.ArgumentTypeError(msg)
+        return value
+
+    check.__name__ = f"number in (0, {most:g}]"
+    return check
 
 
 def add_keys_option(parser: argparse.ArgumentParser) -> None:

@@ -21,7 +21,7 @@ from typing import Any, cast
 import numpy as np
 
 from drivers.registry import protocol_names
-from geometry.polygon import centroid, contains_point, self_intersection, signed_area
+from geometry.polygon import centroid, contains_point
 from messages.scenario import (
     BaseSpec,
     BoundsSpec,
@@ -49,7 +49,9 @@ from messages.scenario import (
     field_default,
 )
 from sim_backend.mechanics.support_friction import support_loads
+from tandem.config.rules import as_number, bounds, number_ok, polygon_problem, range_text
 from tandem.config.shipped import resolve_scenario, shipped_scenario
+from tandem.errors import InputError
 
 SCHEMA_VERSION = 1
 _NAME_RE = re.compile(r"^[A-Za-z0-9_+.][A-Za-z0-9_+.-]*$")
@@ -68,7 +70,7 @@ class Problem:
         return f"{self.where}: {self.field}: expected {self.expected}, found {self.found}"
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputError):
     """A scenario file that cannot be used; `problems` lists every problem found."""
 
     def __init__(self, path: str, problems: Sequence[Problem]) -> None:
@@ -184,28 +186,20 @@ class _Table:
         unit: str = "",
     ) -> float:
         value = self.raw(name)
-        # No field is unbounded: a magnitude no lab cell has (a mass of 1e308 kg, a 1e9 m wall) is refused here,
-        # naming the field, rather than blamed on the mechanics later.
-        cap = PLAUSIBLE_MAGNITUDE.get(unit, PLAUSIBLE_MAGNITUDE[""])
-        hi = cap if hi is None else hi
-        lo = -cap if lo is None else lo
-        desc = _range_text(lo, hi, lo_open, unit)
+        # No field is unbounded either way: a magnitude no lab cell has (a mass of 1e308 kg or 1e-300 kg, a 1e9 m
+        # wall) is refused here, naming the field, rather than blamed on the mechanics later (rules.bounds).
+        low, high, low_open = bounds(lo, hi, lo_open, unit)
+        desc = range_text(low, high, unit, low_open)
         if value is _MISSING:
             if default is None:
                 self.chk.add(self.key(name), desc, "<missing>")
                 return math.nan
             return default
-        if not _is_number(value):
+        x = as_number(value)
+        if x is None:
             self.chk.add(self.key(name), desc, value)
             return math.nan
-        try:
-            x = float(cast(float, value))
-        except OverflowError:  # an integer beyond any float (TOML integers have no size limit)
-            x = math.inf
-        bad = not math.isfinite(x)
-        bad |= lo is not None and (x <= lo if lo_open else x < lo)
-        bad |= hi is not None and x > hi
-        if bad:
+        if not number_ok(x, low, high, low_open):
             self.chk.add(self.key(name), desc, value)
         return x
 
@@ -293,36 +287,6 @@ class _Table:
                 self.chk.add(self.key(name), f"a known key ({allowed})", "<unknown key>")
 
 
-MAX_POLYGON_VERTICES = 256
-"""The most vertices a part or obstacle polygon may have (far more than a pushed part needs)."""
-
-PLAUSIBLE_MAGNITUDE: dict[str, float] = {
-    "m": 1000.0,
-    "kg": 1000.0,
-    "m/s": 10.0,
-    "m/s²": 100.0,
-    "N": 10_000.0,
-    "s": 86_400.0,
-    "Hz": 10_000.0,
-    "1/s": 1000.0,
-    "rad/s": 100.0,
-    "rad": 100.0,
-    "deg": 3600.0,
-    "": 1e6,
-}
-"""The largest magnitude a field of each unit may have unless its own range says otherwise: far beyond any lab
-cell (a 1 km workspace, a 1 t part, 10 m/s), and short of what makes the arithmetic meaningless."""
-
-
-def _range_text(lo: float | None, hi: float | None, lo_open: bool, unit: str) -> str:
-    u = f" [{unit}]" if unit else ""
-    if lo is not None and hi is not None:
-        return f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]{u}"
-    if lo is not None:
-        return f"a number {'>' if lo_open else '≥'} {lo:g}{u}"
-    return f"a number{u}"
-
-
 def _interval(t: _Table, name: str, lo: float, hi: float) -> Point:
     a, b = t.vector(name, 2)
     if math.isfinite(a) and math.isfinite(b) and not lo <= a <= b <= hi:
@@ -335,23 +299,9 @@ def _polygon(t: _Table, name: str) -> tuple[Point, ...] | None:
     pts = t.points(name, min_count=3)
     if pts is None:
         return None
-    if len(pts) > MAX_POLYGON_VERTICES:
-        t.chk.add(t.key(name), f"at most {MAX_POLYGON_VERTICES} vertices", f"<{len(pts)} vertices>")
-        return None
-    v = np.array(pts)
-    crossing = self_intersection(v)
-    if crossing is not None:
-        i, j = crossing
-        what = f"a repeated vertex at {i}" if i == j else f"edges {i} and {j} crossing"
-        t.chk.add(t.key(name), "a simple polygon (no repeated vertices, no crossing edges)", f"<{what}>")
-        return None
-    area = signed_area(v)
-    if area >= 0.0:
-        t.chk.add(
-            t.key(name),
-            "vertices listed clockwise (interior on the right; Table I numbers vertices that way)",
-            "<counter-clockwise>" if area > 0 else "<zero area>",
-        )
+    problem = polygon_problem(pts)
+    if problem is not None:
+        t.chk.add(t.key(name), *problem)
         return None
     return pts
 
@@ -609,13 +559,10 @@ def _read_workspace(chk: _Checker, raw: Mapping[str, object]) -> WorkspaceSpec |
             name = ot.string("name", default=f"obstacle{i}")
             pts = ot.points("vertices_m", min_count=3)
             ot.close()
-            if pts is not None and len(pts) > MAX_POLYGON_VERTICES:
-                where = f"workspace.obstacles[{i}].vertices_m"
-                chk.add(where, f"at most {MAX_POLYGON_VERTICES} vertices", f"<{len(pts)} vertices>")
+            problem = None if pts is None else polygon_problem(pts, clockwise=False)
+            if problem is not None:
+                chk.add(f"workspace.obstacles[{i}].vertices_m", *problem)
             elif pts is not None:
-                v = np.array(pts)
-                if self_intersection(v) is not None or abs(signed_area(v)) == 0.0:
-                    chk.add(f"workspace.obstacles[{i}].vertices_m", "a simple polygon", "<crossing edges>")
                 obstacles.append(ObstacleSpec(name=name, vertices_m=pts))
     t.close()
     return WorkspaceSpec(bounds_m=(b[0], b[1], b[2], b[3]), obstacles=tuple(obstacles))

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from executor.sequencer import PlanningError
+from executor.errors import PlanningError
 from geometry.linalg import F64
 from geometry.part import PartGeometry
 from messages.scenario import Scenario

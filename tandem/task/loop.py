@@ -19,7 +19,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from executor.sequencer import PlanningError, PrimitivePlan, plan_primitive
+from executor.errors import PlanningError
+from executor.sequencer import PrimitivePlan, plan_primitive
 from geometry.part import PartGeometry
 from geometry.se2 import Pose, wrap_angle
 from geometry.units import NS
@@ -28,6 +29,7 @@ from messages.scenario import Scenario, TaskSpec
 from planner.primitives import scenario_primitive
 from planner.tracking import Action, Done, PathTracker, Stuck, violates
 from planner.workspace import WorkspaceChecker
+from tandem.errors import TandemError
 from tandem.task.model import TaskModel
 
 SETTLE_S = 0.3
@@ -39,7 +41,7 @@ SENSE_MARGIN_S = 0.1
 """A cell senses for the window plus this, so the window holds only frames taken at rest [s]."""
 
 
-class TaskAbortedError(RuntimeError):
+class TaskAbortedError(TandemError, RuntimeError):
     """The cell stopped the task on a fault (both robots were told to stop); the message says why."""
 
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from executor.sequencer import PlanningError
+from executor.errors import PlanningError
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.path_planning import PartPath, plan_path

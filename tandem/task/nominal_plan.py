@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from executor.sequencer import PlanningError, PrimitivePlan
+from executor.errors import PlanningError
+from executor.sequencer import PrimitivePlan
 from executor.trajectory import reference
 from geometry.part import PartGeometry
 from geometry.se2 import Pose, compose

@@ -16,8 +16,9 @@ import pytest
 from mcap.records import Message
 from mcap.writer import CompressionType, IndexType, Writer
 
+from logs.errors import NotMcapError
 from logs.mcap_walk import MAGIC, WalkReport, walk
-from logs.reader import NotMcapError, recover, scan_log
+from logs.reader import recover, scan_log
 from tandem.cli.main import main
 
 MESSAGES = 600

@@ -12,7 +12,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tandem.cli.commands.contact import build_contact_problem, read_contact_input, solve_input
+from tandem.cli.commands.contact import solve_input
+from tandem.config.contact_input import build_contact_problem, read_contact_input
 from tandem.config.scenario_file import load_scenario
 from tandem.config.shipped import SHIPPED_DIR
 from tests.conftest import REPO, SCENARIO
@@ -120,7 +121,7 @@ def test_bad_input_exits_2_with_a_named_problem(tmp_path: Path) -> None:
     assert "unknown primitive(s) z+" in proc.stderr
     proc = tandem("bounds", "x+", "--set", "part.mass_kg=-1", check=False)
     assert proc.returncode == 2
-    assert "--set: part.mass_kg: expected a number in (0, 1000] [kg], found -1" in proc.stderr
+    assert "--set: part.mass_kg: expected a number in [0.001, 1000] [kg], found -1" in proc.stderr
     proc = tandem("scenario", "--scenario", str(tmp_path / "none.toml"), check=False)
     assert proc.returncode == 2
     assert "expected a readable TOML file" in proc.stderr

@@ -8,7 +8,8 @@ import pytest
 
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
-from planner.bounds import BoundsError, reachable_box, switching_cycles
+from planner.bounds import reachable_box, switching_cycles
+from planner.errors import BoundsError
 from planner.primitives import scenario_primitive
 from planner.robustness import rollout_nominal
 from tandem.config.scenario_file import load_scenario

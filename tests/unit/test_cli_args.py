@@ -137,6 +137,10 @@ def test_a_shipped_scenario_is_found_by_name_from_any_directory(
     [
         (["verify", "--samples", "0"], "argument --samples: expected an integer ≥ 1, found '0'"),
         (["verify", "--samples", "many"], "argument --samples: expected an integer ≥ 1, found 'many'"),
+        # Issue 21: a count no run could finish is refused before anything runs (it gave no answer in 20 s).
+        (["verify", "--samples", "1000000000000"], "argument --samples: expected at most 1,000,000"),
+        (["trials", "assembly", "--n", "2000000"], "argument --n: expected at most 1,000,000"),
+        (["synthesize", "--out", "x.toml", "--budget-s", "1e12"], "argument --budget-s: expected a number ≤ 86400"),
         (["verify", "--seed", "-1"], "argument --seed: expected an integer ≥ 0, found '-1'"),
         (["verify", "--jobs", "0"], "argument --jobs: expected an integer ≥ 1, found '0'"),
         (["verify", "--distance", "0"], "argument --distance: expected a number > 0, found '0'"),

@@ -23,7 +23,7 @@ from sim_backend.mechanics.contact_solver import (
     SolverSettings,
     solve_contacts,
 )
-from tandem.cli.commands.contact import build_contact_problem, read_contact_input
+from tandem.config.contact_input import build_contact_problem, read_contact_input
 from tests.unit.test_contact_solver import RESIDUAL_TOL, residuals
 
 DATA = Path(__file__).resolve().parents[1] / "data"

@@ -8,10 +8,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
-from tandem.cli.commands.contact import MAX_POLYGON_VERTICES, read_contact_input
-from tandem.errors import UsageError
+from tandem.config.contact_input import read_contact_input
+from tandem.config.rules import MAX_POLYGON_VERTICES, polygon_problem
+from tandem.errors import InputError, UsageError
 from tests.conftest import REPO
 
 GOOD = json.loads((REPO / "tests" / "data" / "theta_plus_three_solutions.json").read_text())
@@ -38,11 +40,11 @@ def test_the_recorded_state_reads(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("changes", "field", "expected"),
     [
-        ({"mass_kg": "3.0"}, "mass_kg", "a number in (0, 1000] [kg]"),
-        ({"mass_kg": 1e308}, "mass_kg", "a number in (0, 1000] [kg]"),
-        ({"mass_kg": 10**400}, "mass_kg", "a number in (0, 1000] [kg]"),
+        ({"mass_kg": "3.0"}, "mass_kg", "a number in [0.001, 1000] [kg]"),
+        ({"mass_kg": 1e308}, "mass_kg", "a number in [0.001, 1000] [kg]"),
+        ({"mass_kg": 10**400}, "mass_kg", "a number in [0.001, 1000] [kg]"),
         ({"pose": [10**400, 0, 0]}, "pose", "an array of 3 finite numbers"),
-        ({"robot_radius_m": 1e9}, "robot_radius_m", "a number in (0, 10] [m]"),
+        ({"robot_radius_m": 1e9}, "robot_radius_m", "a number in [1e-05, 10] [m]"),
         ({"mu_c": True}, "mu_c", "a number in [0, 10]"),
         ({"pose": ["0", "0", "0"]}, "pose", "an array of 3 finite numbers"),
         ({"supports": [["0.1", 0.0], [0.0, 0.1], [-0.1, -0.1]]}, "supports", "an array of 3 × 2 finite numbers"),
@@ -50,7 +52,7 @@ def test_the_recorded_state_reads(tmp_path: Path) -> None:
         ({"robots.1.center": [[0.0, 0.0]]}, "robots[1].center", "an array of 2 finite numbers"),
         ({"polygon": [[0, 0], [1, 1], [1, 0], [0, 1]]}, "polygon", "a simple polygon"),
         ({"polygon": [[0, 0], [1e9, 0], [0, 1]]}, "polygon", "magnitude ≤ 100"),
-        ({"dt_s": 1e12}, "dt_s", "a number in (0, 1] [s]"),
+        ({"dt_s": 1e12}, "dt_s", "a number in [0.0001, 1] [s]"),
     ],
 )
 def test_bad_values_are_refused_by_name(tmp_path: Path, changes: dict[str, Any], field: str, expected: str) -> None:
@@ -98,3 +100,47 @@ def test_the_largest_allowed_polygon_is_checked_quickly(tmp_path: Path) -> None:
     cfg = read_contact_input(path)
     assert cfg.polygon.shape == (n, 2)
     assert time.perf_counter() - started < 5.0
+
+
+def _raw(tmp_path: Path, data: bytes) -> Path:
+    path = tmp_path / "raw.json"
+    path.write_bytes(data)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        (b'{"mass_kg": ' + b"9" * 5000 + b"}", "a number it cannot read"),  # past Python's int-digits limit
+        (b'{"polygon": "\xff\xfe"}', "bytes that are not UTF-8"),
+        (b"[" * 100_000 + b"]" * 100_000, "nested too deeply"),
+        (b" " * (2 << 20), "more than 1048576"),
+    ],
+    ids=["5000-digit integer", "undecodable bytes", "arrays nested 100k deep", "2 MiB of spaces"],
+)
+def test_hostile_files_are_refused_with_the_reason_not_a_traceback(tmp_path: Path, data: bytes, reason: str) -> None:
+    """Issue 21 §3: what the scenario reader refuses cleanly, the contact reader refuses cleanly too."""
+    with pytest.raises(InputError, match=reason):
+        read_contact_input(_raw(tmp_path, data))
+
+
+def test_two_robots_at_the_same_place_are_refused(tmp_path: Path) -> None:
+    centre = GOOD["robots"][0]["center"]
+    with pytest.raises(InputError, match=r"robots\[1\]\.center: expected two robot disks that do not overlap"):
+        read_contact_input(_write(tmp_path, {"robots.1.center": centre}))
+
+
+def test_a_vanishing_step_or_mass_is_refused_like_in_a_scenario(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match=r"dt_s: expected a number in \[0\.0001, 1\] \[s\], found 1e-300"):
+        read_contact_input(_write(tmp_path, {"dt_s": 1e-300}))
+    with pytest.raises(InputError, match=r"mass_kg: expected a number in \[0\.001, 1000\] \[kg\], found 1e-300"):
+        read_contact_input(_write(tmp_path, {"mass_kg": 1e-300}))
+
+
+def test_a_counter_clockwise_polygon_is_refused_as_the_scenario_loader_refuses_it(tmp_path: Path) -> None:
+    """One rule for both readers: a part is listed clockwise, never silently reversed (its edges are reported)."""
+    ccw = list(reversed(GOOD["polygon"]))
+    with pytest.raises(InputError, match=r"polygon: expected vertices listed clockwise.*counter-clockwise"):
+        read_contact_input(_write(tmp_path, {"polygon": ccw}))
+    assert polygon_problem(ccw) == polygon_problem(np.array(ccw))
+    assert polygon_problem(ccw, clockwise=False) is None  # an obstacle may go either way

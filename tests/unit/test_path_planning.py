@@ -12,14 +12,8 @@ import pytest
 
 from geometry.part import PartGeometry
 from messages.scenario import ObstacleSpec, Scenario
-from planner.path_planning import (
-    PathPlanningError,
-    check_path,
-    correction_footprint,
-    plan_path,
-    planning_footprint,
-    rotation_cost,
-)
+from planner.errors import PathPlanningError
+from planner.path_planning import check_path, correction_footprint, plan_path, planning_footprint, rotation_cost
 from planner.workspace import WorkspaceChecker
 from tandem.config.scenario_file import load_scenario
 from tandem.config.shipped import SHIPPED_DIR

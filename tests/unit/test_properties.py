@@ -18,14 +18,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from drivers.create2.oi import STREAM_HEADER, StreamParser
+from logs.errors import NotMcapError
 from logs.mcap_walk import MAGIC
-from logs.reader import NotMcapError, scan_log
+from logs.reader import scan_log
 from messages.codec import Decoder, MessageError, decode, encode
 from messages.control import Schedule, WheelCommand
 from messages.registry import MESSAGE_TYPES
 from messages.runtime import EStop
 from messages.tracker import BodyPose, TrackerFrame
-from tandem.cli.commands.contact import read_contact_input
+from tandem.config.contact_input import read_contact_input
 from tandem.config.scenario_file import ScenarioError, load_scenario
 from tandem.config.shipped import SHIPPED_DIR
 from tandem.errors import UsageError

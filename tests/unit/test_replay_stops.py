@@ -18,8 +18,9 @@ from drivers.create2.driver import Create2Driver
 from estimator.cell_estimator import CellEstimator, filter_limits
 from executor.robot_controller import RobotController, follower_gains
 from geometry.units import NS
+from logs.errors import ReplayError
 from logs.recorder import Recorder
-from logs.replay import RecordedRun, ReplayError, check, load_run
+from logs.replay import RecordedRun, check, load_run
 from messages.codec import encode
 from messages.control import Schedule, Segment, SegmentKind, WheelCommand
 from messages.runtime import BaseState, BaseStatus

@@ -47,7 +47,7 @@ def test_shipped_scenario_has_the_papers_numbers() -> None:
 @pytest.mark.parametrize(
     ("old", "new", "field", "expect"),
     [
-        ("mass_kg = 2.5", "mass_kg = -2.5", "part.mass_kg", "expected a number in (0, 1000] [kg], found -2.5"),
+        ("mass_kg = 2.5", "mass_kg = -2.5", "part.mass_kg", "expected a number in [0.001, 1000] [kg], found -2.5"),
         ("mass_kg = 2.5", 'mass_kg = "heavy"', "part.mass_kg", "found 'heavy'"),
         ("radius_m = 0.15", "radius_m = 0.15\nwheels = 2", "robot.wheels", "<unknown key>"),
         (
@@ -146,7 +146,7 @@ def test_overrides_are_validated_like_the_file() -> None:
     assert s.primitive("theta+").distance_m == 0.4
     assert s.phi.eq8_form == "energy"
     found = problems(SCENARIO, ("phi.t_max_N=-1", "phi.t_maxx=3", "primitives[9].distance_m=1"))
-    assert any(p.startswith("--set: phi.t_max_N: expected a number in (0, 10000]") for p in found), found
+    assert any(p.startswith("--set: phi.t_max_N: expected a number in [1e-06, 10000]") for p in found), found
     assert any(p.startswith("--set: phi.t_maxx: expected a known key") for p in found), found
     assert any("no item [9]" in p for p in found), found
 

@@ -73,14 +73,16 @@ def test_arrays_nested_too_deeply_are_a_syntax_error_not_a_recursion_error(tmp_p
 @pytest.mark.parametrize(
     ("override", "field", "expected"),
     [
-        ("part.mass_kg=1e308", "part.mass_kg", "a number in (0, 1000] [kg]"),
-        ("robot.radius_m=1e308", "robot.radius_m", "a number in (0, 1000] [m]"),
+        ("part.mass_kg=1e308", "part.mass_kg", "a number in [0.001, 1000] [kg]"),
+        ("part.mass_kg=1e-300", "part.mass_kg", "a number in [0.001, 1000] [kg]"),  # issue 21: a floor too
+        ("robot.radius_m=1e-300", "robot.radius_m", "a number in [1e-05, 1000] [m]"),
+        ("robot.radius_m=1e308", "robot.radius_m", "a number in [1e-05, 1000] [m]"),
         ("errors.E_v_m_s=1e9", "errors.E_v_m_s", "a number in [0, 10] [m/s]"),
         ("mechanics.dt_s=1e-300", "mechanics.dt_s", "a number in [0.0001, 1] [s]"),
         ("control.rate_hz=1e9", "control.rate_hz", "a number in [0.1, 1000] [Hz]"),
-        ("base.push_force_max_N=1e300", "base.push_force_max_N", "a number in (0, 10000] [N]"),
+        ("base.push_force_max_N=1e300", "base.push_force_max_N", "a number in [1e-06, 10000] [N]"),
         ("task.start.x_m=-1e12", "task.start.x_m", "a number in [-1000, 1000] [m]"),
-        (f"part.mass_kg={10**400}", "part.mass_kg", "a number in (0, 1000] [kg]"),  # beyond any float
+        (f"part.mass_kg={10**400}", "part.mass_kg", "a number in [0.001, 1000] [kg]"),  # beyond any float
     ],
 )
 def test_every_physical_field_has_a_plausible_range(override: str, field: str, expected: str) -> None:

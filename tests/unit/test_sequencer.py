@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from executor.errors import PlanningError
 from executor.profile import Trapezoid
-from executor.sequencer import PlanningError, plan_primitive, sample_path
+from executor.sequencer import plan_primitive, sample_path
 from executor.trajectory import reference, segment_end
 from geometry.part import PartGeometry
 from geometry.polygon import closest_boundary_points

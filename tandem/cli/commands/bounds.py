@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from planner.bounds import BoundsError, reachable_box
+from planner.bounds import reachable_box
+from planner.errors import BoundsError
 from planner.primitives import scenario_primitive
 from tandem.cli.options import (
     add_json_option,

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from logs.reader import LogScan, NotMcapError, check_mcap, recover, scan_log
+from logs.errors import NotMcapError
+from logs.reader import LogScan, check_mcap, recover, scan_log
 from tandem.cell.loop_stats import loop_line
 from tandem.cli.options import add_json_option, emit_json, existing_file, new_file, require_file
 from tandem.errors import UsageError

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from logs.replay import ReplayError, check, load_run, republish
+from logs.errors import ReplayError
+from logs.replay import check, load_run, republish
 from messages.scenario import HardwareSpec, field_default
 from tandem.bus.session import Bus, BusConfig
 from tandem.cli.options import add_json_option, emit_json, endpoint, existing_file, positive_number, require_file

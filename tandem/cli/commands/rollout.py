@@ -20,7 +20,8 @@ import numpy as np
 
 from geometry.linalg import sum_in_order
 from messages.scenario import Scenario
-from planner.bounds import BoundsError, Box, reachable_box
+from planner.bounds import Box, reachable_box
+from planner.errors import BoundsError
 from planner.primitives import scenario_primitive
 from planner.robustness import rollout_nominal
 from tandem.cli.options import (
@@ -31,9 +32,9 @@ from tandem.cli.options import (
     emit_json,
     figure_file,
     non_negative_int,
-    positive_int,
     primitive_distance,
     progress_bar,
+    sample_count,
     scenario_from_args,
 )
 from tandem.compute.work_pool import map_items
@@ -49,7 +50,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         action="store_true",
         help="mechanics alone: nominal supports and friction, no sensing or actuation error",
     )
-    p.add_argument("--trials", type=positive_int, default=10, metavar="N", help="closed-loop trials (default: 10)")
+    p.add_argument("--trials", type=sample_count, default=10, metavar="N", help="closed-loop trials (default: 10)")
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="random seed (default: 0)")
     add_work_options(p)
     p.add_argument(

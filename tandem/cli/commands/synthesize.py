@@ -35,13 +35,17 @@ from tandem.cli.options import (
     emit_json,
     int_at_least,
     non_negative_int,
-    positive_number,
+    positive_number_at_most,
     scenario_from_args,
     scenario_path,
 )
 from tandem.compute.work_pool import map_items
+from tandem.config.rules import MAX_SAMPLES
 from tandem.config.synthesis_file import carried_overrides, synthesized_scenario_text
 from tandem.errors import UsageError
+
+MAX_BUDGET_S = 86_400.0
+"""The largest `--budget-s`: a day of search on the reference machine (the first round's candidates grow with it)."""
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -58,7 +62,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     p.add_argument(
         "--samples",
-        type=int_at_least(16),
+        type=int_at_least(16, most=MAX_SAMPLES),
         default=SearchSettings().stages[-1].samples,
         metavar="N",
         help="samples per candidate in the last round (default: %(default)s)",
@@ -66,7 +70,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="random seed (default: 0)")
     p.add_argument(
         "--budget-s",
-        type=positive_number,
+        type=positive_number_at_most(MAX_BUDGET_S),
         default=DEFAULT_BUDGET_S,
         metavar="T",
         help="search effort for all six motions, as seconds on two cores of the reference machine; sets how many "

@@ -20,7 +20,7 @@ from tandem.cli.options import (
     emit_json,
     figure_file,
     non_negative_int,
-    positive_int,
+    sample_count,
     scenario_from_args,
 )
 from tandem.cli.task_progress import envelope_progress
@@ -33,7 +33,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     """Register `tandem trials`."""
     p = sub.add_parser("trials", help="run the whole task N times in the simulated world and report success")
     add_scenario_options(p, positional=True, default=None, set_example="task.E_p_m=0.2")
-    p.add_argument("--n", type=positive_int, default=10, metavar="N", help="runs (default: 10)")
+    p.add_argument("--n", type=sample_count, default=10, metavar="N", help="runs (default: 10)")
     p.add_argument(
         "--seed", type=non_negative_int, default=0, metavar="S", help="seed of the plan and of every run (default: 0)"
     )

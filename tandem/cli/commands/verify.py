@@ -23,7 +23,7 @@ from tandem.cli.options import (
     add_work_options,
     emit_json,
     non_negative_int,
-    positive_int,
+    sample_count,
     scenario_from_args,
 )
 from tandem.compute.work_pool import map_items
@@ -35,7 +35,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p = sub.add_parser("verify", help="Monte Carlo robustness check (Φ) of primitives against their bounds")
     p.add_argument("primitives", nargs="*", metavar="PRIM", help="primitives to check (default: all)")
     p.add_argument(
-        "--samples", type=positive_int, default=300, metavar="N", help="samples per primitive (default: 300)"
+        "--samples", type=sample_count, default=300, metavar="N", help="samples per primitive (default: 300)"
     )
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="random seed (default: 0)")
     add_distance_option(p)
