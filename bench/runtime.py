@@ -39,7 +39,7 @@ from messages.runtime import BaseStatus
 from messages.tracker import BodyPose, TrackerFrame
 from sim_backend.create2_emulator import Create2Emulator
 from tandem.bus.session import Bus, router
-from tandem.run.sim import daemon_command
+from tandem.run.host import daemon_command
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "tests" / "data" / "tiny_task.toml"

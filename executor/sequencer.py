@@ -185,7 +185,6 @@ def plan_primitive(
     sensed_part: tuple[float, float, float],
     robot_poses: tuple[tuple[float, float, float], tuple[float, float, float]],
     t_now_ns: int,
-    robot_ids: tuple[str, str] = ("r1", "r2"),
     checker: WorkspaceChecker | None = None,
 ) -> PrimitivePlan:
     """Schedules for both robots to execute `prim` for robot travel `distance_m` from the sensed part pose.
@@ -198,13 +197,13 @@ def plan_primitive(
         sensed_part: sensed part pose (x, y, θ) [m, m, rad].
         robot_poses: current robot poses (x, y, ψ).
         t_now_ns: the planning time, which becomes both schedules' t0 [ns].
-        robot_ids: robot ids.
         checker: the workspace's obstacles and walls, which the robots' whole runs must clear (None: no
             obstacles).
 
     Raises:
         PlanningError: no transition fits (each tried route and what blocks it is named), or d ≤ 0.
     """
+    robot_ids = scenario.robot_ids
     if not distance_m > 0.0:
         msg = f"push distance must be > 0 m, got {distance_m}"
         raise PlanningError(msg)

@@ -50,6 +50,7 @@ from geometry.se2 import compose
 from logs.reader import LogScan, records
 from messages.codec import MessageError, build, from_dict
 from messages.control import Event, Schedule, WheelCommand
+from messages.keys import DEFAULT_ROBOT_IDS
 from messages.registry import MESSAGE_TYPES
 from messages.runtime import ContactForces, EStop, Liveliness, Plan
 from messages.scenario import Scenario
@@ -307,7 +308,8 @@ class RerunSink:
             self._put(entity, "scalar", cmd.t_ns, value)
 
     def _forces(self, f: ContactForces) -> None:
-        for j, robot in enumerate(("r1", "r2")):
+        robots = self._scenario.robot_ids if self._scenario is not None else DEFAULT_ROBOT_IDS
+        for j, robot in enumerate(robots):
             for kind, value in (("normal", f.normal_N[j]), ("tangential", f.tangential_N[j])):
                 entity = f"plots/{robot}/contact_{kind}"
                 self._style(entity, "scalar", partial(rr.SeriesLines, names=[f"{robot} contact {kind} [N]"]))

@@ -25,6 +25,42 @@ from dataclasses import dataclass
 
 _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
 
+PART_BODY = "part"
+"""The tracked body that is the part (every other tracked body is a robot)."""
+
+DEFAULT_ROBOT_IDS: tuple[str, str] = ("r1", "r2")
+"""The robots of a cell whose scenario names none (`[robot] ids`): the one place "r1" and "r2" are spelled."""
+
+
+COORDINATOR, SIM, TRACKER, OPERATOR = "coordinator", "sim", "tracker", "operator"
+"""The cell's processes that are not robots, by name (their key chunks and bus identities)."""
+PROCESSES = (COORDINATOR, SIM, TRACKER, OPERATOR)
+
+NOT_ROBOT_NAMES = (PART_BODY, *PROCESSES)
+"""Names a robot cannot have: the part's, and the cell's other processes'."""
+
+
+def body_names(robot_ids: tuple[str, ...]) -> tuple[str, ...]:
+    """Every tracked body of a cell: the part, then each robot."""
+    return (PART_BODY, *robot_ids)
+
+
+def partner_of(robot_ids: tuple[str, ...], robot: str) -> str:
+    """The other robot of a two-robot team.
+
+    Raises:
+        ValueError: `robot` is not one of `robot_ids`, or the team is not two robots.
+    """
+    if len(robot_ids) != 2 or robot not in robot_ids:
+        msg = f"robot {robot!r} has no partner in the team {list(robot_ids)}"
+        raise ValueError(msg)
+    return robot_ids[1] if robot == robot_ids[0] else robot_ids[0]
+
+
+def is_key_chunk(name: str) -> bool:
+    """`name` can be one chunk of a Zenoh key (a cell or robot name)."""
+    return bool(_NAME.match(name))
+
 
 @dataclass(frozen=True)
 class CellKeys:

@@ -23,6 +23,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from messages.keys import DEFAULT_ROBOT_IDS, body_names
+
 Point = tuple[float, float]
 
 PrimitiveKind = Literal["translation", "rotation"]
@@ -75,10 +77,12 @@ class RobotSpec:
     Attributes:
         radius_m: disk radius [m].
         mass_kg: robot mass [kg] (recorded; the quasi-static model does not use it).
+        ids: the team's robots, by name (keys, identities, tracker bodies): two, as the mechanics has them.
     """
 
     radius_m: float
     mass_kg: float
+    ids: tuple[str, str] = DEFAULT_ROBOT_IDS
 
 
 @dataclass(frozen=True)
@@ -485,6 +489,16 @@ class Scenario:
     task: TaskSpec | None = None
     hardware: HardwareSpec | None = None
     source: str = field(default="", compare=False)
+
+    @property
+    def robot_ids(self) -> tuple[str, str]:
+        """The team's robots, by name (`[robot] ids`; "r1", "r2" by default)."""
+        return self.robot.ids
+
+    @property
+    def bodies(self) -> tuple[str, ...]:
+        """Every tracked body: the part, then each robot."""
+        return body_names(self.robot.ids)
 
     def primitive(self, name: str) -> PrimitiveSpec:
         """The primitive called `name`.

@@ -27,6 +27,7 @@ from geometry.linalg import F64
 from geometry.part import PartGeometry
 from geometry.units import NS
 from messages.control import Event
+from messages.keys import PART_BODY
 from messages.scenario import Scenario
 from sim_backend.mechanics.contact_solver import ContactMode
 from sim_backend.mechanics.stepper import ContactState, PartBatch, StepSettings, solve_state_persistent
@@ -329,12 +330,10 @@ class SimWorld:
         return dt, robots, (vx, vy, *_arc(om, dt)), round(dt * NS)
 
     def truth(self) -> dict[str, tuple[float, float, float]]:
-        """True poses of `part`, `r1`, `r2`."""
-        r1, r2 = self.robots
+        """True poses of every body, by name: the part, then each robot (`Scenario.bodies`)."""
         return {
-            "part": self.part_pose,
-            "r1": (r1.x_m, r1.y_m, r1.psi_rad),
-            "r2": (r2.x_m, r2.y_m, r2.psi_rad),
+            PART_BODY: self.part_pose,
+            **{rid: (r.x_m, r.y_m, r.psi_rad) for rid, r in zip(self.scenario.robot_ids, self.robots, strict=True)},
         }
 
     def contact_normals(self) -> tuple[float, float]:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from messages.keys import CellKeys
+from messages.keys import COORDINATOR, DEFAULT_ROBOT_IDS, OPERATOR, PROCESSES, SIM, TRACKER, CellKeys
 from tandem.errors import UsageError
 
 CREDENTIALS_ENV = "TANDEM_BUS_CREDENTIALS"
@@ -38,10 +38,14 @@ CREDENTIALS_ENV = "TANDEM_BUS_CREDENTIALS"
 KEYS_ENV = "TANDEM_BUS_KEYS"
 """Environment variable naming the cell's certificate directory (`tandem keys`), for a hardware run's children."""
 
-COORDINATOR, SIM, TRACKER, OPERATOR = "coordinator", "sim", "tracker", "operator"
-ROBOT_IDS = ("r1", "r2")
-IDENTITIES = (COORDINATOR, *ROBOT_IDS, SIM, TRACKER, OPERATOR)
-"""Every identity a cell knows."""
+
+def cell_identities(robot_ids: tuple[str, ...] = DEFAULT_ROBOT_IDS) -> tuple[str, ...]:
+    """Every identity of a cell with these robots: the coordinator, each robot, the sim cell, tracker, operator."""
+    return (COORDINATOR, *robot_ids, SIM, TRACKER, OPERATOR)
+
+
+IDENTITIES = cell_identities()
+"""Every identity of a cell with the default robots (`tandem keys` makes their certificates)."""
 ROBOT_LEAVES = ("cmd", "status", "serial")
 """What daemon rX publishes under `robot/rX/` (besides its liveliness token)."""
 
@@ -117,7 +121,7 @@ def _rule(rule_id: str, messages: Sequence[str], flows: Sequence[str], keys: Ite
 
 def writable_keys(keys: CellKeys, identity: str) -> list[str]:
     """The keys `identity` may publish on (besides its own e-stop and the events every process reports)."""
-    if identity in ROBOT_IDS:
+    if identity not in PROCESSES:  # a robot: every identity of a cell that is not one of its other processes
         # What a daemon reports, not its schedule: that is the coordinator's to send.
         return [keys.robot(identity, leaf) for leaf in ROBOT_LEAVES]
     if identity == SIM:
@@ -129,7 +133,7 @@ def writable_keys(keys: CellKeys, identity: str) -> list[str]:
 
 def liveliness_keys(keys: CellKeys, identity: str) -> list[str]:
     """The liveliness tokens `identity` may declare."""
-    if identity in ROBOT_IDS:
+    if identity not in PROCESSES:
         return [keys.robot(identity, "alive")]
     if identity in (SIM, TRACKER):
         return [keys.tracker_alive]

@@ -20,15 +20,13 @@ from estimator.cell_estimator import CellEstimator, filter_limits
 from geometry.se2 import Pose
 from geometry.units import NS
 from messages.control import Event, Schedule
-from messages.keys import CellKeys
+from messages.keys import COORDINATOR, CellKeys, partner_of
 from messages.runtime import BaseState, BaseStatus, BodyState, Estimate, EStop, Plan, PlannedPush
 from messages.scenario import Scenario
 from messages.stop_reason import StopReason, estop_reason
 from messages.tracker import TrackerFrame
 from tandem.bus.config_digest import DigestServer, serve_scenario_digest
-from tandem.bus.security import COORDINATOR
 from tandem.bus.session import Bus
-from tandem.lockstep.simulation import BODIES, ROBOTS
 from tandem.task.loop import SENSE_MARGIN_S, LoopResult, Progress, TaskAbortedError, TaskLoop
 from tandem.task.model import TaskModel
 
@@ -89,7 +87,7 @@ class Coordinator:
         self.keys = keys
         self.settings = settings or CoordinatorSettings()
         self.wall = wall
-        self.estimator = CellEstimator(BODIES, filter_limits(scenario))
+        self.estimator = CellEstimator(scenario.bodies, filter_limits(scenario))
         self._cond = threading.Condition()
         self._t_ns = -1
         # A frame wakes the waiting task loop only once the cell clock reaches what it waits for: a wake-up per
@@ -98,7 +96,7 @@ class Coordinator:
         self._wake_ns = 0
         self._last_frame_wall = wall()
         self.rejected_frames = 0  # tracker frames stamped implausibly far ahead (see CoordinatorSettings)
-        self._alive: dict[str, bool] = dict.fromkeys(ROBOTS, False)
+        self._alive: dict[str, bool] = dict.fromkeys(scenario.robot_ids, False)
         self._fault = ""
         self.last_status: dict[str, BaseStatus] = {}  # each robot's newest, for the run's summary
         self._active = False
@@ -112,7 +110,7 @@ class Coordinator:
         k = self.keys
         self.bus.subscribe(k.tracker_frame, TrackerFrame, lambda _k, f: self._on_frame(f))
         self.bus.subscribe(k.estop, EStop, lambda key, e: self._on_estop(CellKeys.estop_identity(key), e))
-        for rid in ROBOTS:
+        for rid in self.scenario.robot_ids:
             self.bus.watch_liveliness(k.robot(rid, "alive"), functools.partial(self._on_alive_key, rid))
             self.bus.subscribe(k.robot(rid, "status"), BaseStatus, lambda _k, s: self._on_status(s))
         self.bus.declare_token(k.coordinator_alive)
@@ -178,7 +176,7 @@ class Coordinator:
             elif StopReason.of(status.reason) is StopReason.PARTNER_LOST:
                 # The robot stopped because its partner's liveliness token went: the partner's loss is the cause,
                 # whether its token or this status reaches us first.
-                partner = next(r for r in ROBOTS if r != status.robot)
+                partner = partner_of(self.scenario.robot_ids, status.robot)
                 self._set_fault(f"robot {partner} lost")
             else:
                 self._set_fault(f"robot {status.robot} stopped: {status.reason}")
@@ -214,7 +212,7 @@ class Coordinator:
                     self._stop_robots(self._fault)
                     raise TaskAbortedError(self._fault)
                 ready = all(self._alive.values()) and self._t_ns >= 0
-                if ready and all(self.estimator.estimate(b, self._t_ns) is not None for b in BODIES):
+                if ready and all(self.estimator.estimate(b, self._t_ns) is not None for b in self.scenario.bodies):
                     return
                 if self.wall() > deadline:
                     missing = [r for r, a in self._alive.items() if not a]
@@ -257,7 +255,7 @@ class Coordinator:
         t = self.wait_until(self.now() + round((window_s + SENSE_MARGIN_S) * NS))
         with self._cond:
             est = self.estimator.sense("part", t, window_s)
-            bodies = [(b, self.estimator.estimate(b, t)) for b in BODIES]
+            bodies = [(b, self.estimator.estimate(b, t)) for b in self.scenario.bodies]
         states = tuple(
             BodyState(name, e.x_m, e.y_m, e.theta_rad, e.vx_m_s, e.vy_m_s, e.omega_rad_s, e.age_s, e.stale)
             for name, e in bodies
@@ -270,7 +268,7 @@ class Coordinator:
         """The newest robot estimates."""
         t = self.now()
         with self._cond:
-            ests = [self.estimator.estimate(r, t) for r in ROBOTS]
+            ests = [self.estimator.estimate(r, t) for r in self.scenario.robot_ids]
         if ests[0] is None or ests[1] is None:
             return None
         return (ests[0].x_m, ests[0].y_m, ests[0].theta_rad), (ests[1].x_m, ests[1].y_m, ests[1].theta_rad)

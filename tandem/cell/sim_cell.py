@@ -21,7 +21,7 @@ import numpy as np
 
 from geometry.part import PartGeometry
 from geometry.units import NS
-from messages.keys import CellKeys
+from messages.keys import SIM, CellKeys
 from messages.runtime import ContactForces
 from messages.scenario import Scenario
 from messages.tracker import TrackerFrame
@@ -29,10 +29,8 @@ from planner.workspace import ClearanceWatch, Footprint, WorkspaceChecker
 from sim_backend.create2_emulator import Create2Emulator
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
-from tandem.bus.security import SIM
 from tandem.bus.session import Bus
 from tandem.compute.warm_cache import load_world_kernels
-from tandem.lockstep.simulation import BODIES, ROBOTS
 from tandem.task.model import park_robots
 
 _log = logging.getLogger(__name__)
@@ -80,7 +78,7 @@ class SimHost:
         start = scenario.task.start
         robots = park_robots(scenario, part, start, self.checker, park_rng)
         self.world = SimWorld(scenario, part, world_rng, start, robots)
-        self.tracker = SimTracker(scenario.tracker, scenario.errors, BODIES, tracker_rng)
+        self.tracker = SimTracker(scenario.tracker, scenario.errors, scenario.bodies, tracker_rng)
         ctl = scenario.control
         self.substeps = max(1, round(scenario.tracker.rate_hz / ctl.rate_hz))
         self.dt_sub = 1.0 / (ctl.rate_hz * self.substeps)
@@ -109,7 +107,7 @@ class SimHost:
     @property
     def ports(self) -> dict[str, str]:
         """Serial device of each robot's emulated base."""
-        return {rid: emu.port for rid, emu in zip(ROBOTS, self.emulators, strict=True)}
+        return {rid: emu.port for rid, emu in zip(self.scenario.robot_ids, self.emulators, strict=True)}
 
     def _odo(self, j: int) -> tuple[float, float]:
         with self._lock:
@@ -136,7 +134,7 @@ class SimHost:
             self._thread.join(timeout=5.0)
         for emu in self.emulators:
             emu.close()
-        for rid, tally in zip(ROBOTS, self.drives_per_period, strict=True):
+        for rid, tally in zip(self.scenario.robot_ids, self.drives_per_period, strict=True):
             _log.info("%s: control periods by drive commands received in them: %s", rid, dict(sorted(tally.items())))
 
     def truth(self) -> SimTruth:
@@ -176,10 +174,10 @@ class SimHost:
                     self.touched = not (part_ok and all(robots_ok))
                     if self.touched:
                         who = ["part"] if not part_ok else []
-                        who += [rid for rid, ok in zip(ROBOTS, robots_ok, strict=True) if not ok]
+                        who += [rid for rid, ok in zip(self.scenario.robot_ids, robots_ok, strict=True) if not ok]
                         where = {
                             "part": w.part_pose,
-                            **{rid: tuple(c) for rid, c in zip(ROBOTS, centres, strict=True)},
+                            **{rid: tuple(c) for rid, c in zip(self.scenario.robot_ids, centres, strict=True)},
                         }
                         self.contact = f"{', '.join(who)} at t = {w.t_s:.2f} s: " + "; ".join(
                             f"{b} ({', '.join(f'{v:.3f}' for v in where[b][:2])})" for b in who

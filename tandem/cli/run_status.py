@@ -15,7 +15,7 @@ from collections.abc import Callable
 from typing import Any, TextIO
 
 from messages.control import Event
-from messages.keys import CellKeys
+from messages.keys import NOT_ROBOT_NAMES, CellKeys
 from tandem.task.loop import Progress
 
 
@@ -123,4 +123,4 @@ class EventTally:
 def _who(source: str) -> str:
     """`executor.r1` and `daemon.r1` are r1; the coordinator and the sim cell keep their names."""
     tail = source.rsplit(".", 1)[-1]
-    return tail if tail in ("r1", "r2") else source
+    return source if tail in NOT_ROBOT_NAMES or tail == source else tail

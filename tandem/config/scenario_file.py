@@ -22,6 +22,7 @@ import numpy as np
 
 from drivers.registry import protocol_names
 from geometry.polygon import centroid, contains_point
+from messages.keys import DEFAULT_ROBOT_IDS, NOT_ROBOT_NAMES, body_names, is_key_chunk
 from messages.scenario import (
     BaseSpec,
     BoundsSpec,
@@ -466,6 +467,22 @@ def _read_tracker(chk: _Checker, raw: Mapping[str, object]) -> TrackerSpec:
     return tracker
 
 
+def _robot_ids(t: _Table) -> tuple[str, str]:
+    """`[robot] ids`: the team's two robot names (keys, identities and tracker bodies), "r1", "r2" by default."""
+    value = t.raw("ids")
+    if value is _MISSING:
+        return DEFAULT_ROBOT_IDS
+    expected = (
+        "two different names of letters, digits, '_' or '-' (not " + ", ".join(repr(n) for n in NOT_ROBOT_NAMES) + ")"
+    )
+    names = [v for v in value if isinstance(v, str)] if isinstance(value, list) else []
+    ok = isinstance(value, list) and len(names) == len(value) == 2 and names[0] != names[1]
+    if not ok or not all(is_key_chunk(n) and n not in NOT_ROBOT_NAMES for n in names):
+        t.chk.add(t.key("ids"), expected, value)
+        return DEFAULT_ROBOT_IDS
+    return (names[0], names[1])
+
+
 def _read_control(chk: _Checker, raw: Mapping[str, object], robot: RobotSpec) -> ControlSpec:
     d = ControlSpec()
     t = _Table(chk, raw.get("control", _MISSING), "control", required=False)
@@ -629,7 +646,7 @@ def _string_map(t: _Table, name: str, keys: Sequence[str] | None) -> tuple[tuple
     return tuple(sorted((str(k), str(v)) for k, v in cast(dict[str, Any], value).items()))
 
 
-def _read_hardware(chk: _Checker, raw: Mapping[str, object]) -> HardwareSpec | None:
+def _read_hardware(chk: _Checker, raw: Mapping[str, object], robot_ids: tuple[str, str]) -> HardwareSpec | None:
     if raw.get("hardware", _MISSING) is _MISSING:
         return None
     d = HardwareSpec()
@@ -643,7 +660,7 @@ def _read_hardware(chk: _Checker, raw: Mapping[str, object]) -> HardwareSpec | N
         chk.add(t.key("listen"), 'a non-empty list of Zenoh endpoints like "tcp/0.0.0.0:7447"', listen)
         endpoints = d.listen
     cell = t.string("cell", default=d.cell)
-    if not re.match(r"^[A-Za-z0-9_\-]+$", cell):
+    if not is_key_chunk(cell):
         chk.add(t.key("cell"), "one key chunk of letters, digits, '_' or '-'", cell)
     tracker = None
     tr_raw = t.raw("tracker")
@@ -652,7 +669,7 @@ def _read_hardware(chk: _Checker, raw: Mapping[str, object]) -> HardwareSpec | N
         tracker = HardwareTrackerSpec(
             system=tt.string("system"),
             host=tt.string("host", default=field_default(HardwareTrackerSpec, "host")),
-            bodies=_string_map(tt, "bodies", None),
+            bodies=_string_map(tt, "bodies", body_names(robot_ids)),
             options=_string_map(tt, "options", None),
         )
         if not tracker.bodies:
@@ -661,7 +678,7 @@ def _read_hardware(chk: _Checker, raw: Mapping[str, object]) -> HardwareSpec | N
     spec = HardwareSpec(
         cell=cell,
         protocol=t.string("protocol", default=d.protocol, choices=protocol_names()),
-        ports=_string_map(t, "ports", ("r1", "r2")),
+        ports=_string_map(t, "ports", robot_ids),
         listen=endpoints,
         tracker=tracker,
         realtime=t.integer("realtime", lo=0, hi=99) if t.raw("realtime") is not _MISSING else d.realtime,
@@ -709,6 +726,7 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
     robot = RobotSpec(
         radius_m=rt.number("radius_m", lo=0.0, lo_open=True, unit="m"),
         mass_kg=rt.number("mass_kg", lo=0.0, lo_open=True, unit="kg"),
+        ids=_robot_ids(rt),
     )
     rt.close()
 
@@ -788,7 +806,7 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
     tracking = _read_tracking(chk, raw)
     workspace = _read_workspace(chk, raw)
     task = _read_task(chk, raw)
-    hardware = _read_hardware(chk, raw)
+    hardware = _read_hardware(chk, raw, robot.ids)
     if chk.problems or part is None:
         return None
     return Scenario(

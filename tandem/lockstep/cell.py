@@ -14,7 +14,7 @@ from geometry.se2 import Pose
 from geometry.units import NS
 from messages.control import Event, Schedule
 from planner.workspace import ClearanceWatch, Footprint, WorkspaceChecker
-from tandem.lockstep.simulation import ROBOTS, Lockstep
+from tandem.lockstep.simulation import Lockstep
 from tandem.task.loop import SENSE_MARGIN_S
 
 
@@ -57,7 +57,7 @@ class LockstepCell:
     def robot_poses(self) -> tuple[Pose, Pose] | None:
         """The estimator's newest robot poses."""
         t = self.world.t_ns
-        ests = [self.loop.estimator.estimate(rid, t) for rid in ROBOTS]
+        ests = [self.loop.estimator.estimate(rid, t) for rid in self.loop.scenario.robot_ids]
         if ests[0] is None or ests[1] is None:
             return None
         return (ests[0].x_m, ests[0].y_m, ests[0].theta_rad), (ests[1].x_m, ests[1].y_m, ests[1].theta_rad)

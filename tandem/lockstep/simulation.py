@@ -31,9 +31,6 @@ from planner.primitives import PrimitiveGeometry, scenario_primitive
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
 
-ROBOTS = ("r1", "r2")
-BODIES = ("part", "r1", "r2")
-
 
 @dataclass(frozen=True)
 class TrialResult:
@@ -100,13 +97,13 @@ class Lockstep:
         self.scenario = scenario
         self.world = world
         self.tracker = tracker
-        self.estimator = CellEstimator(BODIES, filter_limits(scenario))
+        self.estimator = CellEstimator(scenario.bodies, filter_limits(scenario))
         ctl = scenario.control
         self.substeps = max(1, round(scenario.tracker.rate_hz / ctl.rate_hz))
         self.dt_sub = 1.0 / (ctl.rate_hz * self.substeps)
         self.gains = follower_gains(scenario)
         # The daemon's controller, one per robot: lockstep drives the bases exactly as the runtime does.
-        self.controllers = [RobotController(rid, self.gains) for rid in ROBOTS]
+        self.controllers = [RobotController(rid, self.gains) for rid in scenario.robot_ids]
         self.events: list[Event] = []
         # Frames held back for the tracker's latency: (delivery time, capture time, bodies as (name, x, y, θ)).
         # Raw tuples rather than `TrackerFrame`s: nothing but the estimator reads them, and building the frame
@@ -129,7 +126,7 @@ class Lockstep:
             for j, ctl in enumerate(self.controllers):
                 ctl.set_schedule(None if schedules is None else schedules[j])
             self._schedules = schedules
-        for j, (rid, ctl) in enumerate(zip(ROBOTS, self.controllers, strict=True)):
+        for j, (rid, ctl) in enumerate(zip(self.scenario.robot_ids, self.controllers, strict=True)):
             # The controller reads the pose and its staleness only: no velocity fit, no message objects.
             left, right, _, _, events = ctl.tick_pose(self.estimator.newest_pose(rid, t), t)
             if events:
@@ -187,7 +184,7 @@ def run_trial(
         np.random.default_rng(s) for s in np.random.SeedSequence([seed, trial]).spawn(3)
     )
     world = SimWorld(scenario, part, world_rng, (0.0, 0.0, 0.0), parking_poses(scenario, part, prim, park_rng))
-    tracker = SimTracker(scenario.tracker, scenario.errors, BODIES, tracker_rng)
+    tracker = SimTracker(scenario.tracker, scenario.errors, scenario.bodies, tracker_rng)
     loop = Lockstep(scenario, world, tracker)
     window = scenario.control.sense_window_s
     loop.run_for(window + 0.1)
@@ -196,7 +193,7 @@ def run_trial(
     while True:
         t = world.t_ns
         sensed = loop.estimator.sense("part", t, window)
-        robots = [loop.estimator.estimate(r, t) for r in ROBOTS]
+        robots = [loop.estimator.estimate(r, t) for r in scenario.robot_ids]
         if sensed is not None and robots[0] is not None and robots[1] is not None:
             break
         if waited > 10.0 * window:

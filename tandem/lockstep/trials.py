@@ -22,7 +22,7 @@ from planner.workspace import WorkspaceChecker
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
 from tandem.lockstep.cell import LockstepCell
-from tandem.lockstep.simulation import BODIES, Lockstep
+from tandem.lockstep.simulation import Lockstep
 from tandem.task.loop import Decision, PrimitiveRecord, TaskLoop, judge
 from tandem.task.model import TaskModel, park_robots
 
@@ -93,7 +93,7 @@ def run_task(scenario: Scenario, model: TaskModel, seed: int, run: int) -> RunRe
     )
     start = task.start
     world = SimWorld(scenario, part, world_rng, start, park_robots(scenario, part, start, checker, park_rng))
-    lockstep = Lockstep(scenario, world, SimTracker(scenario.tracker, scenario.errors, BODIES, tracker_rng))
+    lockstep = Lockstep(scenario, world, SimTracker(scenario.tracker, scenario.errors, scenario.bodies, tracker_rng))
     cell = LockstepCell(lockstep, checker, part)
     result = TaskLoop(scenario, model, cell).run()
     verdict = judge(task, result.outcome, world.part_pose, cell.touched)

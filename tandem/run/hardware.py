@@ -1,52 +1,36 @@
 """`tandem run --backend hardware`: the task on a real cell, named by the scenario's `[hardware]` section.
 
-This process hosts the Zenoh router (listening where `[hardware].listen` says, so daemons on the robots can
-connect) and the coordinator. It starts a robot daemon for every port in `[hardware].ports` (robots whose
-daemons run on board are left out and simply connect) and, with `[hardware.tracker]`, the tracker bridge.
-There is no ground truth on hardware: the final error is the sensed one and obstacle contact is not observed.
+The run host (`tandem.run.host`) hosts the Zenoh router (listening where `[hardware].listen` says, so daemons
+on the robots can connect) and the coordinator. This backend starts a robot daemon for every port in
+`[hardware].ports` (robots whose daemons run on board are left out and simply connect) and, with
+`[hardware.tracker]`, the tracker bridge. There is no ground truth on hardware: the final error is the sensed
+one and obstacle contact is not observed.
 """
 
 from __future__ import annotations
 
-import subprocess
 import sys
-import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from logs.recorder import Recorder
-from messages.keys import CellKeys
+from messages.keys import COORDINATOR, TRACKER, CellKeys, partner_of
 from messages.scenario import HardwareSpec, Scenario
 from tandem.bus.certificates import tls_files
 from tandem.bus.security import (
-    COORDINATOR,
-    IDENTITIES,
     KEYS_ENV,
-    TRACKER,
     BusSecurity,
     RunCredentials,
     SecurityError,
     cell_access_control,
+    cell_identities,
     check_listen,
     is_loopback,
 )
-from tandem.bus.session import router
-from tandem.cell.coordinator import Coordinator
 from tandem.cell.lifetime import child_environment
-from tandem.lockstep.simulation import ROBOTS
-from tandem.run.sim import (
-    RunSummary,
-    credentials_removed,
-    daemon_command,
-    nominal_pushes,
-    run_coordinator,
-    sigterm_as_interrupt,
-    stop_processes,
-    summarize,
-)
-from tandem.task.loop import Progress
+from tandem.run.host import BusPlan, Children, RunningCell, RunSummary, Truth, daemon_command, host_run
+from tandem.task.loop import LoopResult, Progress
 from tandem.task.model import TaskModel
 
 HARDWARE_TRACKING_TIMEOUT_S = 0.25
@@ -65,33 +49,9 @@ def tracker_command(spec: HardwareSpec, connect: list[str]) -> list[str]:
     return cmd
 
 
-@dataclass(frozen=True)
-class BusPlan:
-    """How a hardware run's router listens and whom it admits.
-
-    Attributes:
-        listen: the router's endpoints.
-        router: its security (None: an open bus, `--insecure`).
-        credentials: per-run passwords for the processes this run starts (without `--keys`), else None.
-        keys_dir: the cell's certificates (`--keys`), else None.
-    """
-
-    listen: tuple[str, ...]
-    router: BusSecurity | None
-    credentials: RunCredentials | None
-    keys_dir: Path | None
-
-    def child_env(self, identity: str) -> dict[str, str]:
-        """The environment of the process this run starts for `identity`: how it proves who it is."""
-        env = child_environment()
-        if self.credentials is not None:
-            return self.credentials.child_environment(identity, env)
-        if self.keys_dir is not None:
-            return {**env, KEYS_ENV: str(self.keys_dir)}
-        return env
-
-
-def bus_plan(listen: Sequence[str], keys: CellKeys, keys_dir: Path | None, insecure: bool) -> BusPlan:
+def bus_plan(
+    listen: Sequence[str], keys: CellKeys, keys_dir: Path | None, insecure: bool, identities: Sequence[str]
+) -> BusPlan:
     """The router's endpoints and security for a hardware cell, refusing an open bus on the network.
 
     With `keys_dir` (`tandem keys`) every process proves its identity with its certificate (mutual TLS): the
@@ -101,19 +61,27 @@ def bus_plan(listen: Sequence[str], keys: CellKeys, keys_dir: Path | None, insec
     Raises:
         SecurityError: an endpoint the plan cannot secure, or certificate files that cannot be used.
     """
-    check_bus_plan(listen, keys_dir, insecure)
+    check_bus_plan(listen, keys_dir, insecure, identities)
     if keys_dir is not None:
-        subjects = {identity: {"cert_common_names": [identity]} for identity in IDENTITIES}
+        subjects = {identity: {"cert_common_names": [identity]} for identity in identities}
         security = BusSecurity(tls=tls_files(keys_dir, COORDINATOR), access_control=cell_access_control(keys, subjects))
         endpoints = tuple(listen) if any(is_loopback(e) for e in listen) else (*listen, "tls/127.0.0.1:0")
-        return BusPlan(endpoints, security, None, keys_dir)
+        certificates = str(keys_dir)
+        return BusPlan(endpoints, security, None, lambda _identity: {**child_environment(), KEYS_ENV: certificates})
     if insecure:
-        return BusPlan(tuple(listen), None, None, None)
-    credentials = RunCredentials.create()
-    return BusPlan(tuple(listen), credentials.router_security(keys), credentials, None)
+        return BusPlan(tuple(listen), None, None, lambda _identity: child_environment())
+    credentials = RunCredentials.create(identities)
+    return BusPlan(
+        tuple(listen),
+        credentials.router_security(keys),
+        credentials,
+        lambda identity: credentials.child_environment(identity, child_environment()),
+    )
 
 
-def check_bus_plan(listen: Sequence[str], keys_dir: Path | None, insecure: bool) -> None:
+def check_bus_plan(
+    listen: Sequence[str], keys_dir: Path | None, insecure: bool, identities: Sequence[str] = cell_identities()
+) -> None:
     """`bus_plan`'s refusals, without making anything (checked before a run plans its task).
 
     Raises:
@@ -127,10 +95,50 @@ def check_bus_plan(listen: Sequence[str], keys_dir: Path | None, insecure: bool)
         if plain:
             msg = f"[hardware].listen {plain[0]!r}: with --keys every endpoint must be tls/HOST:PORT"
             raise SecurityError(msg)
-        for identity in IDENTITIES:
+        for identity in identities:
             tls_files(keys_dir, identity)
         return
     check_listen(listen, False, insecure, "Make the cell's certificates with `tandem keys DIR` and pass --keys DIR")
+
+
+class HardwareBackend:
+    """The real cell's processes on this machine: a daemon per serial port, the tracker bridge."""
+
+    def __init__(
+        self, scenario: Scenario, scenario_path: Path, overrides: Sequence[str], daemon_log_level: str
+    ) -> None:
+        assert scenario.hardware is not None
+        self.scenario = scenario
+        self.hw = scenario.hardware
+        self.scenario_path = scenario_path
+        self.overrides = overrides
+        self.daemon_log_level = daemon_log_level
+
+    def start(self, children: Children, connect: Sequence[str]) -> None:
+        """A daemon for every port of `[hardware].ports`, then the tracker bridge of `[hardware.tracker]`."""
+        hw = self.hw
+        for rid, port in hw.ports:
+            cmd = daemon_command(
+                self.scenario_path,
+                self.overrides,
+                rid,
+                partner_of(self.scenario.robot_ids, rid),
+                port,
+                connect,
+                hw.cell,
+                HARDWARE_TRACKING_TIMEOUT_S,
+                hw.protocol,
+                hw.realtime,
+                self.daemon_log_level,
+            )
+            children.start(rid, cmd, rid)
+        if hw.tracker is not None:
+            children.start("tracker", tracker_command(hw, list(connect)), TRACKER, infrastructure=True)
+
+    def truth(self, children: Children, result: LoopResult) -> Truth:
+        """No ground truth on hardware: the last sensed pose (NaN if the part was never sensed)."""
+        nan = float("nan")
+        return Truth(result.sensed_final if result.sensed_final is not None else (nan, nan, nan))
 
 
 def run_hardware(
@@ -139,7 +147,7 @@ def run_hardware(
     overrides: list[str],
     model: TaskModel,
     seed: int,
-    on_ready: Callable[[dict[str, Any]], None] | None = None,
+    on_ready: Callable[[RunningCell], None] | None = None,
     recorder: Recorder | None = None,
     taps: Sequence[Any] = (),
     progress: Callable[[Progress], None] | None = None,
@@ -160,55 +168,17 @@ def run_hardware(
         msg = f"scenario {scenario.name!r} has no [hardware] section (cell, ports, listen, tracker)"
         raise ValueError(msg)
     keys = CellKeys(hw.cell)
-    plan = bus_plan(hw.listen, keys, keys_dir, insecure)
-    wall0 = time.monotonic()
-    procs: list[subprocess.Popen[str]] = []
-    with (
-        credentials_removed(plan.credentials),
-        sigterm_as_interrupt(),
-        router(plan.listen, security=plan.router) as bus,
-    ):
-        local = [loc for loc in bus.locators() if "127.0.0.1" in loc] or bus.locators()
-        for tap in (recorder, *taps):
-            if tap is not None:
-                tap.attach(bus, keys)
-        coordinator = Coordinator(
-            scenario, model, bus, keys, pushes=nominal_pushes(scenario, model, seed), progress=progress
-        )
-        coordinator.start()
-        partners = dict(zip(ROBOTS, reversed(ROBOTS), strict=True))
-        try:
-            for rid, port in hw.ports:
-                cmd = daemon_command(
-                    scenario_path,
-                    overrides,
-                    rid,
-                    partners[rid],
-                    port,
-                    local,
-                    hw.cell,
-                    HARDWARE_TRACKING_TIMEOUT_S,
-                    hw.protocol,
-                    hw.realtime,
-                    daemon_log_level,
-                )
-                procs.append(subprocess.Popen(cmd, text=True, start_new_session=True, env=plan.child_env(rid)))
-            if hw.tracker is not None:
-                procs.append(
-                    subprocess.Popen(
-                        tracker_command(hw, local), text=True, start_new_session=True, env=plan.child_env(TRACKER)
-                    )
-                )
-            if on_ready is not None:
-                on_ready({"bus": bus, "keys": keys, "coordinator": coordinator, "processes": procs})
-            result = run_coordinator(coordinator, bus, keys)
-        finally:
-            stop_processes(procs)
-    codes = {rid: p.returncode for (rid, _), p in zip(hw.ports, procs, strict=False)}
-    sensed = result.sensed_final
-    nan = float("nan")
-    part = sensed if sensed is not None else (nan, nan, nan)
-    out = summarize(scenario, result, part, False, time.monotonic() - wall0, codes, coordinator.last_status)
-    out.rejected = {COORDINATOR: coordinator.rejected(), **out.rejected}
-    out.log = None if recorder is None else str(recorder.path)
-    return out
+    plan = bus_plan(hw.listen, keys, keys_dir, insecure, cell_identities(scenario.robot_ids))
+    backend = HardwareBackend(scenario, scenario_path, overrides, daemon_log_level)
+    return host_run(
+        scenario,
+        model,
+        seed,
+        keys,
+        plan,
+        backend,
+        on_ready=on_ready,
+        progress=progress,
+        recorder=recorder,
+        taps=taps,
+    )

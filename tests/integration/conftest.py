@@ -10,8 +10,9 @@ import pytest
 
 from tandem.bus.session import Bus, router
 from tandem.config.scenario_file import load_scenario
+from tandem.run.host import RunningCell, RunSummary
 from tandem.run.log import open_recorder
-from tandem.run.sim import RunningCell, RunSummary, run_sim
+from tandem.run.sim import run_sim
 from tandem.task.model import prepare_task
 from tests.integration.waiting import wait_for
 

@@ -14,7 +14,7 @@ import time
 from messages.control import Schedule
 from tandem.bus.security import BusSecurity
 from tandem.bus.session import BusOpenError, client
-from tandem.run.sim import RunningCell
+from tandem.run.host import RunningCell
 
 FORGED_DISTANCE_M = 1.5
 
@@ -40,6 +40,7 @@ class Intruders:
             self.refused.append(False)
         except BusOpenError:
             self.refused.append(True)
+        assert cell.credentials is not None  # a sim run's bus has per-run passwords
         creds = BusSecurity(credentials=cell.credentials.credentials("operator"))
         with client(cell.bus.locators(), creds) as op:
             while not self._stop.is_set():

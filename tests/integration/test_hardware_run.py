@@ -11,13 +11,13 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
 
 from messages.runtime import EStop
 from sim_backend.create2_emulator import Create2Emulator, OIMode
 from tandem.bus.certificates import make_cell_keys
 from tandem.config.scenario_file import load_scenario
 from tandem.run.hardware import run_hardware
+from tandem.run.host import RunningCell
 from tandem.task.model import prepare_task
 from tests.integration.waiting import wait_for
 
@@ -47,12 +47,12 @@ def test_hardware_backend_drives_named_ports_and_an_estop_stops_both(tmp_path: P
         model = prepare_task(scenario, 0)
         pressed: dict[str, float] = {}
 
-        def on_ready(handles: dict[str, Any]) -> None:
+        def on_ready(cell: RunningCell) -> None:
             def press() -> None:
                 moving = lambda: any(s != (0, 0) for s in (b1.wheel_speeds_mm_s, b2.wheel_speeds_mm_s))  # noqa: E731
                 if wait_for(moving, timeout=60.0):
                     pressed["t"] = time.monotonic()
-                    handles["bus"].publish(handles["keys"].estop_from("operator"), EStop(0, "operator", "button"))
+                    cell.bus.publish(cell.keys.estop_from("operator"), EStop(0, "operator", "button"))
                     stopped = lambda: b1.wheel_speeds_mm_s == (0, 0) and b2.wheel_speeds_mm_s == (0, 0)  # noqa: E731
                     if wait_for(stopped, timeout=2.0):
                         pressed["stopped"] = time.monotonic()

@@ -20,7 +20,7 @@ from messages.codec import from_dict
 from messages.registry import MESSAGE_TYPES
 from tandem.cli.commands import inspect
 from tandem.errors import UsageError
-from tandem.run.sim import RunSummary
+from tandem.run.host import RunSummary
 from tests.integration.conftest import JUNK_FRAMES
 
 RERUN = Path(sys.executable).parent / "rerun"

@@ -17,7 +17,7 @@ from logs.reader import scan_log
 from logs.replay import check, load_run, log_messages, republish
 from tandem.bus.session import client, router
 from tandem.cli.main import main
-from tandem.run.sim import RunSummary
+from tandem.run.host import RunSummary
 from tests.integration.waiting import wait_for
 
 

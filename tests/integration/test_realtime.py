@@ -11,7 +11,8 @@ import pytest
 
 from sim_backend.create2_emulator import Create2Emulator
 from tandem.bus.session import router
-from tandem.run.sim import daemon_command
+from tandem.run.host import daemon_command
+from tandem.run.sim import SIM_TRACKING_TIMEOUT_S
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = REPO / "tests" / "data" / "tiny_task.toml"
@@ -26,7 +27,7 @@ def _permitted() -> bool:
 
 
 def _daemon(port: str, locators: list[str], *extra: str) -> list[str]:
-    return [*daemon_command(TINY, [], "r1", "r2", port, locators, "rt"), *extra]
+    return [*daemon_command(TINY, [], "r1", "r2", port, locators, "rt", SIM_TRACKING_TIMEOUT_S), *extra]
 
 
 def _policies(pid: int) -> dict[str, tuple[int, int]]:

@@ -25,7 +25,8 @@ from messages.scenario import Scenario
 from tandem.bus.security import RUN_DIR_PREFIX, BusSecurity, remove_stale_runs
 from tandem.bus.session import client
 from tandem.config.scenario_file import load_scenario
-from tandem.run.sim import SIM_TRACKING_TIMEOUT_S, RunningCell, RunSummary, run_sim
+from tandem.run.host import RunningCell, RunSummary
+from tandem.run.sim import SIM_TRACKING_TIMEOUT_S, run_sim
 from tandem.task.model import TaskModel, prepare_task
 from tests.integration.intruders import FORGED_DISTANCE_M, Intruders
 from tests.integration.waiting import wait_for
@@ -154,6 +155,7 @@ def test_an_estop_stops_both_robots_within_300_ms(tiny: tuple[Scenario, TaskMode
     def press(cell: RunningCell) -> None:
         # From an operator's own authenticated session, as a person's e-stop tool sends it; the payload's
         # `source` claims to be the coordinator, but the stop records the identity the router authenticated.
+        assert cell.credentials is not None
         with client(cell.bus.locators(), BusSecurity(credentials=cell.credentials.credentials("operator"))) as op:
             op.publish(cell.keys.estop_from("operator"), EStop(0, "coordinator", "button"))
             time.sleep(0.3)

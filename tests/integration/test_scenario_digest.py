@@ -27,7 +27,8 @@ from tandem.bus.config_digest import DigestCheck, DigestState, serve_scenario_di
 from tandem.bus.session import Bus, client
 from tandem.cell.daemon import DaemonSettings, RobotDaemon
 from tandem.config.scenario_file import load_scenario
-from tandem.run.sim import daemon_command, sim_cell_command
+from tandem.run.host import daemon_command
+from tandem.run.sim import SIM_TRACKING_TIMEOUT_S, sim_cell_command
 from tests.integration.waiting import wait_for
 
 pytestmark = pytest.mark.timeout(60)
@@ -251,7 +252,7 @@ def test_a_process_on_another_scenario_exits_with_both_digests(
     server = serve_scenario_digest(hub, KEYS, scenario, period_s=LONG_S)
     with Create2Emulator() as emu:
         if process == "daemon":
-            cmd = daemon_command(TINY, OTHER, "r1", "r2", emu.port, hub.locators(), KEYS.cell)
+            cmd = daemon_command(TINY, OTHER, "r1", "r2", emu.port, hub.locators(), KEYS.cell, SIM_TRACKING_TIMEOUT_S)
         else:
             cmd = sim_cell_command(TINY, OTHER, 0, 1.0, hub.locators(), KEYS.cell)
         try:

@@ -11,14 +11,17 @@ import numpy as np
 import pytest
 
 from geometry.part import PartGeometry
+from messages.keys import DEFAULT_ROBOT_IDS, body_names
 from messages.scenario import Scenario
 from planner.bounds import reachable_box
 from planner.primitives import scenario_primitive
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
 from tandem.config.scenario_file import load_scenario
-from tandem.lockstep.simulation import BODIES, run_trial
+from tandem.lockstep.simulation import run_trial
 from tests.conftest import REPO, SCENARIO
+
+BODIES = body_names(DEFAULT_ROBOT_IDS)
 
 
 def test_a_push_lands_inside_its_bounds_with_both_contacts_held(scenario: Scenario, part: PartGeometry) -> None:

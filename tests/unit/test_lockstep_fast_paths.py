@@ -21,11 +21,12 @@ from executor.trajectory import Reference, reference, reference_values
 from geometry.part import PartGeometry
 from geometry.units import NS
 from messages.control import Schedule, Segment, SegmentKind
+from messages.keys import DEFAULT_ROBOT_IDS, body_names
 from messages.scenario import Scenario
 from planner.primitives import scenario_primitive
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
-from tandem.lockstep.simulation import BODIES, parking_poses
+from tandem.lockstep.simulation import parking_poses
 from tests.unit.lockstep_reference import (
     ReferenceBodyFilter,
     ReferenceSimTracker,
@@ -35,6 +36,8 @@ from tests.unit.lockstep_reference import (
     trapezoid_at_original,
     trapezoid_shape_original,
 )
+
+BODIES = body_names(DEFAULT_ROBOT_IDS)
 
 
 def _bits(v: Any) -> Any:

@@ -14,7 +14,7 @@ from drivers.base import DifferentialBase, SerialTap
 from drivers.errors import DriverError
 from drivers.registry import DEFAULT_PROTOCOL, UnknownProtocolError, protocol_names
 from drivers.registry import open_base as open_registered_base
-from messages.keys import CellKeys
+from messages.keys import CellKeys, partner_of
 from tandem.bus.session import Bus, BusConfig, client_security
 from tandem.cell.daemon import DaemonSettings, RobotDaemon
 from tandem.cell.lifetime import die_with_parent
@@ -111,10 +111,10 @@ def run(args: argparse.Namespace) -> int:
         UsageError: bad arguments, a base that cannot be woken, or a scenario that is not the coordinator's.
     """
     scenario = scenario_from_args(args)
-    partner = args.partner or {"r1": "r2", "r2": "r1"}.get(args.robot)
-    if partner is None:
-        msg = f"--partner is needed for robot {args.robot!r} (only r1/r2 have a default)"
+    if args.robot not in scenario.robot_ids:
+        msg = f"--robot {args.robot!r} is not one of the scenario's robots ({', '.join(scenario.robot_ids)})"
         raise UsageError(msg)
+    partner = args.partner or partner_of(scenario.robot_ids, args.robot)
     if not args.connect and not args.listen:
         msg = "give --connect ENDPOINT (the coordinator's router) or --listen ENDPOINT"
         raise UsageError(msg)

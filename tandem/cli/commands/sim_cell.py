@@ -21,10 +21,9 @@ import time
 from types import FrameType
 
 from messages.control import Event
-from messages.keys import CellKeys
+from messages.keys import SIM, CellKeys
 from messages.scenario_digest import ScenarioDigest
 from tandem.bus.config_digest import DigestCheck, DigestState, watch_scenario_digest
-from tandem.bus.security import SIM
 from tandem.bus.session import Bus, BusConfig, client_security
 from tandem.cell.lifetime import die_with_parent
 from tandem.cell.sim_cell import SimHost

@@ -9,9 +9,8 @@ import threading
 from types import FrameType
 
 from drivers.mocap import MocapSource, parse_bodies
-from messages.keys import CellKeys
+from messages.keys import TRACKER, CellKeys
 from messages.scenario import HardwareTrackerSpec, field_default
-from tandem.bus.security import TRACKER
 from tandem.bus.session import Bus, BusConfig, client_security
 from tandem.cell.lifetime import die_with_parent
 from tandem.cli.options import (
