@@ -96,3 +96,16 @@ def test_trials_command_summary(capsys: pytest.CaptureFixture[str]) -> None:
     assert 0.0 <= fe["heading_deg"]["median"] <= fe["heading_deg"]["max"] <= 8.0
     assert [r["run"] for r in out["results"]] == [0, 1]
     assert all(r["primitives"] for r in out["results"])
+
+
+def test_robots_named_by_the_scenario_run_the_same_task(capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 21: robot ids come from the scenario's `[robot] ids`; renaming the robots changes no outcome."""
+    runs = []
+    for names in (None, '["left", "right"]'):
+        extra = [] if names is None else ["--set", f"robot.ids={names}"]
+        assert main(["trials", str(SHORT), "--n", "1", "--jobs", "1", "--seed", "0", "--json", *extra]) == 0
+        runs.append(json.loads(capsys.readouterr().out.strip().splitlines()[-1])["results"][0])
+    default, renamed = runs
+    assert renamed["final_error_m"] == default["final_error_m"]
+    assert renamed["final_error_deg"] == default["final_error_deg"]
+    assert [p["primitive"] for p in renamed["primitives"]] == [p["primitive"] for p in default["primitives"]]

@@ -330,3 +330,20 @@ def test_field_default_refuses_a_field_without_one() -> None:
     assert field_default(MechanicsSpec, "smoothing") == 1e-5
     with pytest.raises(TypeError, match=r"PhiSpec\.t_max_N has no default"):
         field_default(PhiSpec, "t_max_N")
+
+
+@pytest.mark.parametrize(
+    ("ids", "found"),
+    [('["r1"]', "['r1']"), ('["a", "a"]', "['a', 'a']"), ('["a", "part"]', "['a', 'part']"),
+     ('["a", "sim"]', "['a', 'sim']"), ('["a", "b/c"]', "['a', 'b/c']"), ('["a", 2]', "['a', 2]")],
+)  # fmt: skip
+def test_robot_ids_must_be_two_different_key_chunks_of_no_other_process(ids: str, found: str) -> None:
+    got = problems(SCENARIO, (f"robot.ids={ids}",))
+    assert any("robot.ids: expected two different names" in p and p.endswith(f"found {found}") for p in got), got
+
+
+def test_robot_ids_name_the_team_everywhere() -> None:
+    s = load_scenario(SCENARIO, ('robot.ids=["left", "right"]',))
+    assert s.robot_ids == ("left", "right")
+    assert s.bodies == ("part", "left", "right")
+    assert load_scenario(SCENARIO).robot_ids == ("r1", "r2")
