@@ -25,11 +25,11 @@ import numpy as np
 
 from bench.reference import PATCH_CODE
 from geometry.part import PartGeometry
-from planner.contact_samples import random_problems, stack_problems
 from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
 from sim_backend.mechanics.contact_solver import solve_contacts
 from tandem.config.scenario_file import load_scenario
 from tandem.config.shipped import SHIPPED_DIR
+from tests.contact_samples import random_problems, stack_problems
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -16,13 +16,14 @@ from enum import StrEnum
 from types import TracebackType
 from typing import ClassVar, Literal, Self
 
+from geometry.units import NS
+
 BACKOFF_INITIAL_S = 0.1
 """First wait between failed reconnection attempts [s]; it doubles after each failure."""
 
 BACKOFF_MAX_S = 2.0
 """Longest wait between reconnection attempts [s]."""
 
-_NS_PER_S = 1_000_000_000
 
 SerialTap = Callable[[str, bytes], None]
 """Called with ("tx", bytes) for every write and ("rx", bytes) for every read: the raw traffic a run log keeps."""
@@ -136,7 +137,7 @@ class ReconnectBackoff:
             The wait until the next attempt [s].
         """
         wait_s = self.wait_s
-        self.next_attempt_ns = now_ns + round(wait_s * _NS_PER_S)
+        self.next_attempt_ns = now_ns + round(wait_s * NS)
         self.wait_s = min(2.0 * wait_s, self.max_s)
         return wait_s
 

@@ -1,1 +1,1 @@
-"""Tracker frames to body estimates. Arrives with the control-stack issue (#3)."""
+"""Tracker frames to body estimates: outlier gate, staleness, unwrapped heading, fitted velocity, window sensing."""

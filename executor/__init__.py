@@ -1,1 +1,1 @@
-"""Per-robot trajectory following and the primitive sequencer. Arrives with the control-stack issue (#3)."""
+"""Per-robot trajectory following (the point-offset follower and every stop) and the primitive sequencer."""

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from estimator.body_filter import BodyEstimate
 from executor.follower import FollowerGains, follow_values
-from executor.sequencer import push_speed_cap
+from executor.limits import push_speed_cap
 from executor.trajectory import reference_values
 from geometry.units import NS
 from messages.control import Event, Schedule, WheelCommand

@@ -29,11 +29,12 @@ from shapely.geometry import Point, Polygon
 from shapely.geometry.polygon import orient
 
 from executor.errors import PlanningError
+from executor.limits import push_speed_cap, transition_radius_m
 from executor.profile import Trapezoid
 from geometry.linalg import F64
 from geometry.part import PartGeometry
 from geometry.polygon import closest_boundary_points
-from geometry.se2 import transform_points, wrap_angle
+from geometry.se2 import rotate, to_world, transform_points, wrap_angle
 from messages.control import Event, Schedule, Segment, SegmentKind
 from messages.scenario import ControlSpec, Scenario
 from planner.primitives import PrimitiveGeometry
@@ -61,13 +62,6 @@ class PrimitivePlan:
     headings: tuple[float, float]
     circle_radius_m: float
     events: tuple[Event, ...]
-
-
-def push_speed_cap(scenario: Scenario) -> float:
-    """Largest push speed that keeps Eq. 8 for the scenario's smallest μ_s (the form of `phi.eq8_form`) [m/s]."""
-    phi = scenario.phi
-    c = phi.eq8_factor * (2.0 if phi.eq8_form == "energy" else 1.0)
-    return math.sqrt(c * scenario.errors.E_t_m * scenario.mechanics.g_m_s2 * scenario.friction.mu_s_range[0])
 
 
 class _Builder:
@@ -208,12 +202,9 @@ def plan_primitive(
         msg = f"push distance must be > 0 m, got {distance_m}"
         raise PlanningError(msg)
     ctl = scenario.control
-    r = scenario.robot.radius_m
-    px, py, pth = sensed_part
-    c, s = math.cos(pth), math.sin(pth)
 
     def world(p: F64) -> tuple[float, float]:
-        return px + c * float(p[0]) - s * float(p[1]), py + s * float(p[0]) + c * float(p[1])
+        return to_world(sensed_part, float(p[0]), float(p[1]))
 
     events: list[Event] = []
     cap = push_speed_cap(scenario)
@@ -231,11 +222,12 @@ def plan_primitive(
             )
             v = cap
         speeds.append(v)
-    radius = part.circumradius_m + r + ctl.clearance_margin_m
+    radius = transition_radius_m(scenario, part)
     headings, approach, push_len, units = [], [], [], []
     for j in range(2):
         u = prim.headings[j]
-        heading = math.atan2(s * u[0] + c * u[1], c * u[0] - s * u[1])
+        wx, wy = rotate(sensed_part[2], float(u[0]), float(u[1]))  # the push direction in the world
+        heading = math.atan2(wy, wx)
         cos_phi = float(u @ prim.normals[j])
         start = prim.start_centres[j] - (ctl.approach_gap_m / cos_phi) * u
         headings.append(heading)
@@ -256,7 +248,9 @@ def plan_primitive(
         if direct is not None:
             routes.append(("direct", direct))
         routes.append(("around", _hull_route(scenario, robot_poses, pre, approach, headings, hull)))
-        routes.append(("circle", _circle_route(scenario, robot_poses, pre, approach, headings, (px, py), radius)))
+        routes.append(
+            ("circle", _circle_route(scenario, robot_poses, pre, approach, headings, sensed_part[:2], radius))
+        )
         tag = "" if lead == leads[0] else f" (lead-in {lead:.2f} m)"
         for label, candidate in routes:
             trouble = _route_trouble(

@@ -22,10 +22,22 @@ def wrap_angle(a: float) -> float:
     return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
 
 
+def rotate(theta: float, x: float, y: float) -> tuple[float, float]:
+    """The vector (x, y) turned by `theta` [rad] counter-clockwise: R(θ)·(x, y)."""
+    c, s = math.cos(theta), math.sin(theta)
+    return c * x - s * y, s * x + c * y
+
+
+def to_world(pose: Pose, x: float, y: float) -> tuple[float, float]:
+    """The body-frame point (x, y) of a body at `pose`, in the world [m]."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return pose[0] + c * x - s * y, pose[1] + s * x + c * y
+
+
 def compose(pose: Pose, rel: Pose) -> Pose:
     """The pose `rel`, given in the frame of `pose`, expressed in the world (θ not wrapped)."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return pose[0] + c * rel[0] - s * rel[1], pose[1] + s * rel[0] + c * rel[1], pose[2] + rel[2]
+    x, y = to_world(pose, rel[0], rel[1])
+    return x, y, pose[2] + rel[2]
 
 
 def relative(origin: Pose, pose: Pose) -> Pose:

@@ -1,1 +1,2 @@
-"""MCAP recording, replay and Rerun export. Arrives with the logging issue (#6)."""
+"""MCAP recording, damage-proof reading and recovery, replay (re-publication and bit-exact re-execution), and the
+Rerun export."""

@@ -46,7 +46,7 @@ from mcap.records import Channel, Message, Metadata
 
 from geometry.linalg import F64
 from geometry.part import PartGeometry
-from geometry.se2 import compose
+from geometry.se2 import compose, to_world
 from logs.reader import LogScan, records
 from messages.codec import MessageError, build, from_dict
 from messages.control import Event, Schedule, WheelCommand
@@ -90,8 +90,7 @@ def _closed(points: Sequence[Sequence[float]]) -> list[tuple[float, float]]:
 
 
 def _outline(vertices: F64, pose: tuple[float, float, float]) -> list[tuple[float, float]]:
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return _closed([(pose[0] + c * x - s * y, pose[1] + s * x + c * y) for x, y in vertices])
+    return _closed([to_world(pose, float(x), float(y)) for x, y in vertices])
 
 
 def blueprint() -> rrb.Blueprint:

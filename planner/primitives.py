@@ -1,4 +1,4 @@
-"""Part geometry and robust motion primitives (Table I) in the part's body frame.
+"""Robust motion primitives (Table I) in the part's body frame (the part's own geometry is `geometry.part`).
 
 Table I's columns are read as in docs/physics.md §1.3: robot j touches edge `vertex` at arc length `s_m` from that
 vertex, P_j = v_k + s e_k; its centre starts at C_j = P_j − r n_in and it drives straight along

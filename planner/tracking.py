@@ -25,7 +25,7 @@ import numpy as np
 
 from geometry.linalg import F64
 from geometry.part import PartGeometry
-from geometry.se2 import Pose, compose, relative, wrap_angle
+from geometry.se2 import Pose, compose, relative, rotate, wrap_angle
 from messages.scenario import Scenario
 from planner.bounds import Box, nominal_rotation, reachable_box
 from planner.errors import BoundsError
@@ -365,8 +365,8 @@ class PathTracker:
         if box is None:
             return None
         cx, cy = 0.5 * (box.x[0] + box.x[1]), 0.5 * (box.y[0] + box.y[1])
-        c, s = math.cos(sensed[2]), math.sin(sensed[2])
-        return corner[0] - (c * cx - s * cy), corner[1] - (s * cx + c * cy)
+        dx, dy = rotate(sensed[2], cx, cy)
+        return corner[0] - dx, corner[1] - dy
 
     def _recentre_to(self, sensed: Pose, target: tuple[float, float], reasons: list[str]) -> Action | None:
         """A push that puts the part at `target`, where the turn it needs lands centred on the path's corner

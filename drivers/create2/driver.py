@@ -41,6 +41,7 @@ from drivers.create2.oi import (
     stream_request,
 )
 from drivers.errors import NotConnectedError, PortLostError, PortOpenError
+from geometry.units import NS
 
 logger = logging.getLogger(__name__)
 
@@ -58,7 +59,6 @@ loaded sim run; 1 s did not.
 _READ_CHUNK = 4096
 # One poll drains at most this many chunks, so a babbling port cannot hold the control loop.
 _MAX_READS_PER_POLL = 16
-_NS_PER_S = 1_000_000_000
 _STREAM_IDS = (PacketId.LEFT_ENCODER_COUNTS, PacketId.RIGHT_ENCODER_COUNTS)
 
 
@@ -172,7 +172,7 @@ class Create2Driver(DifferentialBase):
         self.port = port
         self.mode = mode
         self._mode_opcode = Opcode.SAFE if mode == "safe" else Opcode.FULL
-        self._deadman_ns = round(deadman_s * _NS_PER_S)
+        self._deadman_ns = round(deadman_s * NS)
         self._clock_ns = clock_ns
         self._opener = opener
         self._tap = tap
@@ -345,8 +345,8 @@ class Create2Driver(DifferentialBase):
             logger.warning(
                 "dead-man stop on %s: no drive command for %.3f s (limit %.3f s); sent zero speed",
                 self.port,
-                age_ns / _NS_PER_S,
-                self._deadman_ns / _NS_PER_S,
+                age_ns / NS,
+                self._deadman_ns / NS,
             )
 
     def poll(self) -> list[OdometrySample]:

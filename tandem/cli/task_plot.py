@@ -3,7 +3,6 @@ Fig. 10), and the true part trajectories of simulated runs."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -11,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from geometry.part import PartGeometry
-from geometry.se2 import compose
+from geometry.se2 import compose, transform_points
 from messages.scenario import Scenario
 from tandem.lockstep.trials import RunResult
 from tandem.task.model import TaskModel
@@ -54,9 +53,7 @@ def _axes(scenario: Scenario, model: TaskModel, title: str) -> tuple[Any, Any]:
 
 
 def _outline(part: PartGeometry, pose: Sequence[float]) -> Any:
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    v = part.vertices
-    return np.stack((pose[0] + c * v[:, 0] - s * v[:, 1], pose[1] + s * v[:, 0] + c * v[:, 1]), axis=-1)
+    return transform_points(np.asarray(pose, dtype=np.float64), part.vertices)
 
 
 def plot_plan(path: Path, scenario: Scenario, model: TaskModel, plan: NominalPlan) -> None:

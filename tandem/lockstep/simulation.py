@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from estimator.cell_estimator import CellEstimator, filter_limits
+from executor.limits import transition_radius_m
 from executor.robot_controller import RobotController, follower_gains
 from executor.sequencer import plan_primitive
 from executor.trajectory import reference_values
@@ -162,7 +163,7 @@ def parking_poses(
     scenario: Scenario, part: PartGeometry, prim: PrimitiveGeometry, rng: np.random.Generator
 ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """Robots on the transition circle around the part at the origin, each within ±60° of its approach ray."""
-    radius = part.circumradius_m + scenario.robot.radius_m + scenario.control.clearance_margin_m
+    radius = transition_radius_m(scenario, part)
     base = [
         math.atan2(*(prim.start_centres[j] - scenario.control.lead_in_m * prim.headings[j])[::-1]) for j in range(2)
     ]

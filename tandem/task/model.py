@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from executor.errors import PlanningError
+from executor.limits import transition_radius_m
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.path_planning import PartPath, plan_path
@@ -27,7 +28,7 @@ def park_robots(
 ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """Two robot poses on the transition circle around the part, clear of obstacles and of each other."""
     r = scenario.robot.radius_m
-    radius = part.circumradius_m + r + scenario.control.clearance_margin_m
+    radius = transition_radius_m(scenario, part)
     angles = np.linspace(-math.pi, math.pi, 72, endpoint=False)
     centres = np.stack((pose[0] + radius * np.cos(angles), pose[1] + radius * np.sin(angles)), axis=-1)
     free = np.flatnonzero(checker.disks_free(centres, r + 0.05))

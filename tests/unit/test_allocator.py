@@ -16,7 +16,7 @@ _FAULTS_PER_SOLVE = """
 import resource
 from pathlib import Path
 from geometry.part import PartGeometry
-from planner.contact_samples import random_problems, stack_problems
+from tests.contact_samples import random_problems, stack_problems
 from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
 from tandem.compute.process_settings import configure_process
 from tandem.config.scenario_file import load_scenario

@@ -12,7 +12,6 @@ import pytest
 from geometry.linalg import F64
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
-from planner.contact_samples import random_problems, stack_problems
 from sim_backend.mechanics.compiled_solver import closest_solution, solve_contacts_compiled
 from sim_backend.mechanics.contact_solver import (
     DEFAULT_SETTINGS,
@@ -24,6 +23,7 @@ from sim_backend.mechanics.contact_solver import (
     solve_contacts,
 )
 from tandem.config.contact_input import build_contact_problem, read_contact_input
+from tests.contact_samples import random_problems, stack_problems
 from tests.unit.test_contact_solver import RESIDUAL_TOL, residuals
 
 DATA = Path(__file__).resolve().parents[1] / "data"

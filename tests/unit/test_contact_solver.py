@@ -10,7 +10,6 @@ import pytest
 
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
-from planner.contact_samples import primitive_problem, random_problems, stack_problems
 from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
 from sim_backend.mechanics.contact_solver import (
     SLN,
@@ -21,6 +20,7 @@ from sim_backend.mechanics.contact_solver import (
     ContactSolutions,
     solve_contacts,
 )
+from tests.contact_samples import primitive_problem, random_problems, stack_problems
 from tests.oracle.fb_solver import OracleProblem, support_wrench
 from tests.oracle.fb_solver import solve as oracle_solve
 

@@ -16,6 +16,7 @@ import time
 from drivers.base import DifferentialBase, OdometrySample
 from drivers.errors import DriverError, NotConnectedError, PortOpenError
 from drivers.registry import DEFAULT_PROTOCOL, open_base, protocol_names
+from geometry.units import NS
 from tandem.cli.options import add_json_option, emit_json
 from tandem.errors import UsageError
 
@@ -30,8 +31,6 @@ FIRST_FRAME_TIMEOUT_S = 1.0
 
 SETTLE_S = 0.06
 """After the stop, frames are read this long more, so the reported travel includes the last motion [s]."""
-
-_NS_PER_S = 1_000_000_000
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -131,8 +130,8 @@ def _drive_for(
     """
     clock_ns = time.monotonic_ns
     t_start = clock_ns()
-    t_end = t_start + round(duration_s * _NS_PER_S)
-    period_ns = round(COMMAND_PERIOD_S * _NS_PER_S)
+    t_end = t_start + round(duration_s * NS)
+    period_ns = round(COMMAND_PERIOD_S * NS)
     sent = base.drive(left_m_s, right_m_s)
     next_command = t_start + period_ns
     while (now := clock_ns()) < t_end:
@@ -143,10 +142,10 @@ def _drive_for(
         if now >= next_command:
             sent = base.drive(left_m_s, right_m_s)
             next_command += period_ns
-        time.sleep(min(POLL_PERIOD_S, (t_end - now) / _NS_PER_S))
+        time.sleep(min(POLL_PERIOD_S, (t_end - now) / NS))
     base.stop()
-    elapsed_s = (clock_ns() - t_start) / _NS_PER_S
-    settle_end = clock_ns() + round(SETTLE_S * _NS_PER_S)
+    elapsed_s = (clock_ns() - t_start) / NS
+    settle_end = clock_ns() + round(SETTLE_S * NS)
     while clock_ns() < settle_end:
         samples = base.poll()
         if samples:

@@ -1,10 +1,13 @@
-"""Contact problems built from Table I rows: test inputs for the solver, shared by the tests and the benchmark."""
+"""Contact problems built from Table I rows: test inputs for the solver, shared by the tests and the benchmark.
+
+They are test inputs, not product: they live with the tests (the benchmark imports them from here).
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
-from geometry.linalg import F64
+from geometry.linalg import F64, rot2
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.primitives import primitive_geometry
@@ -28,8 +31,7 @@ def primitive_problem(
     """The instantaneous problem of one primitive at its start (robots tangent), batch of one."""
     prim = primitive_geometry(part, scenario.primitive(name), scenario.robot.radius_m)
     pose_ = np.zeros(3) if pose is None else pose
-    c, s = np.cos(pose_[2]), np.sin(pose_[2])
-    R = np.array([[c, -s], [s, c]])
+    R = rot2(pose_[2])
     centres = (prim.start_centres @ R.T + pose_[:2])[None]
     vel = (prim.speeds[:, None] * prim.headings) @ R.T
     if velocity_offsets is not None:
