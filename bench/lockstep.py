@@ -8,14 +8,13 @@ second.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import time
 from pathlib import Path
 from typing import Any
 
-from bench.reference import numpy_mechanics
+from bench.reference import reference_mechanics
 from tandem.config.scenario_file import load_scenario
 from tandem.config.shipped import SHIPPED_DIR
 from tandem.lockstep.simulation import run_trial
@@ -28,17 +27,16 @@ def sim_speed(repeats: int = 5, reference: bool = False) -> dict[str, float]:
 
     With `reference`, on the numpy reference mechanics (`bench.reference`); the trial must come out the same.
     """
-    scenario = load_scenario(SHIPPED_DIR / "l_shape.toml")
+    scenario = load_scenario(SHIPPED_DIR / "l_shape.toml", reference_mechanics() if reference else ())
     best = math.inf
     sim_s = 0.0
     final = None
-    with numpy_mechanics() if reference else contextlib.nullcontext():
-        for _ in range(repeats):
-            started = time.perf_counter()
-            result = run_trial(scenario, "x+", 1.0, seed=0, trial=0, box=None)
-            best = min(best, time.perf_counter() - started)
-            sim_s = result.sim_time_s
-            final = result.to_json()
+    for _ in range(repeats):
+        started = time.perf_counter()
+        result = run_trial(scenario, "x+", 1.0, seed=0, trial=0, box=None)
+        best = min(best, time.perf_counter() - started)
+        sim_s = result.sim_time_s
+        final = result.to_json()
     if reference:
         return {"sim_speed_numpy_mechanics_x": sim_s / best, "_final": final}  # type: ignore[dict-item]
     return {"sim_speed_x": sim_s / best, "lockstep_trial_sim_s": sim_s, "_final": final}  # type: ignore[dict-item]

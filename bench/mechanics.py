@@ -23,10 +23,10 @@ from typing import Any
 import numba
 import numpy as np
 
-from bench.reference import PATCH_CODE
+from bench.reference import reference_mechanics
 from geometry.part import PartGeometry
-from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
-from sim_backend.mechanics.contact_solver import solve_contacts
+from sim_backend.mechanics.compiled_solver import solve_contacts
+from sim_backend.mechanics.contact_solver_reference import solve_contacts_reference
 from tandem.config.scenario_file import load_scenario
 from tandem.config.shipped import SHIPPED_DIR
 from tests.contact_samples import random_problems, stack_problems
@@ -53,8 +53,8 @@ def solver_rates(problems: int = 2048, scalar_problems: int = 128, repeats: int 
     part = PartGeometry.from_spec(scenario.part)
     singles = random_problems(scenario, part, problems, seed=2024, velocity_error_m_s=0.01)
     batch = stack_problems(singles)
-    together = solve_contacts(batch)
-    alone = [solve_contacts(p) for p in singles[:scalar_problems]]
+    together = solve_contacts_reference(batch)
+    alone = [solve_contacts_reference(p) for p in singles[:scalar_problems]]
     for b, one in enumerate(alone):
         if not np.array_equal(one.distinct[0], together.distinct[b]):
             msg = f"problem {b}: batched and scalar paths found different solution sets"
@@ -63,8 +63,10 @@ def solver_rates(problems: int = 2048, scalar_problems: int = 128, repeats: int 
         if diff.size and float(diff.max()) > 1e-12:
             msg = f"problem {b}: batched and scalar twists differ by {float(diff.max()):.3g} m/s"
             raise AssertionError(msg)
-    batched = problems / _best_of(repeats, lambda: solve_contacts(batch))
-    scalar = scalar_problems / _best_of(repeats, lambda: [solve_contacts(p) for p in singles[:scalar_problems]])
+    batched = problems / _best_of(repeats, lambda: solve_contacts_reference(batch))
+    scalar = scalar_problems / _best_of(
+        repeats, lambda: [solve_contacts_reference(p) for p in singles[:scalar_problems]]
+    )
     return {"batched_solves_per_s": batched, "scalar_solves_per_s": scalar, "batched_ratio": batched / scalar}
 
 
@@ -77,13 +79,15 @@ def compiled_rates(problems: int = 2048, scalar_problems: int = 256, repeats: in
     part = PartGeometry.from_spec(scenario.part)
     singles = random_problems(scenario, part, problems, seed=2024, velocity_error_m_s=0.01)
     for b, p in enumerate(singles[:scalar_problems]):
-        ref, got = solve_contacts(p), solve_contacts_compiled(p)
+        ref, got = solve_contacts_reference(p), solve_contacts(p)
         same = np.array_equal(ref.distinct, got.distinct) and np.array_equal(ref.truncated, got.truncated)
         if not same or not np.allclose(got.twist, ref.twist, rtol=1e-12, atol=0.0):
             msg = f"problem {b}: compiled and numpy solvers found different solutions"
             raise AssertionError(msg)
-    compiled = problems / _best_of(repeats, lambda: [solve_contacts_compiled(p) for p in singles])
-    scalar = scalar_problems / _best_of(repeats, lambda: [solve_contacts(p) for p in singles[:scalar_problems]])
+    compiled = problems / _best_of(repeats, lambda: [solve_contacts(p) for p in singles])
+    scalar = scalar_problems / _best_of(
+        repeats, lambda: [solve_contacts_reference(p) for p in singles[:scalar_problems]]
+    )
     return {
         "compiled_solves_per_s": compiled,
         "compiled_ratio": compiled / scalar,
@@ -96,12 +100,12 @@ def compiled_batch_rates(problems: int = 4096, repeats: int = 9) -> dict[str, fl
     scenario = load_scenario(SHIPPED_DIR / "l_shape.toml")
     part = PartGeometry.from_spec(scenario.part)
     batch = stack_problems(random_problems(scenario, part, problems, seed=2025, velocity_error_m_s=0.01))
-    ref, got = solve_contacts(batch), solve_contacts_compiled(batch)
+    ref, got = solve_contacts_reference(batch), solve_contacts(batch)
     if not (np.array_equal(ref.distinct, got.distinct) and np.array_equal(ref.twist, got.twist)):
         msg = "compiled and numpy batches found different solutions"
         raise AssertionError(msg)
-    compiled = problems / _best_of(repeats, lambda: solve_contacts_compiled(batch))
-    numpy_batched = problems / _best_of(max(2, repeats // 2), lambda: solve_contacts(batch))
+    compiled = problems / _best_of(repeats, lambda: solve_contacts(batch))
+    numpy_batched = problems / _best_of(max(2, repeats // 2), lambda: solve_contacts_reference(batch))
     return {
         "compiled_batched_solves_per_s": compiled,
         "compiled_batched_ratio": compiled / numpy_batched,
@@ -118,9 +122,9 @@ def compile_seconds() -> dict[str, float]:
         "sc = load_scenario('l_shape')\n"
         "ps = random_problems(sc, PartGeometry.from_spec(sc.part), 256, seed=1, velocity_error_m_s=0.01)\n"
         "t = time.perf_counter()\n"
-        "from sim_backend.mechanics.compiled_solver import solve_contacts_compiled\n"
-        "solve_contacts_compiled(ps[0])\n"
-        "solve_contacts_compiled(stack_problems(ps))\n"
+        "from sim_backend.mechanics.compiled_solver import solve_contacts\n"
+        "solve_contacts(ps[0])\n"
+        "solve_contacts(stack_problems(ps))\n"
         "print(time.perf_counter() - t)\n"
     )
     out = []
@@ -140,7 +144,8 @@ def verify_all_seconds(samples: int = 1000, reference: bool = False) -> tuple[fl
     With `reference`, the same command on the numpy reference mechanics (`bench.reference`).
     """
     args = ["verify", "--samples", str(samples), "--seed", "0", "--json"]
-    cmd = [sys.executable, "-c", PATCH_CODE, *args] if reference else [sys.executable, "-m", "tandem.cli", *args]
+    overrides = [w for o in reference_mechanics() for w in ("--set", o)] if reference else []
+    cmd = [sys.executable, "-m", "tandem.cli", *args, *overrides]
     started = time.perf_counter()
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=True)
     wall = time.perf_counter() - started

@@ -10,7 +10,6 @@ and simulated seconds per wall second, and the first run again on the numpy refe
 
 from __future__ import annotations
 
-import contextlib
 import json
 import statistics
 import subprocess
@@ -19,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.reference import numpy_mechanics
+from bench.reference import reference_mechanics
 from geometry.part import PartGeometry
 from planner.path_planning import PlannerName, _solve, correction_footprint, plan_path
 from planner.workspace import WorkspaceChecker
@@ -77,13 +76,12 @@ def runs(n: int = 2, reference: bool = False) -> dict[str, float]:
 
     With `reference`, on the numpy reference mechanics (`bench.reference`).
     """
-    scenario = load_scenario(ASSEMBLY)
+    scenario = load_scenario(ASSEMBLY, reference_mechanics() if reference else ())
     model = prepare_task(scenario, 0)
     started = time.perf_counter()
     sim = 0.0
-    with numpy_mechanics() if reference else contextlib.nullcontext():
-        for k in range(n):
-            sim += run_task(scenario, model, 0, k).sim_time_s
+    for k in range(n):
+        sim += run_task(scenario, model, 0, k).sim_time_s
     wall = time.perf_counter() - started
     tag = "_numpy_mechanics" if reference else ""
     return {f"trials_per_min{tag}": 60.0 * n / wall, f"trials_sim_speed{tag}_x": sim / wall}

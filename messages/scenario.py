@@ -185,12 +185,16 @@ class MechanicsSpec:
         contact_gap_m: a robot closer than this to the part is an active contact [m].
         smoothing: dimensionless ε of the regularised support friction (see
             `sim_backend.mechanics.support_friction`).
+        implementation: which implementation of the same mechanics runs: `compiled` (the product's numba
+            kernels) or `reference` (their numpy references, bit for bit the same results and many times slower:
+            for benchmarks and for debugging the kernels).
     """
 
     dt_s: float = 0.05
     g_m_s2: float = 9.81
     contact_gap_m: float = 0.005
     smoothing: float = 1e-5
+    implementation: Literal["compiled", "reference"] = "compiled"
 
 
 @dataclass(frozen=True)

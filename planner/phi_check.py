@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from geometry.linalg import F64
 from sim_backend.mechanics.compiled_kernel import kernel
 from sim_backend.mechanics.contact_problem import ContactGeometry
-from sim_backend.mechanics.contact_solver import ContactSolutions
+from sim_backend.mechanics.contact_types import ContactSolutions
 
 
 @kernel

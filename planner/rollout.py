@@ -27,10 +27,17 @@ from geometry.part import PartGeometry
 from geometry.polygon import cast_disk
 from geometry.se2 import transform_points
 from messages.scenario import Scenario
-from planner.phi_check import phi_violations
+from planner.phi_check import phi_violations, phi_violations_reference
 from planner.primitives import PrimitiveGeometry
 from planner.uncertainty import UncertaintySamples
-from sim_backend.mechanics.stepper import ContactState, PartBatch, StepSettings, advance_pose, solve_state
+from sim_backend.mechanics.stepper import (
+    IMPLEMENTATIONS,
+    ContactState,
+    PartBatch,
+    StepSettings,
+    advance_pose,
+    solve_state,
+)
 from sim_backend.mechanics.support_friction import support_loads
 
 ProgressFn = Callable[[int, int], None]
@@ -224,7 +231,10 @@ def simulate_primitive(
         contact_gap_m=mech.contact_gap_m,
         smoothing=mech.smoothing,
         length_scale_m=part.circumradius_m,
+        implementation=IMPLEMENTATIONS[mech.implementation],
     )
+    # The Φ check of the same implementation as the mechanics (the compiled kernel or its numpy reference).
+    phi = phi_violations_reference if mech.implementation == "reference" else phi_violations
     radius = scenario.robot.radius_m
     heading = prim.headings  # (2, 2), planned frame
     speed_vec = prim.speeds[:, None] * heading  # nominal robot velocities
@@ -286,7 +296,7 @@ def simulate_primitive(
         state = solve_state(pose, centres, robot_vel, part_b, step_settings, previous, warm)
         if observer is not None:
             observer(StepTrace(k, t, alive.copy(), pose.copy(), centres.copy(), robot_vel.copy(), track.copy(), state))
-        step_cause, force = phi_violations(state.solutions, state.geometry, prim.edges, prim.edge_lengths, limits)
+        step_cause, force = phi(state.solutions, state.geometry, prim.edges, prim.edge_lengths, limits)
         count = state.solutions.count()
         max_force[alive] = np.maximum(max_force[alive], force)
         multi[alive] += count > 1

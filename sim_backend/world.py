@@ -29,8 +29,14 @@ from geometry.units import NS
 from messages.control import Event
 from messages.keys import PART_BODY
 from messages.scenario import Scenario
-from sim_backend.mechanics.contact_solver import ContactMode
-from sim_backend.mechanics.stepper import ContactState, PartBatch, StepSettings, solve_state_persistent
+from sim_backend.mechanics.contact_types import ContactMode
+from sim_backend.mechanics.stepper import (
+    IMPLEMENTATIONS,
+    ContactState,
+    PartBatch,
+    StepSettings,
+    solve_state_persistent,
+)
 from sim_backend.mechanics.support_friction import support_loads
 from sim_backend.mechanics.supports import random_support_sets
 from sim_backend.velocity_bias import VelocityBias
@@ -121,6 +127,7 @@ class SimWorld:
             contact_gap_m=scenario.mechanics.contact_gap_m,
             smoothing=scenario.mechanics.smoothing,
             length_scale_m=part.circumradius_m,
+            implementation=IMPLEMENTATIONS[scenario.mechanics.implementation],
         )
         self._bias = [
             VelocityBias(rng, er.E_v_m_s, scenario.sampling.dwell_mean_s, scenario.sampling.boundary_fraction)

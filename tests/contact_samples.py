@@ -12,7 +12,7 @@ from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.primitives import primitive_geometry
 from sim_backend.mechanics.contact_problem import build_problem, contact_geometry
-from sim_backend.mechanics.contact_solver import ContactProblem
+from sim_backend.mechanics.contact_types import ContactProblem
 from sim_backend.mechanics.support_friction import support_loads
 from sim_backend.mechanics.supports import random_support_sets
 

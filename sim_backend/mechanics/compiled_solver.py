@@ -1,12 +1,12 @@
-"""The contact-mode enumeration of `contact_solver`, compiled with numba for one problem at a time.
+"""The product's contact solver: the contact-mode enumeration, compiled with numba for one problem at a time.
 
-`solve_contacts_compiled` returns the same `ContactSolutions` as `contact_solver.solve_contacts` (all 16 mode
+`solve_contacts` returns the same `ContactSolutions` as `contact_solver_reference.solve_contacts_reference` (all 16 mode
 pairs, merged by twist, with the same `truncated` flag and plane minimisers), but each problem is solved by
 scalar code compiled once (nopython, `cache=True`) instead of by numpy on batch arrays, so a single problem
 costs microseconds rather than numpy's per-call overhead. It is the product's solver (`stepper.PRODUCTION_SOLVER`);
 the numpy one is the reference the tests compare it with.
 
-Translation. Every kernel is the numpy code of `contact_solver` / `support_friction` / `geometry.linalg`
+Translation. Every kernel is the numpy code of `contact_solver_reference` / `support_friction` / `geometry.linalg`
 rewritten path by path on plain float64 scalars, with the arithmetic in the same order so that the results
 agree to the last bit where numpy's own order is known:
 
@@ -27,7 +27,6 @@ The compiled solver never raises on a division by zero (error_model="numpy"), li
 
 from __future__ import annotations
 
-import functools
 import math
 import os
 import threading
@@ -38,27 +37,28 @@ import numpy as np
 
 from geometry.linalg import F64
 from sim_backend.mechanics.compiled_kernel import kernel, parallel_kernel
-from sim_backend.mechanics.contact_solver import (
-    _K1,
-    _K2,
-    _K3,
-    _LADDER,
+from sim_backend.mechanics.contact_types import (
     ALL_GROUPS,
     DEFAULT_SETTINGS,
-    SEP,
-    STICK,
+    K1_PAIRS,
+    K2_PAIRS,
+    K2_START,
+    K3_START,
+    PLANE_STEP_LADDER,
+    ROOT_SLACK,
     ContactProblem,
     ContactSolutions,
     ModeGroup,
     SolverSettings,
     scan_tangents,
+    slot_modes,
 )
 from sim_backend.mechanics.support_friction import REST_SPEED_M_S
 
 _REST2 = REST_SPEED_M_S**2
 # Every call allocates its outputs afresh (megabytes for a large batch): the shell keeps glibc from handing them
 # back to the kernel between calls (tandem.compute.allocator), a process-wide setting this module never makes.
-# Mode groups as bits, in slot order (contact_solver.ModeGroup).
+# Mode groups as bits, in slot order (contact_types.ModeGroup).
 G_K4, G_K3, G_K2, G_K1, G_K0 = 1, 2, 4, 8, 16
 _GROUP_BITS = {
     ModeGroup.STICK_STICK: G_K4,
@@ -77,11 +77,12 @@ def group_bits(groups: frozenset[ModeGroup]) -> int:
 _INV_PHI = 0.5 * (np.sqrt(5.0) - 1.0)
 _ANG = np.arange(8) * (np.pi / 4.0)
 _DIRS = np.ascontiguousarray(np.stack((np.cos(_ANG), np.sin(_ANG)), axis=-1))
-_LADDER_ARR = np.ascontiguousarray(_LADDER, dtype=np.float64)
+_LADDER_ARR = np.ascontiguousarray(PLANE_STEP_LADDER, dtype=np.float64)
 DIRS, LADDER = _DIRS, _LADDER_ARR
 """The solver's constant grids (search directions, the plane minimisation's step ladder), for `compiled_step`."""
-PLANE_SLOTS = len(_K1)
+PLANE_SLOTS = len(K1_PAIRS)
 """Plane minimisers per problem (one per single-slide mode)."""
+_K2_PAIRS = len(K2_PAIRS)  # the slot layout's (contact_types.slot_layout), as compile-time constants
 ALL_BITS = group_bits(ALL_GROUPS)
 """The bit mask of every mode group (the full enumeration)."""
 
@@ -1068,21 +1069,21 @@ def _solve_one(
     ws: F64,
 ) -> bool:
     C = valid.shape[0]
-    R = max_roots + 2
+    R = max_roots + ROOT_SLACK
     if groups & G_K4:
         _solve_k4(
             N, T, bn, bt, active, a, fw, mu, length, eps, tf, tv, valid, twist, lam_n, lam_t, ln_min, ln_max,
             force_max, 0, ws,
         )  # fmt: skip
     if groups & G_K3:
-        _solve_k3(N, T, bn, bt, active, a, fw, mu, length, eps, tf, tv, valid, twist, lam_n, lam_t, 1, ws)
+        _solve_k3(N, T, bn, bt, active, a, fw, mu, length, eps, tf, tv, valid, twist, lam_n, lam_t, K3_START, ws)
     trunc = False
     if groups & G_K2:
         trunc = _solve_k2(
             N, T, bn, bt, active, a, fw, mu, length, eps, tan_beta, max_roots, tf, tv, rtol, valid, twist, lam_n,
-            lam_t, 5, ws,
+            lam_t, K2_START, ws,
         )  # fmt: skip
-    k1 = 5 + 6 * R
+    k1 = K2_START + _K2_PAIRS * R
     unconv = False
     if groups & G_K1:
         unconv = _solve_k1(
@@ -1113,7 +1114,7 @@ def _solve_one(
         )
     elif has_warm:
         plane[:] = warm  # numpy's solver hands the warm start back when it does not minimise
-    s0 = k1 + 4
+    s0 = k1 + PLANE_SLOTS
     if groups & G_K0:
         valid[s0] = ((-bn[0] >= -tv) or not active[0]) and ((-bn[1] >= -tv) or not active[1])
     twist[s0] = 0.0
@@ -1329,21 +1330,13 @@ class _ForkGuard:
 _FORK_GUARD = _ForkGuard()
 
 
-@functools.cache
-def slot_modes(max_roots: int) -> np.ndarray[Any, np.dtype[np.int8]]:
-    """The slot order of `contact_solver._merge`: k4, k3, k2 (each mode × its root slots), k1, k0."""
-    R = max_roots + 2
-    pairs = [(STICK, STICK), *_K3, *[m for m in _K2 for _ in range(R)], *_K1, (SEP, SEP)]
-    return np.array(pairs, dtype=np.int8)
-
-
-def solve_contacts_compiled(
+def solve_contacts(
     problem: ContactProblem,
     settings: SolverSettings = DEFAULT_SETTINGS,
     warm_start: F64 | None = None,
     groups: frozenset[ModeGroup] = ALL_GROUPS,
 ) -> ContactSolutions:
-    """`contact_solver.solve_contacts`, compiled: the same solutions, flags and plane minimisers.
+    """`contact_solver_reference.solve_contacts_reference`, compiled: the same solutions, flags and plane minimisers.
 
     With every group (the default) the slots are numpy's too. With some groups only, the slots keep the full
     layout (the other groups' slots are never valid) where numpy's solver returns just the solved groups'
@@ -1364,7 +1357,7 @@ def solve_contacts_compiled(
     ln_min = np.zeros((B, C, 2))
     ln_max = np.zeros((B, C, 2))
     force_max = np.zeros((B, C, 2))
-    plane = np.full((B, len(_K1), 3), np.nan)
+    plane = np.full((B, PLANE_SLOTS, 3), np.nan)
     truncated = np.zeros(B, dtype=np.bool_)
     has_warm = warm_start is not None
     warm = np.ascontiguousarray(warm_start, dtype=np.float64) if warm_start is not None else plane

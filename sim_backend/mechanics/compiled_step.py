@@ -72,7 +72,7 @@ def step_world(
 
     `order` holds the group bit masks to try in turn (the previous group first, then the cascade); `all_bits`
     the full enumeration's. Returns the solution arrays of the last group tried (valid, distinct, twist, λ_n,
-    λ_t, λ_n min/max, force_max, plane minimisers, truncated), as `solve_contacts_compiled` would return them
+    λ_t, λ_n min/max, force_max, plane minimisers, truncated), as `solve_contacts` would return them
     for that group, the slot and twist of the solution closest to `previous_twist`, and the outcome.
     """
     m = normal.shape[1]
@@ -127,7 +127,7 @@ def step_world(
     for i in range(passes + 1):
         bits = order[i] if i < passes else all_bits
         if i > 0:
-            # Fresh outputs for every group tried, as each call of `solve_contacts_compiled` allocates them.
+            # Fresh outputs for every group tried, as each call of `solve_contacts` allocates them.
             valid[:] = False
             distinct[:] = False
             twist[:] = 0.0

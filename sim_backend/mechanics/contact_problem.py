@@ -16,7 +16,7 @@ from geometry.linalg import F64, rot2
 from geometry.polygon import B8, I64, closest_boundary_points
 from geometry.se2 import transform_points
 from sim_backend.mechanics.compiled_problem import geometry_batch, problem_batch
-from sim_backend.mechanics.contact_solver import ContactProblem
+from sim_backend.mechanics.contact_types import ContactProblem
 
 
 @dataclass(frozen=True)

@@ -27,9 +27,8 @@ from sim_backend.mechanics.compiled_solver import (
     PLANE_SLOTS,
     closest_solution,
     group_bits,
-    slot_modes,
     solutions_of,
-    solve_contacts_compiled,
+    solve_contacts,
 )
 from sim_backend.mechanics.compiled_step import (
     ENUMERATED,
@@ -45,8 +44,15 @@ from sim_backend.mechanics.compiled_step import (
     step_world,
     world_geometry,
 )
-from sim_backend.mechanics.contact_problem import ContactGeometry, build_problem, contact_geometry
-from sim_backend.mechanics.contact_solver import (
+from sim_backend.mechanics.contact_problem import (
+    ContactGeometry,
+    build_problem,
+    build_problem_reference,
+    contact_geometry,
+    contact_geometry_reference,
+)
+from sim_backend.mechanics.contact_solver_reference import solve_contacts_reference
+from sim_backend.mechanics.contact_types import (
     ALL_GROUPS,
     DEFAULT_SETTINGS,
     ContactMode,
@@ -56,6 +62,7 @@ from sim_backend.mechanics.contact_solver import (
     SolverSettings,
     mode_group,
     scan_tangents,
+    slot_modes,
 )
 from sim_backend.mechanics.support_friction import dissipation
 
@@ -63,8 +70,25 @@ SolveFn = Callable[[ContactProblem, SolverSettings, F64 | None, frozenset[ModeGr
 """A contact solver: (problem, settings, warm start, groups) → solutions."""
 
 
-PRODUCTION_SOLVER: SolveFn = solve_contacts_compiled
-"""The product's solver: the compiled one. `contact_solver.solve_contacts` is the reference tests compare it to."""
+@dataclass(frozen=True)
+class Mechanics:
+    """One implementation of the mechanics: the contact solver, the contact geometry and the problem assembly.
+
+    `COMPILED` is the product (numba kernels); `REFERENCE` their numpy references, which give the same bits
+    (tested) many times slower. A run picks one by argument (`StepSettings.implementation`, from the scenario's
+    `[mechanics] implementation`), never by patching a module.
+    """
+
+    name: str
+    solve: SolveFn
+    geometry: Callable[[F64, F64, F64, float], ContactGeometry]
+    problem: Callable[..., ContactProblem]
+
+
+COMPILED = Mechanics("compiled", solve_contacts, contact_geometry, build_problem)
+REFERENCE = Mechanics("reference", solve_contacts_reference, contact_geometry_reference, build_problem_reference)
+IMPLEMENTATIONS = {m.name: m for m in (COMPILED, REFERENCE)}
+"""The implementations by the names a scenario's `[mechanics] implementation` takes."""
 
 
 @dataclass(frozen=True)
@@ -109,6 +133,8 @@ class StepSettings:
         smoothing: dimensionless ε of the regularised support friction.
         length_scale_m: L of the regulariser (the part's circumradius about the COM) [m].
         solver: contact solver settings.
+        implementation: which implementation of the mechanics runs (the product's, unless a bench or a debugging
+            session asks for the references).
     """
 
     dt_s: float
@@ -117,6 +143,7 @@ class StepSettings:
     smoothing: float
     length_scale_m: float
     solver: SolverSettings = DEFAULT_SETTINGS
+    implementation: Mechanics = COMPILED
 
 
 @dataclass(frozen=True)
@@ -170,9 +197,9 @@ def solve_state(
         settings: step settings.
         previous_twist: `(B, 3)` twist propagated at the previous step, or None on the first step.
         warm_start: `plane_twists` of the previous step's solutions, or None.
-        solve: the contact solver; `PRODUCTION_SOLVER` when None (tests and the bench pass the reference).
+        solve: the contact solver; the implementation's (`settings.implementation`) when None.
     """
-    solve = solve or PRODUCTION_SOLVER
+    solve = solve or settings.implementation.solve
     geometry, problem = _problem(pose, robot_centres, robot_velocities, part, settings)
     solutions = solve(problem, settings.solver, warm_start, ALL_GROUPS)
     chosen, twist = select_solution(
@@ -194,7 +221,7 @@ def _problem(
     settings: StepSettings,
     robot_spins: F64 | None = None,
 ) -> tuple[ContactGeometry, ContactProblem]:
-    geometry = contact_geometry(pose, part.vertices_body, robot_centres, settings.robot_radius_m)
+    geometry = settings.implementation.geometry(pose, part.vertices_body, robot_centres, settings.robot_radius_m)
     return geometry, _assemble(pose, geometry, robot_velocities, part, settings, robot_spins)
 
 
@@ -206,7 +233,7 @@ def _assemble(
     settings: StepSettings,
     robot_spins: F64 | None,
 ) -> ContactProblem:
-    return build_problem(
+    return settings.implementation.problem(
         pose,
         geometry,
         robot_velocities,
@@ -287,10 +314,11 @@ def solve_state_persistent(
     The robustness check, which needs every solution, uses `solve_state`.
     `robot_spins` `(1, 2)` [rad/s] adds each disk's surface speed ω r at its contact.
     """
-    solve = solve or PRODUCTION_SOLVER
-    if previous is not None and (solve, contact_geometry, build_problem) == _COMPILED and pose.shape[0] == 1:
+    impl = settings.implementation
+    solve = solve or impl.solve
+    if previous is not None and impl is COMPILED and solve is COMPILED.solve and pose.shape[0] == 1:
         return _persistent_compiled(pose, robot_centres, robot_velocities, part, settings, previous, robot_spins)
-    geometry = contact_geometry(pose, part.vertices_body, robot_centres, settings.robot_radius_m)
+    geometry = impl.geometry(pose, part.vertices_body, robot_centres, settings.robot_radius_m)
     gap = geometry.gap
     if not (gap[0, 0] < settings.contact_gap_m or gap[0, 1] < settings.contact_gap_m):
         # No contact is active (build_problem's `active`, from the geometry alone): the part rests, and the
@@ -332,10 +360,6 @@ def solve_state_persistent(
     return ContactState(geometry, sol, chosen, twist, complete=True)
 
 
-_COMPILED = (solve_contacts_compiled, contact_geometry, build_problem)
-"""The product's kernels: `solve_state_persistent` takes its single-call path only while they are in place (the
-bench swaps in the numpy references, whose composition then runs)."""
-
 # Per group of the previous solution (None: no solution), the group bit masks in the order they are tried.
 _ORDER: dict[ModeGroup | None, NDArray[np.int64]] = {}
 
@@ -368,7 +392,7 @@ def _persistent_compiled(
         sol, free, still = _at_rest(
             lambda: _assemble(pose, geometry, robot_velocities, part, settings, robot_spins),
             settings.solver,
-            solve_contacts_compiled,
+            solve_contacts,
         )
         return ContactState(geometry, sol, free, still, complete=False, at_rest=True)
     consts = _STEP_CONSTANTS.get(settings)

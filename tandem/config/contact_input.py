@@ -31,7 +31,7 @@ from geometry.linalg import F64
 from geometry.se2 import transform_points
 from messages.scenario import MechanicsSpec
 from sim_backend.mechanics.contact_problem import ContactGeometry, build_problem, contact_geometry
-from sim_backend.mechanics.contact_solver import ContactProblem
+from sim_backend.mechanics.contact_types import ContactProblem
 from sim_backend.mechanics.support_friction import SupportError, support_loads_checked
 from tandem.config.rules import (
     MAX_POLYGON_VERTICES,

@@ -16,7 +16,7 @@ import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, Literal, cast
 
 import numpy as np
 
@@ -764,6 +764,10 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
         g_m_s2=mt.number("g_m_s2", default=md.g_m_s2, lo=0.0, lo_open=True, unit="m/s²"),
         contact_gap_m=mt.number("contact_gap_m", default=md.contact_gap_m, lo=0.0, unit="m"),
         smoothing=mt.number("smoothing", default=md.smoothing, lo=0.0, lo_open=True, hi=1e-2),
+        implementation=cast(
+            Literal["compiled", "reference"],
+            mt.string("implementation", default=md.implementation, choices=("compiled", "reference")),
+        ),
     )
     mt.close()
 

@@ -1,6 +1,6 @@
 """Reference solver for the two-contact quasi-static problem: multistart Fischer–Burmeister least squares.
 
-Slow and obvious on purpose: it shares no code with `sim_backend.mechanics.contact_solver` (not even the
+Slow and obvious on purpose: it shares no code with `sim_backend.mechanics.contact_solver_reference` (not even the
 friction wrench), writes Eqs. 3–7 as one residual of 11 unknowns, and solves it from many random starts with
 scipy's least squares. It is the oracle the enumerator is checked against (docs/architecture.md, "numerical kernels").
 """

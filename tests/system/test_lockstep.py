@@ -18,6 +18,7 @@ from planner.primitives import scenario_primitive
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
 from tandem.config.scenario_file import load_scenario
+from tandem.config.shipped import SHIPPED_DIR
 from tandem.lockstep.simulation import run_trial
 from tests.conftest import REPO, SCENARIO
 
@@ -110,3 +111,13 @@ def test_world_bases_respect_wheel_and_acceleration_limits(scenario: Scenario, p
     lim, acc = scenario.base.wheel_speed_max_m_s, scenario.base.wheel_accel_max_m_s2
     assert r.left_m_s == pytest.approx(min(lim, acc * 0.4))
     assert world.part_pose == (0.0, 0.0, 0.0)  # far robots never touch the part
+
+
+def test_the_reference_mechanics_chosen_by_the_scenario_give_the_same_trial_bit_for_bit() -> None:
+    """Issue 21: the implementation is an argument (`[mechanics] implementation`), not a patched module."""
+    compiled = load_scenario(SHIPPED_DIR / "l_shape.toml")
+    reference = load_scenario(SHIPPED_DIR / "l_shape.toml", ('mechanics.implementation="reference"',))
+    assert reference.mechanics.implementation == "reference"
+    a = run_trial(compiled, "x+", 0.15, seed=0, trial=0, box=None).to_json()
+    b = run_trial(reference, "x+", 0.15, seed=0, trial=0, box=None).to_json()
+    assert a == b

@@ -23,7 +23,7 @@ from geometry.units import NS
 from messages.control import Event, Schedule, SegmentKind
 from messages.scenario import ErrorSpec, TrackerSpec
 from messages.tracker import BodyPose, TrackerFrame
-from sim_backend.mechanics.contact_solver import ContactMode
+from sim_backend.mechanics.contact_types import ContactMode
 from sim_backend.mechanics.stepper import ContactState, solve_state_persistent
 from sim_backend.tracker import _in_disk
 from sim_backend.world import SimWorld

@@ -17,18 +17,18 @@ import resource
 from pathlib import Path
 from geometry.part import PartGeometry
 from tests.contact_samples import random_problems, stack_problems
-from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
+from sim_backend.mechanics.compiled_solver import solve_contacts
 from tandem.compute.process_settings import configure_process
 from tandem.config.scenario_file import load_scenario
 configure_process()  # what every tandem command does first
 scenario = load_scenario("l_shape")
 part = PartGeometry.from_spec(scenario.part)
 batch = stack_problems(random_problems(scenario, part, 2048, seed=7, velocity_error_m_s=0.01))
-solve_contacts_compiled(batch)
-solve_contacts_compiled(batch)
+solve_contacts(batch)
+solve_contacts(batch)
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 for _ in range(3):
-    solve_contacts_compiled(batch)
+    solve_contacts(batch)
 print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 3)
 """
 

@@ -12,15 +12,15 @@ import pytest
 from geometry.linalg import F64
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
-from sim_backend.mechanics.compiled_solver import closest_solution, solve_contacts_compiled
-from sim_backend.mechanics.contact_solver import (
+from sim_backend.mechanics.compiled_solver import closest_solution, solve_contacts
+from sim_backend.mechanics.contact_solver_reference import solve_contacts_reference
+from sim_backend.mechanics.contact_types import (
     DEFAULT_SETTINGS,
     ContactMode,
     ContactProblem,
     ContactSolutions,
     ModeGroup,
     SolverSettings,
-    solve_contacts,
 )
 from tandem.config.contact_input import build_contact_problem, read_contact_input
 from tests.contact_samples import random_problems, stack_problems
@@ -71,14 +71,14 @@ def test_random_problems_match_the_numpy_solver_one_at_a_time(
     assert any(not n.startswith("theta") for n in names)
     worst = 0.0
     for p in problems:
-        worst = max(worst, _max_rel_difference(solve_contacts(p), solve_contacts_compiled(p)))
+        worst = max(worst, _max_rel_difference(solve_contacts_reference(p), solve_contacts(p)))
     assert worst <= RTOL
 
 
 def test_a_batch_matches_the_numpy_batch(scenario: Scenario, part: PartGeometry) -> None:
     """The batched numpy path (chunked) against the compiled loop over the same batch."""
     batch = stack_problems(random_problems(scenario, part, 300, seed=104, velocity_error_m_s=0.02))
-    assert _max_rel_difference(solve_contacts(batch), solve_contacts_compiled(batch)) <= RTOL
+    assert _max_rel_difference(solve_contacts_reference(batch), solve_contacts(batch)) <= RTOL
 
 
 def test_regression_states_match(scenario: Scenario) -> None:
@@ -86,7 +86,7 @@ def test_regression_states_match(scenario: Scenario) -> None:
     cases = _regression_problems(scenario)
     assert len(cases) >= 3
     for name, p in cases:
-        a, c = solve_contacts(p), solve_contacts_compiled(p)
+        a, c = solve_contacts_reference(p), solve_contacts(p)
         assert _max_rel_difference(a, c) <= RTOL, name
         assert len(c.solutions(0)) == len(a.solutions(0)) >= 1, name
 
@@ -94,7 +94,7 @@ def test_regression_states_match(scenario: Scenario) -> None:
 def test_three_solutions_state_keeps_its_three_solutions(scenario: Scenario) -> None:
     """The multiple-solution state: compiled mode pairs equal the numpy ones, solution by solution."""
     problem, _ = build_contact_problem(read_contact_input(DATA / "theta_plus_three_solutions.json", scenario.mechanics))
-    a, c = solve_contacts(problem).solutions(0), solve_contacts_compiled(problem).solutions(0)
+    a, c = solve_contacts_reference(problem).solutions(0), solve_contacts(problem).solutions(0)
     assert len(a) == len(c) == 3
     for sa, sc in zip(a, c, strict=True):
         assert sa.modes == sc.modes
@@ -106,18 +106,18 @@ def test_truncation_and_other_settings_match(scenario: Scenario, part: PartGeome
     settings = dataclasses.replace(DEFAULT_SETTINGS, max_roots_per_mode=1, scan_points_per_support=8)
     problems = random_problems(scenario, part, 120, seed=105, velocity_error_m_s=0.05)
     batch = stack_problems(problems)
-    assert _max_rel_difference(solve_contacts(batch, settings), solve_contacts_compiled(batch, settings)) <= RTOL
+    assert _max_rel_difference(solve_contacts_reference(batch, settings), solve_contacts(batch, settings)) <= RTOL
     wide = SolverSettings(max_roots_per_mode=6, scan_points_per_support=48)
-    assert _max_rel_difference(solve_contacts(batch, wide), solve_contacts_compiled(batch, wide)) <= RTOL
+    assert _max_rel_difference(solve_contacts_reference(batch, wide), solve_contacts(batch, wide)) <= RTOL
 
 
 def test_warm_start_matches(scenario: Scenario, part: PartGeometry) -> None:
     """With the previous solve's plane minimisers as warm start, the same results as numpy's warm start."""
     batch = stack_problems(random_problems(scenario, part, 60, seed=106, velocity_error_m_s=0.05))
     other = stack_problems(random_problems(scenario, part, 60, seed=107, velocity_error_m_s=0.05))
-    warm = solve_contacts(other).plane_twists
-    a = solve_contacts(batch, warm_start=warm)
-    c = solve_contacts_compiled(batch, warm_start=warm)
+    warm = solve_contacts_reference(other).plane_twists
+    a = solve_contacts_reference(batch, warm_start=warm)
+    c = solve_contacts(batch, warm_start=warm)
     assert _max_rel_difference(a, c) <= RTOL
 
 
@@ -126,7 +126,7 @@ def test_every_compiled_solution_of_the_regression_states_satisfies_the_compleme
 ) -> None:
     """The random-problem property runs on both solvers in test_contact_solver.py; here the tests/data states."""
     for _, p in _regression_problems(scenario):
-        for s in solve_contacts_compiled(p).solutions(0):
+        for s in solve_contacts(p).solutions(0):
             assert max(residuals(p, 0, s).values()) <= RESIDUAL_TOL
 
 
@@ -165,12 +165,12 @@ def test_a_subset_of_mode_groups_matches_the_numpy_subset_solve(
     single-slide group is not solved.
     """
     batch = stack_problems(random_problems(scenario, part, 150, seed=108, velocity_error_m_s=0.05))
-    warm = solve_contacts(
+    warm = solve_contacts_reference(
         stack_problems(random_problems(scenario, part, 150, seed=109, velocity_error_m_s=0.05))
     ).plane_twists
     for w in (None, warm):
-        a = solve_contacts(batch, warm_start=w, groups=groups)
-        c = solve_contacts_compiled(batch, warm_start=w, groups=groups)
+        a = solve_contacts_reference(batch, warm_start=w, groups=groups)
+        c = solve_contacts(batch, warm_start=w, groups=groups)
         assert int(np.sum(c.valid)) == int(np.sum(a.valid)) > 0 or groups == frozenset({ModeGroup.FREE})
         assert _max_rel_difference(a, _compact(c, a)) <= RTOL
 
@@ -188,10 +188,10 @@ def test_a_closed_loop_world_steps_bit_identically_with_either_solver(
     from tandem.lockstep.simulation import run_trial
 
     def reference(p: ContactProblem, s: SolverSettings, w: F64 | None, g: frozenset[ModeGroup]) -> ContactSolutions:
-        return solve_contacts(p, s, w, g)
+        return solve_contacts_reference(p, s, w, g)
 
     runs = []
-    for solve in (reference, stepper.PRODUCTION_SOLVER):
+    for solve in (reference, stepper.COMPILED.solve):
         steps: list[tuple[F64, F64, object]] = []
 
         def recorded(
@@ -250,7 +250,7 @@ def test_the_closest_solution_is_numpys_argmin_with_ties_and_nans() -> None:
 
 
 def _solve_twists(batch: ContactProblem) -> F64:
-    return solve_contacts_compiled(batch).twist
+    return solve_contacts(batch).twist
 
 
 def test_batches_on_threads_are_safe_from_other_threads_and_forked_processes(
@@ -264,9 +264,9 @@ def test_batches_on_threads_are_safe_from_other_threads_and_forked_processes(
     import numba
 
     batch = stack_problems(random_problems(scenario, part, 200, seed=111, velocity_error_m_s=0.05))
-    want = solve_contacts(batch).twist
+    want = solve_contacts_reference(batch).twist
     assert numba.get_num_threads() >= 1
-    assert np.array_equal(solve_contacts_compiled(batch).twist, want)  # the pool (if any) has run here
+    assert np.array_equal(solve_contacts(batch).twist, want)  # the pool (if any) has run here
     with concurrent.futures.ThreadPoolExecutor(4) as threads:
         for got in threads.map(_solve_twists, [batch] * 8):
             assert np.array_equal(got, want)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -12,7 +13,7 @@ from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from sim_backend import world as world_module
 from sim_backend.mechanics import stepper
-from sim_backend.mechanics.contact_solver import mode_group
+from sim_backend.mechanics.contact_types import mode_group
 from sim_backend.mechanics.stepper import ContactState
 from sim_backend.world import SimWorld
 
@@ -61,13 +62,16 @@ def test_the_single_call_step_is_the_composed_step(
     scenario: Scenario, part: PartGeometry, seed: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     calls = _recorded_steps(scenario, part, seed, monkeypatch)
-    fused = stepper._COMPILED
+    # The same kernels under another name: solve_state_persistent composes them (geometry, problem, solver,
+    # closest) instead of taking its single-call path, which is only the product's (`stepper.COMPILED`).
+    c = stepper.COMPILED
+    composed = stepper.Mechanics("composed", c.solve, c.geometry, c.problem)
     complete = contact = switched = 0
     for args, kwargs in calls:
         got = stepper.solve_state_persistent(*args, **kwargs)
-        monkeypatch.setattr(stepper, "_COMPILED", ())  # the composed path: geometry, problem, solver, closest
-        want = stepper.solve_state_persistent(*args, **kwargs)
-        monkeypatch.setattr(stepper, "_COMPILED", fused)
+        alt = list(args)
+        alt[4] = dataclasses.replace(args[4], implementation=composed)
+        want = stepper.solve_state_persistent(*alt, **kwargs)
         assert _fields(got) == _fields(want)
         contact += bool(np.any(got.geometry.gap < scenario.mechanics.contact_gap_m))
         complete += got.complete

@@ -10,16 +10,9 @@ import pytest
 
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
-from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
-from sim_backend.mechanics.contact_solver import (
-    SLN,
-    SLP,
-    STICK,
-    ContactProblem,
-    ContactSolution,
-    ContactSolutions,
-    solve_contacts,
-)
+from sim_backend.mechanics.compiled_solver import solve_contacts
+from sim_backend.mechanics.contact_solver_reference import solve_contacts_reference
+from sim_backend.mechanics.contact_types import SLN, SLP, STICK, ContactProblem, ContactSolution, ContactSolutions
 from tests.contact_samples import primitive_problem, random_problems, stack_problems
 from tests.oracle.fb_solver import OracleProblem, support_wrench
 from tests.oracle.fb_solver import solve as oracle_solve
@@ -61,7 +54,7 @@ def test_nominal_translations_match_the_decoded_table(scenario: Scenario, part: 
         "y-": ((0.0, -0.1, 0.0), ((0.64, 1.37), (0.59, 1.32))),
     }
     for name, (twist, ranges) in expected.items():
-        sol = solve_contacts(primitive_problem(scenario, part, name)).solutions(0)
+        sol = solve_contacts_reference(primitive_problem(scenario, part, name)).solutions(0)
         assert len(sol) == 1, name
         (s,) = sol
         assert s.modes == (STICK, STICK), name
@@ -72,12 +65,12 @@ def test_nominal_translations_match_the_decoded_table(scenario: Scenario, part: 
 
 def test_nominal_rotation_spins_at_the_anchor_rate(scenario: Scenario, part: PartGeometry) -> None:
     """docs/physics.md §7: nominal +θ has ω(0) = 0.1912 rad/s, COM velocity (−0.0004, −0.0215) m/s, slide/slide."""
-    (s,) = solve_contacts(primitive_problem(scenario, part, "theta+")).solutions(0)
+    (s,) = solve_contacts_reference(primitive_problem(scenario, part, "theta+")).solutions(0)
     assert s.modes == (SLN, SLN)
     assert s.twist[2] == pytest.approx(0.1912, abs=5e-5)
     np.testing.assert_allclose(s.twist[:2], (-0.0004, -0.0215), atol=5e-5)
     np.testing.assert_allclose(s.lambda_n, (6.32, 6.06), atol=5e-3)
-    (m,) = solve_contacts(primitive_problem(scenario, part, "theta-")).solutions(0)
+    (m,) = solve_contacts_reference(primitive_problem(scenario, part, "theta-")).solutions(0)
     assert m.modes == (SLP, SLP)
     # −θ is the mirror image of +θ about y = x: ω flips, v swaps components.
     assert m.twist[2] == pytest.approx(-s.twist[2], abs=1e-9)
@@ -89,8 +82,8 @@ def test_part_floor_friction_scales_forces_and_leaves_motion_unchanged(scenario:
     base = random_problems(scenario, part, 12, seed=7, velocity_error_m_s=0.01)
     for p in base:
         scaled = dataclasses.replace(p, support_friction=2.5 * p.support_friction)
-        a = solve_contacts(p).solutions(0)
-        b = solve_contacts(scaled).solutions(0)
+        a = solve_contacts_reference(p).solutions(0)
+        b = solve_contacts_reference(scaled).solutions(0)
         assert len(a) == len(b)
         for sa, sb in zip(a, b, strict=True):
             assert sa.modes == sb.modes
@@ -103,15 +96,15 @@ def test_robot_speed_scales_the_twist_and_not_the_forces(scenario: Scenario, par
     """Without the gap term ξ is 1-homogeneous in the robot velocities (the regularised friction keeps it exact)."""
     for p in random_problems(scenario, part, 12, seed=8, velocity_error_m_s=0.01):
         fast = dataclasses.replace(p, normal_rhs=3.0 * p.normal_rhs, tangent_rhs=3.0 * p.tangent_rhs)
-        a = solve_contacts(p).solutions(0)
-        b = solve_contacts(fast).solutions(0)
+        a = solve_contacts_reference(p).solutions(0)
+        b = solve_contacts_reference(fast).solutions(0)
         assert len(a) == len(b)
         for sa, sb in zip(a, b, strict=True):
             np.testing.assert_allclose(sb.twist, 3.0 * np.array(sa.twist), rtol=1e-7, atol=1e-11)
             np.testing.assert_allclose(sb.lambda_n, sa.lambda_n, rtol=1e-6, atol=1e-8)
 
 
-@pytest.mark.parametrize("solve", [solve_contacts, solve_contacts_compiled], ids=["numpy", "compiled"])
+@pytest.mark.parametrize("solve", [solve_contacts_reference, solve_contacts], ids=["numpy", "compiled"])
 @pytest.mark.parametrize("seed", [11, 12])
 def test_every_solution_satisfies_the_complementarity_system(
     scenario: Scenario, part: PartGeometry, seed: int, solve: Callable[[ContactProblem], ContactSolutions]
@@ -137,8 +130,8 @@ def test_an_independent_multistart_solver_finds_no_missed_solution(scenario: Sce
     missed = []
     found = 0
     for i, p in enumerate(problems):
-        mine = [np.array(s.twist) for s in solve_contacts_compiled(p).solutions(0)]
-        reference = [np.array(s.twist) for s in solve_contacts(p).solutions(0)]
+        mine = [np.array(s.twist) for s in solve_contacts(p).solutions(0)]
+        reference = [np.array(s.twist) for s in solve_contacts_reference(p).solutions(0)]
         assert len(mine) == len(reference)
         assert all(np.array_equal(a, b) for a, b in zip(mine, reference, strict=True))
         scale = np.array([1.0, 1.0, float(p.length_scale_m[0])])
@@ -159,9 +152,9 @@ def test_an_independent_multistart_solver_finds_no_missed_solution(scenario: Sce
 def test_batched_solve_equals_one_problem_at_a_time(scenario: Scenario, part: PartGeometry) -> None:
     """A batch must not mix its problems: the same solutions as solving each alone."""
     problems = random_problems(scenario, part, 40, seed=31, velocity_error_m_s=0.03)
-    together = solve_contacts(stack_problems(problems))
+    together = solve_contacts_reference(stack_problems(problems))
     for b, p in enumerate(problems):
-        alone = solve_contacts(p)
+        alone = solve_contacts_reference(p)
         assert np.array_equal(alone.distinct[0], together.distinct[b])
         np.testing.assert_allclose(
             together.twist[b][together.distinct[b]], alone.twist[0][alone.distinct[0]], rtol=0, atol=1e-12
@@ -171,9 +164,9 @@ def test_batched_solve_equals_one_problem_at_a_time(scenario: Scenario, part: Pa
 def test_warm_start_changes_iterations_not_results(scenario: Scenario, part: PartGeometry) -> None:
     """`warm_start` only speeds the single-contact minimisation up."""
     batch = stack_problems(random_problems(scenario, part, 30, seed=41, velocity_error_m_s=0.05))
-    cold = solve_contacts(batch)
+    cold = solve_contacts_reference(batch)
     other = stack_problems(random_problems(scenario, part, 30, seed=42, velocity_error_m_s=0.05))
-    warm = solve_contacts(batch, warm_start=solve_contacts(other).plane_twists)
+    warm = solve_contacts_reference(batch, warm_start=solve_contacts_reference(other).plane_twists)
     assert np.array_equal(cold.distinct, warm.distinct)
     np.testing.assert_allclose(
         np.where(cold.distinct[..., None], cold.twist, 0.0),
@@ -186,7 +179,7 @@ def test_robots_moving_away_leave_the_part_at_rest(scenario: Scenario, part: Par
     """Both contacts open: the only solution is ξ = 0 with no force."""
     p = primitive_problem(scenario, part, "x+")
     away = dataclasses.replace(p, normal_rhs=-np.abs(p.normal_rhs), tangent_rhs=0.0 * p.tangent_rhs)
-    (s,) = solve_contacts(away).solutions(0)
+    (s,) = solve_contacts_reference(away).solutions(0)
     assert s.twist == (0.0, 0.0, 0.0)
     assert s.lambda_n == (0.0, 0.0)
 
@@ -195,7 +188,7 @@ def test_a_lone_pusher_drives_the_part_through_one_contact(scenario: Scenario, p
     """With robot 2 inactive, every solution has contact 2 separated and satisfies the equations."""
     p = primitive_problem(scenario, part, "y+")
     lone = dataclasses.replace(p, active=np.array([[True, False]]))
-    sols = solve_contacts(lone).solutions(0)
+    sols = solve_contacts_reference(lone).solutions(0)
     assert sols
     for s in sols:
         assert s.lambda_n[1] == 0.0

@@ -45,7 +45,7 @@ def test_each_cause_and_its_precedence(scenario: Scenario, part: PartGeometry) -
     _, prim = scenario_primitive(scenario, "x+")
     limits = PhiLimits.from_scenario(scenario, part, 0.3)
     from sim_backend.mechanics.contact_problem import ContactGeometry
-    from sim_backend.mechanics.contact_solver import ContactSolutions
+    from sim_backend.mechanics.contact_types import ContactSolutions
 
     B, C = 7, 5
     valid = np.ones((B, C), dtype=bool)

@@ -20,7 +20,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from sim_backend.mechanics.compiled_solver import solve_contacts_compiled
+from sim_backend.mechanics.compiled_solver import solve_contacts
 from tandem.cli.options import add_json_option, add_scenario_options, emit_json, existing_file, scenario_from_args
 from tandem.config.contact_input import ContactInput, build_contact_problem, read_contact_input
 
@@ -28,7 +28,7 @@ from tandem.config.contact_input import ContactInput, build_contact_problem, rea
 def solve_input(cfg: ContactInput) -> dict[str, Any]:
     """Every solution of the configuration, as the `--json` object."""
     problem, geometry = build_contact_problem(cfg)
-    solutions = solve_contacts_compiled(problem)
+    solutions = solve_contacts(problem)
     out = []
     for s in solutions.solutions(0):
         out.append(

@@ -1,4 +1,6 @@
-"""Exact quasi-static two-contact solver by contact-mode enumeration (paper Eqs. 2–7, docs/physics.md §2.3).
+"""The numpy reference of the contact solver (the product runs `compiled_solver.solve_contacts`), bit for bit.
+
+Exact quasi-static two-contact solver by contact-mode enumeration (paper Eqs. 2–7, docs/physics.md §2.3).
 
 Model. Unknowns are the part twist ξ = (v_x, v_y, ω) [m/s, m/s, rad/s; world frame, COM velocity] and, per
 robot contact j, the normal and tangential contact forces λ_n,j, λ_t,j [N] along the inward normal n_j
@@ -33,202 +35,36 @@ Everything is batched over a leading sample axis B; a single problem is a batch 
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
-from enum import IntEnum, StrEnum
 from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 from geometry.linalg import F64, cross3, dot, solve3_cols, solve3_rows
+from sim_backend.mechanics.contact_types import (
+    ALL_GROUPS,
+    B8,
+    DEFAULT_SETTINGS,
+    K1_PAIRS,
+    K2_PAIRS,
+    K3_PAIRS,
+    PLANE_STEP_LADDER,
+    SEP,
+    SLN,
+    SLP,
+    STICK,
+    ContactMode,
+    ContactProblem,
+    ContactSolutions,
+    ModeGroup,
+    SolverSettings,
+    scan_tangents,
+)
 from sim_backend.mechanics.support_friction import friction_wrench, support_velocities
 
-B8 = NDArray[np.bool_]
-I8 = NDArray[np.int8]
-
-
-class ContactMode(IntEnum):
-    """Mode of one robot–part contact."""
-
-    SEP = 0
-    STICK = 1
-    SLP = 2  # sliding with v_t > 0, friction λ_t = −μ_c λ_n
-    SLN = 3  # sliding with v_t < 0, friction λ_t = +μ_c λ_n
-
-    @property
-    def label(self) -> str:
-        """Short lowercase name used in JSON output (`sep`, `stick`, `slp`, `sln`)."""
-        return self.name.lower()
-
-
-SEP, STICK, SLP, SLN = ContactMode.SEP, ContactMode.STICK, ContactMode.SLP, ContactMode.SLN
 # λ_t = slide_sign · μ_c · λ_n for a sliding contact.
 _SLIDE_SIGN = {SLP: -1.0, SLN: 1.0}
-
-_K3 = ((STICK, SLP), (STICK, SLN), (SLP, STICK), (SLN, STICK))
-_K2 = ((SLP, SLP), (SLP, SLN), (SLN, SLP), (SLN, SLN), (STICK, SEP), (SEP, STICK))
-_K1 = ((SLP, SEP), (SLN, SEP), (SEP, SLP), (SEP, SLN))
-
-
-@dataclass(frozen=True)
-class ContactProblem:
-    """A batch of instantaneous two-contact problems.
-
-    Attributes:
-        normal_rows: N_j, `(B, 2, 3)` [1, 1, m].
-        tangent_rows: T_j, `(B, 2, 3)`.
-        normal_rhs: b_n,j, `(B, 2)` [m/s]: N_j ξ = b_n,j when the contact is closed.
-        tangent_rhs: b_t,j, `(B, 2)` [m/s]: v_t,j = T_j ξ − b_t,j.
-        active: `(B, 2)`: contacts that may carry force (the others are forced to `sep`).
-        support_offsets: a_i, `(B, 3, 2)` [m; world frame, from the COM].
-        support_friction: μ_s w_i, `(B, 3)` [N].
-        mu_c: robot–part friction coefficient, `(B,)`.
-        length_scale_m: L of the friction regulariser |ξ̃|² = |v|² + (L ω)², `(B,)` [m].
-        smoothing: dimensionless ε of the regularised support friction (see `support_friction`).
-    """
-
-    normal_rows: F64
-    tangent_rows: F64
-    normal_rhs: F64
-    tangent_rhs: F64
-    active: B8
-    support_offsets: F64
-    support_friction: F64
-    mu_c: F64
-    length_scale_m: F64
-    smoothing: float
-
-    @property
-    def batch(self) -> int:
-        """Number of problems B."""
-        return int(self.normal_rows.shape[0])
-
-    def take(self, index: NDArray[np.intp] | slice) -> ContactProblem:
-        """The sub-batch at `index` (fancy index or slice along B)."""
-        return ContactProblem(
-            normal_rows=self.normal_rows[index],
-            tangent_rows=self.tangent_rows[index],
-            normal_rhs=self.normal_rhs[index],
-            tangent_rhs=self.tangent_rhs[index],
-            active=self.active[index],
-            support_offsets=self.support_offsets[index],
-            support_friction=self.support_friction[index],
-            mu_c=self.mu_c[index],
-            length_scale_m=self.length_scale_m[index],
-            smoothing=self.smoothing,
-        )
-
-
-@dataclass(frozen=True)
-class SolverSettings:
-    """Numerical settings of the enumeration.
-
-    Attributes:
-        scan_points_per_support: grid points per support in the k = 2 root scan (3× this in all).
-        max_roots_per_mode: roots kept per k = 2 mode; more set `truncated` (never silently).
-        tol_velocity_m_s: slack on velocity inequalities and on k = 4 consistency [m/s].
-        tol_force_N: slack on force inequalities [N].
-        merge_tol_m_s: twists closer than this (ω scaled by the support radius) are one solution [m/s].
-        residual_tol_N: candidates whose equilibrium residual exceeds this are discarded as unconverged [N].
-        chunk: problems solved per vectorised chunk (bounds temporary memory).
-    """
-
-    scan_points_per_support: int = 32
-    max_roots_per_mode: int = 4
-    tol_velocity_m_s: float = 1e-9
-    tol_force_N: float = 1e-9
-    merge_tol_m_s: float = 1e-7
-    residual_tol_N: float = 2.5e-9
-    chunk: int = 256
-
-
-DEFAULT_SETTINGS = SolverSettings()
-
-
-@dataclass(frozen=True)
-class ContactSolution:
-    """One solution of one problem (a plain view of a `ContactSolutions` slot).
-
-    Attributes:
-        twist: (v_x, v_y, ω) [m/s, m/s, rad/s; world frame].
-        lambda_n: normal forces [N]. For a statically indeterminate `stick/stick` solution, the minimum-norm
-            member of the force family.
-        lambda_t: tangential forces [N].
-        modes: contact modes.
-        lambda_n_range: per contact (min, max) normal force over the force family (a point when determinate).
-        force_max: per contact largest |F| over the family [N] (inf if the family is unbounded).
-    """
-
-    twist: tuple[float, float, float]
-    lambda_n: tuple[float, float]
-    lambda_t: tuple[float, float]
-    modes: tuple[ContactMode, ContactMode]
-    lambda_n_range: tuple[tuple[float, float], tuple[float, float]]
-    force_max: tuple[float, float]
-
-    @property
-    def indeterminate(self) -> bool:
-        """Whether the contact forces form a family (only `stick/stick`)."""
-        return any(hi - lo > 0.0 for lo, hi in self.lambda_n_range) or self.modes == (STICK, STICK)
-
-
-@dataclass(frozen=True)
-class ContactSolutions:
-    """All candidate solutions of a batch; slot c of every sample holds the same mode pair.
-
-    Attributes:
-        valid: `(B, C)` slots that solve the problem.
-        distinct: `(B, C)` valid slots that are not a duplicate (same twist) of an earlier slot.
-        twist: `(B, C, 3)`.
-        lambda_n, lambda_t: `(B, C, 2)` [N].
-        lambda_n_min, lambda_n_max: `(B, C, 2)` normal-force range over the force family [N].
-        force_max: `(B, C, 2)` largest contact force magnitude over the family [N].
-        modes: `(C, 2)` mode pair of each slot.
-        truncated: `(B,)` solutions may be missing: a k = 2 mode had more roots than `max_roots_per_mode`, or a
-            single-contact minimisation did not converge. Counted by every caller, never silent.
-        plane_twists: `(B, 4, 3)` single-contact plane minimisers; pass as `warm_start` to the next solve of
-            nearby problems (the next time step) to save iterations. Results do not depend on it.
-    """
-
-    valid: B8
-    distinct: B8
-    twist: F64
-    lambda_n: F64
-    lambda_t: F64
-    lambda_n_min: F64
-    lambda_n_max: F64
-    force_max: F64
-    modes: I8
-    truncated: B8
-    plane_twists: F64
-
-    def count(self) -> NDArray[np.int64]:
-        """Number of distinct solutions per problem, `(B,)`."""
-        return cast(NDArray[np.int64], np.sum(self.distinct, axis=-1).astype(np.int64))
-
-    def solutions(self, b: int = 0) -> list[ContactSolution]:
-        """The distinct solutions of problem `b`, in slot order."""
-        out = []
-        for c in np.flatnonzero(self.distinct[b]):
-            out.append(
-                ContactSolution(
-                    twist=(
-                        float(self.twist[b, c, 0]),
-                        float(self.twist[b, c, 1]),
-                        float(self.twist[b, c, 2]),
-                    ),
-                    lambda_n=(float(self.lambda_n[b, c, 0]), float(self.lambda_n[b, c, 1])),
-                    lambda_t=(float(self.lambda_t[b, c, 0]), float(self.lambda_t[b, c, 1])),
-                    modes=(ContactMode(int(self.modes[c, 0])), ContactMode(int(self.modes[c, 1]))),
-                    lambda_n_range=(
-                        (float(self.lambda_n_min[b, c, 0]), float(self.lambda_n_max[b, c, 0])),
-                        (float(self.lambda_n_min[b, c, 1]), float(self.lambda_n_max[b, c, 1])),
-                    ),
-                    force_max=(float(self.force_max[b, c, 0]), float(self.force_max[b, c, 1])),
-                )
-            )
-        return out
 
 
 @dataclass
@@ -272,7 +108,7 @@ def _pair(first: F64, second: F64, first_is_contact0: NDArray[np.bool_] | bool) 
 def _solve_k3(p: ContactProblem, s: SolverSettings) -> _Group:
     j = np.array([0, 0, 1, 1])
     k = 1 - j
-    sign = np.array([_SLIDE_SIGN[m[1 - jj]] for m, jj in zip(_K3, j, strict=True)])
+    sign = np.array([_SLIDE_SIGN[m[1 - jj]] for m, jj in zip(K3_PAIRS, j, strict=True)])
     N, T = p.normal_rows, p.tangent_rows
     Nj, Tj, Nk, Tk = N[:, j], T[:, j], N[:, k], T[:, k]
     mu = p.mu_c[:, None]
@@ -294,7 +130,7 @@ def _solve_k3(p: ContactProblem, s: SolverSettings) -> _Group:
     ok &= (ln_k >= -s.tol_force_N) & (-sign * vt_k >= -s.tol_velocity_m_s)
     ok &= p.active[:, j] & p.active[:, k]
     j0 = j == 0
-    return _determinate(ok, xi, _pair(ln_j, ln_k, j0), _pair(lt_j, lt_k, j0), list(_K3))
+    return _determinate(ok, xi, _pair(ln_j, ln_k, j0), _pair(lt_j, lt_k, j0), list(K3_PAIRS))
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -380,13 +216,6 @@ def _scan_grid(ln: _Line, per_support: int) -> F64:
     width = np.maximum(width, 1e-15 * (1.0 + np.abs(centre)))
     grid = centre[..., None] + width[..., None] * scan_tangents(per_support)
     return np.sort(grid.reshape((*grid.shape[:-2], -1)), axis=-1)
-
-
-@functools.cache
-def scan_tangents(per_support: int) -> F64:
-    """tan β on the scan's uniform β grid of `per_support` points in (−π/2, π/2), shared by both solvers."""
-    beta = (np.arange(per_support) + 0.5) / per_support * np.pi - 0.5 * np.pi
-    return np.tan(beta)
 
 
 def _golden_extremum(lo: F64, hi: F64, sgn: F64, ln: _Line, iterations: int = 30) -> F64:
@@ -490,7 +319,7 @@ def _solve_k2(p: ContactProblem, s: SolverSettings) -> tuple[_Group, B8]:
     bn, bt = p.normal_rhs, p.tangent_rhs
     mu = p.mu_c[:, None]
     rows0, rows1, rhs0, rhs1, cols0, cols1 = [], [], [], [], [], []
-    for m in _K2:
+    for m in K2_PAIRS:
         if m[0] != STICK and m[1] != STICK:  # slide + slide
             rows0.append(N[:, 0])
             rows1.append(N[:, 1])
@@ -544,11 +373,11 @@ def _solve_k2(p: ContactProblem, s: SolverSettings) -> tuple[_Group, B8]:
     valid = slot_ok & ok[..., None] & (_norm(resid) <= s.residual_tol_N * (1.0 + np.sum(fw, axis=-1))[..., None])
 
     B = p.batch
-    lam_n = np.zeros((B, len(_K2), R, 2))
-    lam_t = np.zeros((B, len(_K2), R, 2))
+    lam_n = np.zeros((B, len(K2_PAIRS), R, 2))
+    lam_t = np.zeros((B, len(K2_PAIRS), R, 2))
     tf, tv = s.tol_force_N, s.tol_velocity_m_s
     muR = p.mu_c[:, None]
-    for mi, m in enumerate(_K2):
+    for mi, m in enumerate(K2_PAIRS):
         l0, l1 = lam0[:, mi], lam1[:, mi]
         xm = xi[:, mi]
         if m[0] != STICK and m[1] != STICK:
@@ -568,7 +397,7 @@ def _solve_k2(p: ContactProblem, s: SolverSettings) -> tuple[_Group, B8]:
             lam_n[:, mi, :, j] = l0
             lam_t[:, mi, :, j] = l1
         valid[:, mi] &= cond
-    modes = [m for m in _K2 for _ in range(R)]
+    modes = [m for m in K2_PAIRS for _ in range(R)]
     group = _determinate(
         valid.reshape(B, -1),
         xi.reshape(B, -1, 3),
@@ -598,10 +427,6 @@ def _plane_basis(gs: F64) -> tuple[F64, F64]:
 def snorm_of(v: F64) -> F64:
     """Euclidean norms of the rows of `v`."""
     return cast(F64, np.sqrt(np.sum(v * v, axis=-1)))
-
-
-# Step lengths tried when the full Newton step fails the Armijo test.
-_LADDER = 0.25 ** np.arange(1, 26)
 
 
 def _sum_of_norms(beta: F64, p0: F64, Q: F64, fw: F64, r0: F64, e2: float) -> F64:
@@ -698,11 +523,11 @@ def _minimise_on_plane(beta: F64, p0: F64, Q: F64, fw: F64, r0: F64, e2: float, 
         t = np.ones(work.size)
         pending = np.flatnonzero((ft > f0 + 1e-4 * gstep) & resolved & good)
         if pending.size:
-            ladder = _LADDER[None, :]
+            ladder = PLANE_STEP_LADDER[None, :]
             trial_p = b[pending, None, :] + ladder[..., None] * step[pending, None, :]
             ft_p = _sum_of_norms(trial_p, P[pending], q[pending], w[pending], r[pending], e2)
             armijo = ft_p <= f0[pending, None] + 1e-4 * ladder * gstep[pending, None]
-            t[pending] = np.where(np.any(armijo, axis=-1), _LADDER[np.argmax(armijo, axis=-1)], 0.0)
+            t[pending] = np.where(np.any(armijo, axis=-1), PLANE_STEP_LADDER[np.argmax(armijo, axis=-1)], 0.0)
             # Where not even a tiny Newton step decreases f, fall back to a steepest-descent ladder.
             stuck = pending[t[pending] == 0.0]
             if stuck.size:
@@ -715,7 +540,7 @@ def _minimise_on_plane(beta: F64, p0: F64, Q: F64, fw: F64, r0: F64, e2: float, 
                 ok_s = ft_s < f0[stuck, None]
                 pick = np.argmax(ok_s, axis=-1)
                 step[stuck] = down
-                t[stuck] = np.where(np.any(ok_s, axis=-1), _LADDER[pick], 0.0)
+                t[stuck] = np.where(np.any(ok_s, axis=-1), PLANE_STEP_LADDER[pick], 0.0)
         beta[work] = b + t[:, None] * step
     return beta.reshape((*lead, 2)), converged.reshape(lead)
 
@@ -732,7 +557,7 @@ def _solve_k1(p: ContactProblem, s: SolverSettings, warm_start: F64 | None) -> t
     """
     j = np.array([0, 0, 1, 1])
     k = 1 - j
-    sign = np.array([_SLIDE_SIGN[m[jj]] for m, jj in zip(_K1, j, strict=True)])
+    sign = np.array([_SLIDE_SIGN[m[jj]] for m, jj in zip(K1_PAIRS, j, strict=True)])
     N, T = p.normal_rows, p.tangent_rows
     mu = p.mu_c[:, None]
     g = N[:, j] + (sign * mu)[..., None] * T[:, j]  # (B, 4, 3)
@@ -785,7 +610,7 @@ def _solve_k1(p: ContactProblem, s: SolverSettings, warm_start: F64 | None) -> t
     ok &= p.active[:, j] & ((vn_other >= -s.tol_velocity_m_s) | ~p.active[:, k])
     zero = np.zeros_like(lam)
     j0 = j == 0
-    group = _determinate(ok, xi, _pair(lam, zero, j0), _pair(sign * mu * lam, zero, j0), list(_K1))
+    group = _determinate(ok, xi, _pair(lam, zero, j0), _pair(sign * mu * lam, zero, j0), list(K1_PAIRS))
     return group, xi_star, np.any(unconverged, axis=-1)
 
 
@@ -976,38 +801,12 @@ def _merge(groups: list[_Group], length: F64, truncated: B8, plane_twists: F64, 
     )
 
 
-class ModeGroup(StrEnum):
-    """The mode pairs solved together, by the rank k of their kinematic rows."""
-
-    STICK_STICK = "k4"
-    STICK_SLIDE = "k3"
-    TWO_ROWS = "k2"  # slide + slide, stick + sep
-    ONE_SLIDE = "k1"  # slide + sep
-    FREE = "k0"  # sep + sep
-
-
-ALL_GROUPS: frozenset[ModeGroup] = frozenset(ModeGroup)
-
-
-def mode_group(modes: tuple[ContactMode, ContactMode]) -> ModeGroup:
-    """The group that solves mode pair `modes`."""
-    for group, members in (
-        (ModeGroup.STICK_STICK, [(STICK, STICK)]),
-        (ModeGroup.STICK_SLIDE, _K3),
-        (ModeGroup.TWO_ROWS, _K2),
-        (ModeGroup.ONE_SLIDE, _K1),
-    ):
-        if modes in members:
-            return group
-    return ModeGroup.FREE
-
-
 def _solve_chunk(
     p: ContactProblem, s: SolverSettings, warm_start: F64 | None, groups: frozenset[ModeGroup]
 ) -> ContactSolutions:
     truncated = np.zeros(p.batch, dtype=bool)
     unconverged = np.zeros(p.batch, dtype=bool)
-    plane_twists = np.full((p.batch, len(_K1), 3), np.nan) if warm_start is None else warm_start
+    plane_twists = np.full((p.batch, len(K1_PAIRS), 3), np.nan) if warm_start is None else warm_start
     # Slot order puts the most determinate description of a motion first, so merging keeps it.
     found = []
     if ModeGroup.STICK_STICK in groups:
@@ -1025,7 +824,7 @@ def _solve_chunk(
     return _merge(found, p.length_scale_m, truncated | unconverged, plane_twists, s)
 
 
-def solve_contacts(
+def solve_contacts_reference(
     problem: ContactProblem,
     settings: SolverSettings = DEFAULT_SETTINGS,
     warm_start: F64 | None = None,
