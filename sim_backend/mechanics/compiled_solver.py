@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import os
 import threading
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -1034,40 +1034,66 @@ def _solve_k4(
 # One problem, then a batch.
 
 
+class Batch(NamedTuple):
+    """The problems of a batch as the kernels read them (`ContactProblem`'s arrays, contiguous, B first)."""
+
+    N: F64  # normal rows, (B, 2, 3)
+    T: F64  # tangent rows, (B, 2, 3)
+    bn: F64  # normal right-hand sides, (B, 2)
+    bt: F64  # tangent right-hand sides, (B, 2)
+    active: Any  # (B, 2) bool
+    a: F64  # support offsets, (B, 3, 2)
+    fw: F64  # support friction μ_s w_i, (B, 3)
+    mu: F64  # robot–part friction, (B,)
+    length: F64  # regulariser length scale, (B,)
+
+
+class Grids(NamedTuple):
+    """The solver's constant grids: the k = 2 scan's tan β, the k = 1 search directions and step ladder."""
+
+    tan_beta: F64
+    dirs: F64
+    ladder: F64
+
+
+class Tolerances(NamedTuple):
+    """The numerical settings the kernels read (`SolverSettings` and the problem's smoothing)."""
+
+    eps: float  # support-friction smoothing
+    max_roots: int
+    tf: float  # force slack [N]
+    tv: float  # velocity slack [m/s]
+    rtol: float  # residual tolerance [N]
+    merge_tol: float  # twist merge tolerance [m/s]
+
+
+class Out(NamedTuple):
+    """Every output array of a batch, in the order `solutions_of` takes them (C slots per problem)."""
+
+    valid: Any  # (B, C) bool
+    distinct: Any  # (B, C) bool
+    twist: F64  # (B, C, 3)
+    lam_n: F64  # (B, C, 2)
+    lam_t: F64  # (B, C, 2)
+    ln_min: F64  # (B, C, 2)
+    ln_max: F64  # (B, C, 2)
+    force_max: F64  # (B, C, 2)
+    plane: F64  # (B, PLANE_SLOTS, 3)
+    truncated: Any  # (B,) bool
+
+
 @kernel
 def _solve_one(
-    N: F64,
-    T: F64,
-    bn: F64,
-    bt: F64,
-    active: Any,
-    a: F64,
-    fw: F64,
-    mu: float,
-    length: float,
-    eps: float,
-    tan_beta: F64,
-    dirs: F64,
-    ladder: F64,
-    warm: F64,
-    has_warm: bool,
-    max_roots: int,
-    tf: float,
-    tv: float,
-    rtol: float,
-    merge_tol: float,
-    valid: Any,
-    distinct: Any,
-    twist: F64,
-    lam_n: F64,
-    lam_t: F64,
-    ln_min: F64,
-    ln_max: F64,
-    force_max: F64,
-    plane: F64,
-    groups: int,
-    ws: F64,
+    b: int, p: Batch, g: Grids, tol: Tolerances, warm_all: F64, has_warm: bool, out: Out, groups: int, ws: F64
 ) -> bool:
+    # One problem's views, under the names of the equations (the sub-kernels take them one by one).
+    N, T, bn, bt, active, a, fw = p.N[b], p.T[b], p.bn[b], p.bt[b], p.active[b], p.a[b], p.fw[b]
+    mu, length = p.mu[b], p.length[b]
+    tan_beta, dirs, ladder = g.tan_beta, g.dirs, g.ladder
+    eps, max_roots, tf, tv, rtol, merge_tol = tol.eps, tol.max_roots, tol.tf, tol.tv, tol.rtol, tol.merge_tol
+    warm = warm_all[b]
+    valid, distinct, twist, lam_n, lam_t = out.valid[b], out.distinct[b], out.twist[b], out.lam_n[b], out.lam_t[b]
+    ln_min, ln_max, force_max, plane = out.ln_min[b], out.ln_max[b], out.force_max[b], out.plane[b]
     C = valid.shape[0]
     R = max_roots + ROOT_SLACK
     if groups & G_K4:
@@ -1157,80 +1183,29 @@ def _solve_one(
 
 @kernel
 def _solve_range(
-    lo: int,
-    hi: int,
-    N: F64,
-    T: F64,
-    bn: F64,
-    bt: F64,
-    active: Any,
-    a: F64,
-    fw: F64,
-    mu: F64,
-    length: F64,
-    eps: float,
-    tan_beta: F64,
-    dirs: F64,
-    ladder: F64,
-    warm: F64,
-    has_warm: bool,
-    max_roots: int,
-    tf: float,
-    tv: float,
-    rtol: float,
-    merge_tol: float,
-    valid: Any,
-    distinct: Any,
-    twist: F64,
-    lam_n: F64,
-    lam_t: F64,
-    ln_min: F64,
-    ln_max: F64,
-    force_max: F64,
-    plane: F64,
-    truncated: Any,
-    groups: int,
+    lo: int, hi: int, p: Batch, g: Grids, tol: Tolerances, warm: F64, has_warm: bool, out: Out, groups: int
 ) -> None:
     # One scratch buffer for every problem's temporaries: an allocation per problem costs as much as a mode.
-    ws = np.empty(1024 + 4 * 3 * tan_beta.shape[0] + 8 * (max_roots + 2))
+    ws = np.empty(1024 + 4 * 3 * g.tan_beta.shape[0] + 8 * (tol.max_roots + 2))
     for b in range(lo, hi):
-        truncated[b] = _solve_one(
-            N[b],
-            T[b],
-            bn[b],
-            bt[b],
-            active[b],
-            a[b],
-            fw[b],
-            mu[b],
-            length[b],
-            eps,
-            tan_beta,
-            dirs,
-            ladder,
-            warm[b],
-            has_warm,
-            max_roots,
-            tf,
-            tv,
-            rtol,
-            merge_tol,
-            valid[b],
-            distinct[b],
-            twist[b],
-            lam_n[b],
-            lam_t[b],
-            ln_min[b],
-            ln_max[b],
-            force_max[b],
-            plane[b],
-            groups,
-            ws,
-        )
+        out.truncated[b] = _solve_one(b, p, g, tol, warm, has_warm, out, groups, ws)
 
 
 @parallel_kernel
 def _solve_batch_parallel(
+    p: Batch, g: Grids, tol: Tolerances, warm: F64, has_warm: bool, out: Out, groups: int, chunks: int
+) -> None:
+    B = p.N.shape[0]
+    for c in numba.prange(chunks):
+        _solve_range(c * B // chunks, (c + 1) * B // chunks, p, g, tol, warm, has_warm, out, groups)
+
+
+# The entry from Python takes its arrays one by one and packs them here: numba types a tuple argument in Python
+# on every call (arrays have a C fast path), and tuples built in Python cost a tenth of the single-problem rate
+# (measured on 512 single solves, best of 15: 22.7-24.6k against 25.5-27.6k a second). Inside numba they cost
+# nothing (the batched rate is unchanged).
+@kernel
+def _solve_entry(
     N: F64,
     T: F64,
     bn: F64,
@@ -1264,43 +1239,14 @@ def _solve_batch_parallel(
     groups: int,
     chunks: int,
 ) -> None:
-    B = N.shape[0]
-    for c in numba.prange(chunks):
-        _solve_range(
-            c * B // chunks,
-            (c + 1) * B // chunks,
-            N,
-            T,
-            bn,
-            bt,
-            active,
-            a,
-            fw,
-            mu,
-            length,
-            eps,
-            tan_beta,
-            dirs,
-            ladder,
-            warm,
-            has_warm,
-            max_roots,
-            tf,
-            tv,
-            rtol,
-            merge_tol,
-            valid,
-            distinct,
-            twist,
-            lam_n,
-            lam_t,
-            ln_min,
-            ln_max,
-            force_max,
-            plane,
-            truncated,
-            groups,
-        )
+    p = Batch(N, T, bn, bt, active, a, fw, mu, length)
+    g = Grids(tan_beta, dirs, ladder)
+    tol = Tolerances(eps, max_roots, tf, tv, rtol, merge_tol)
+    out = Out(valid, distinct, twist, lam_n, lam_t, ln_min, ln_max, force_max, plane, truncated)
+    if chunks > 1:
+        _solve_batch_parallel(p, g, tol, warm, has_warm, out, groups, chunks)
+    else:
+        _solve_range(0, N.shape[0], p, g, tol, warm, has_warm, out, groups)
 
 
 solve_range_kernel = _solve_range
@@ -1348,24 +1294,16 @@ def solve_contacts(
     """
     B = problem.batch
     modes = slot_modes(settings.max_roots_per_mode)
-    C = modes.shape[0]
-    valid = np.zeros((B, C), dtype=np.bool_)
-    distinct = np.zeros((B, C), dtype=np.bool_)
-    twist = np.zeros((B, C, 3))
-    lam_n = np.zeros((B, C, 2))
-    lam_t = np.zeros((B, C, 2))
-    ln_min = np.zeros((B, C, 2))
-    ln_max = np.zeros((B, C, 2))
-    force_max = np.zeros((B, C, 2))
-    plane = np.full((B, PLANE_SLOTS, 3), np.nan)
-    truncated = np.zeros(B, dtype=np.bool_)
+    out = new_outputs(B, modes.shape[0])
     has_warm = warm_start is not None
-    warm = np.ascontiguousarray(warm_start, dtype=np.float64) if warm_start is not None else plane
-    f64 = np.ascontiguousarray
+    warm = np.ascontiguousarray(warm_start, dtype=np.float64) if warm_start is not None else out.plane
     threads = numba.get_num_threads() if B >= PARALLEL_MIN_BATCH else 1
     parallel = threads > 1 and _FORK_GUARD.usable() and _POOL.acquire(blocking=False)
+    f64 = np.ascontiguousarray
     try:
-        args = (
+        # Flat, in `_solve_entry`'s order: the problem's arrays, the grids, the warm start, the tolerances, the
+        # outputs (see `_solve_entry` for why not tuples).
+        _solve_entry(
             f64(problem.normal_rows, dtype=np.float64),
             f64(problem.tangent_rows, dtype=np.float64),
             f64(problem.normal_rhs, dtype=np.float64),
@@ -1386,31 +1324,34 @@ def solve_contacts(
             settings.tol_velocity_m_s,
             settings.residual_tol_N,
             settings.merge_tol_m_s,
-            valid,
-            distinct,
-            twist,
-            lam_n,
-            lam_t,
-            ln_min,
-            ln_max,
-            force_max,
-            plane,
-            truncated,
+            *out,
             group_bits(groups),
+            min(B, 8 * threads) if parallel else 1,
         )
-        if parallel:
-            _solve_batch_parallel(*args, min(B, 8 * threads))
-        else:
-            _solve_range(0, B, *args)
     finally:
         if parallel:
             _POOL.release()
-    return solutions_of((valid, distinct, twist, lam_n, lam_t, ln_min, ln_max, force_max, plane, truncated), modes)
+    return solutions_of(out, modes)
 
 
-def solutions_of(outputs: tuple[Any, ...], modes: np.ndarray[Any, np.dtype[np.int8]]) -> ContactSolutions:
-    """`ContactSolutions` from the kernels' output arrays, in their order: valid, distinct, twist, λ_n, λ_t,
-    λ_n min, λ_n max, force_max, plane minimisers, truncated (`compiled_step` returns the same ten first)."""
+def new_outputs(B: int, C: int) -> Out:
+    """Fresh output arrays for `B` problems of `C` slots (zeros; the plane minimisers NaN)."""
+    return Out(
+        valid=np.zeros((B, C), dtype=np.bool_),
+        distinct=np.zeros((B, C), dtype=np.bool_),
+        twist=np.zeros((B, C, 3)),
+        lam_n=np.zeros((B, C, 2)),
+        lam_t=np.zeros((B, C, 2)),
+        ln_min=np.zeros((B, C, 2)),
+        ln_max=np.zeros((B, C, 2)),
+        force_max=np.zeros((B, C, 2)),
+        plane=np.full((B, PLANE_SLOTS, 3), np.nan),
+        truncated=np.zeros(B, dtype=np.bool_),
+    )
+
+
+def solutions_of(outputs: Out, modes: np.ndarray[Any, np.dtype[np.int8]]) -> ContactSolutions:
+    """`ContactSolutions` from the kernels' output arrays (`compiled_step` returns the same `Out`)."""
     valid, distinct, twist, lam_n, lam_t, ln_min, ln_max, force_max, plane, truncated = outputs
     return ContactSolutions(
         valid=valid,

@@ -19,7 +19,15 @@ import numpy as np
 from geometry.linalg import F64
 from sim_backend.mechanics.compiled_kernel import kernel
 from sim_backend.mechanics.compiled_problem import geometry_batch, problem_batch
-from sim_backend.mechanics.compiled_solver import G_K1, closest_kernel, solve_range_kernel
+from sim_backend.mechanics.compiled_solver import (
+    G_K1,
+    Batch,
+    Grids,
+    Out,
+    Tolerances,
+    closest_kernel,
+    solve_range_kernel,
+)
 
 SOLVED, ENUMERATED = 1, 2
 """`step_world`'s outcomes: a group of the cascade had a solution; none had one and the full enumeration ran
@@ -67,13 +75,13 @@ def step_world(
     warm_in: F64,
     previous_twist: F64,
     order: Any,
-) -> tuple[Any, Any, F64, F64, F64, F64, F64, F64, F64, Any, Any, F64, int]:
+) -> tuple[Out, Any, F64, int]:
     """The persistent step of one world with an active contact and a previous state.
 
     `order` holds the group bit masks to try in turn (the previous group first, then the cascade); `all_bits`
-    the full enumeration's. Returns the solution arrays of the last group tried (valid, distinct, twist, λ_n,
-    λ_t, λ_n min/max, force_max, plane minimisers, truncated), as `solve_contacts` would return them
-    for that group, the slot and twist of the solution closest to `previous_twist`, and the outcome.
+    the full enumeration's. Returns the solution arrays of the last group tried (`Out`), as `solve_contacts`
+    would return them for that group, the slot and twist of the solution closest to `previous_twist`, and the
+    outcome.
     """
     m = normal.shape[1]
     radius, dt_s, contact_gap_m = params[P_RADIUS], params[P_DT], params[P_GAP]
@@ -107,6 +115,9 @@ def step_world(
         offsets,
         length,
     )
+    p = Batch(N, T, bn, bt, active, offsets, support_friction, mu, length)
+    g = Grids(tan_beta, dirs, ladder)
+    tol = Tolerances(eps, max_roots, params[P_TF], params[P_TV], params[P_RTOL], params[P_MERGE])
     C = slots
     valid = np.zeros((1, C), dtype=np.bool_)
     distinct = np.zeros((1, C), dtype=np.bool_)
@@ -118,6 +129,7 @@ def step_world(
     force_max = np.zeros((1, C, 2))
     plane = np.full((1, plane_slots, 3), np.nan)
     truncated = np.zeros(1, dtype=np.bool_)
+    out = Out(valid, distinct, twist, lam_n, lam_t, ln_min, ln_max, force_max, plane, truncated)
     chosen = np.empty(1, dtype=np.int64)
     chosen_twist = np.empty((1, 3))
     warm = np.empty((1, plane_slots, 3))
@@ -138,41 +150,7 @@ def step_world(
             force_max[:] = 0.0
             plane[:] = np.nan
             truncated[:] = False
-        solve_range_kernel(
-            0,
-            1,
-            N,
-            T,
-            bn,
-            bt,
-            active,
-            offsets,
-            support_friction,
-            mu,
-            length,
-            eps,
-            tan_beta,
-            dirs,
-            ladder,
-            warm,
-            has_warm,
-            max_roots,
-            params[P_TF],
-            params[P_TV],
-            params[P_RTOL],
-            params[P_MERGE],
-            valid,
-            distinct,
-            twist,
-            lam_n,
-            lam_t,
-            ln_min,
-            ln_max,
-            force_max,
-            plane,
-            truncated,
-            bits,
-        )
+        solve_range_kernel(0, 1, p, g, tol, warm, has_warm, out, bits)
         found = False
         for s in range(C):
             if distinct[0, s]:
@@ -181,21 +159,7 @@ def step_world(
         if found or i == passes:
             closest_kernel(twist, distinct, previous_twist, length_scale_m, chosen, chosen_twist)
             outcome = SOLVED if i < passes else ENUMERATED
-            return (
-                valid,
-                distinct,
-                twist,
-                lam_n,
-                lam_t,
-                ln_min,
-                ln_max,
-                force_max,
-                plane,
-                truncated,
-                chosen,
-                chosen_twist,
-                outcome,
-            )
+            return out, chosen, chosen_twist, outcome
         if bits & G_K1:
             # The plane minimisers of the single-slide group warm-start the groups after it.
             warm[:] = plane

@@ -429,8 +429,9 @@ def _persistent_compiled(
         prev_twist,
         _order(mode_group(previous.modes) if previous.modes is not None else None),
     )
-    solutions = solutions_of(out[:10], modes)
-    return ContactState(geometry, solutions, out[10], out[11], complete=out[12] == ENUMERATED)
+    outputs, chosen, twist, outcome = out
+    solutions = solutions_of(outputs, modes)
+    return ContactState(geometry, solutions, chosen, twist, complete=outcome == ENUMERATED)
 
 
 _STEP_CONSTANTS: dict[StepSettings, tuple[F64, int, F64, NDArray[np.int8]]] = {}
