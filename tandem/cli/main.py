@@ -78,7 +78,7 @@ EXIT_CODES: tuple[tuple[type[BaseException], str, int], ...] = (
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `tandem` console script."""
     words = sys.argv[1:] if argv is None else list(argv)
-    configure_process()  # before any command imports the compiled kernels
+    notes = configure_process()  # before any command imports the compiled kernels
     parser = build_parser(_named_command(words))
     args = parser.parse_args(words)
     logging.basicConfig(
@@ -86,6 +86,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
     )
+    for note in notes:
+        logging.getLogger("tandem.compute.process_settings").warning("%s", note)
     try:
         return int(args.run(args))
     except KeyboardInterrupt:

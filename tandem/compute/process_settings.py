@@ -15,7 +15,6 @@
 
 from __future__ import annotations
 
-import logging
 import os
 import tempfile
 from collections.abc import MutableMapping
@@ -23,7 +22,6 @@ from pathlib import Path
 
 from tandem.compute.allocator import keep_freed_outputs
 
-_log = logging.getLogger(__name__)
 CACHE_ENV = "NUMBA_CACHE_DIR"
 # A module of each package with cached kernels: numba caches beside the source of every @njit(cache=True).
 _KERNEL_PACKAGES = ("sim_backend.mechanics", "planner")
@@ -78,14 +76,24 @@ def numba_cache_dir(
         return None
     fallback = Path(tempfile.gettempdir()) / f"tandem-numba-{os.getuid() if hasattr(os, 'getuid') else 'user'}"
     env[CACHE_ENV] = str(fallback)
-    _log.info("the kernels' directory and the user cache are read-only: numba caches in %s", fallback)
     return str(fallback)
 
 
-def configure_process() -> None:
-    """Every process-wide setting of a Tandem process (idempotent; call before importing the kernels)."""
-    numba_cache_dir()
+def configure_process() -> list[str]:
+    """Every process-wide setting of a Tandem process (idempotent; call before importing the kernels).
+
+    Returns what the caller should log once its logging is set up (this runs before it is): one line per
+    setting that departs from the defaults a user would expect.
+    """
+    notes = []
+    cache = numba_cache_dir()
+    if cache is not None:
+        notes.append(
+            f"the compiled kernels' directory and the user cache are read-only: numba caches in {cache} "
+            f"(set {CACHE_ENV} to choose; the first command after a reboot compiles again)"
+        )
     keep_freed_outputs()
+    return notes
 
 
 def one_thread_per_process() -> None:

@@ -25,7 +25,8 @@ def load_world_kernels(scenario: Scenario) -> None:
 
 def main() -> int:
     """Compile (or load) every kernel; prints how long that took."""
-    configure_process()
+    for note in configure_process():
+        print(f"tandem: {note}", file=sys.stderr)
     started = time.perf_counter()
     from planner.robustness import verify_primitive
     from tandem.config.scenario_file import load_scenario

@@ -1,17 +1,8 @@
 """`tandem contact FILE.json [--scenario FILE]`: every solution of one quasi-static contact configuration.
 
-The input is read and checked by `tandem.config.contact_input` (the scenario loader's rules). Its keys (JSON
-object; units SI, angles rad):
-
-    polygon         [[x, y], ...]   part polygon [m; body frame, COM at the origin], listed clockwise
-    pose            [x, y, theta]   part pose in the world [m, m, rad]
-    supports        [[x, y] × 3]    support points [m; body frame]
-    mass_kg         number          part mass
-    mu_s, mu_c      number          part–floor and robot–part friction coefficients
-    robot_radius_m  number          robot disk radius
-    robots          [{"center": [x, y], "velocity": [vx, vy]} × 2]   [m; m/s; world frame]
-    optional: g_m_s2, contact_gap_m, smoothing (absent: the scenario's [mechanics] values, `--scenario`),
-              dt_s (absent: no gap/h term)
+The input (a JSON object in SI units; its keys are listed in `tandem.config.contact_input` and the README) is
+read and checked by `tandem.config.contact_input`, on the scenario loader's rules. Keys it leaves out of
+g_m_s2, contact_gap_m and smoothing are the scenario's `[mechanics]` values (`--scenario`).
 """
 
 from __future__ import annotations
