@@ -130,6 +130,10 @@ def test_the_written_scenario_reads_back_the_chosen_primitives_bit_for_bit(
     assert loaded.name == "l_shape_synth"
     text = out.read_text()
     assert "theta+: NOT ROBUST" in text or "theta+: robust" in text
+    # Written outside the package, the file extends the shipped input by name (it survives a reinstall elsewhere).
+    assert 'extends = "l_shape"' in text
+    beside = synthesized_scenario_text(scenario, source, SHIPPED_DIR / "x_synth.toml", results, (), 1, 16)
+    assert 'extends = "l_shape.toml"' in beside
 
 
 def test_an_array_item_override_cannot_be_carried_into_the_file() -> None:
