@@ -28,7 +28,7 @@ $(STAMP): pyproject.toml uv.lock
 	@$(PY) tools/lock.py bootstrap > $(VENV)/uv-requirement.txt
 	@test -x $(UV) && $(UV) --version | grep -qF "$$(cut -d' ' -f1 $(VENV)/uv-requirement.txt | cut -d= -f3)" || \
 	    $(PY) -m pip install --quiet --disable-pip-version-check --no-deps --require-hashes -r $(VENV)/uv-requirement.txt
-	$(UV) sync --frozen --quiet
+	$(UV) sync --frozen --quiet --compile-bytecode
 	@touch $(STAMP)
 
 # Re-resolve every package to its newest release (on purpose, never by accident); then `make test` and commit

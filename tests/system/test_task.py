@@ -15,8 +15,9 @@ from planner.path_planning import PartPath
 from planner.rotation_envelope import RotationEnvelope, rotation_envelope
 from planner.tracking import distance_to_polyline
 from tandem.cli.main import main
+from tandem.config.scenario_file import load_scenario
 from tandem.lockstep.trials import run_task
-from tandem.task.model import TaskModel
+from tandem.task.model import TaskModel, prepare_task
 from tests.conftest import REPO
 
 SHORT = REPO / "tests" / "data" / "short_task.toml"
@@ -98,14 +99,13 @@ def test_trials_command_summary(capsys: pytest.CaptureFixture[str]) -> None:
     assert all(r["primitives"] for r in out["results"])
 
 
-def test_robots_named_by_the_scenario_run_the_same_task(capsys: pytest.CaptureFixture[str]) -> None:
+def test_robots_named_by_the_scenario_run_the_same_task() -> None:
     """Issue 21: robot ids come from the scenario's `[robot] ids`; renaming the robots changes no outcome."""
-    runs = []
-    for names in (None, '["left", "right"]'):
-        extra = [] if names is None else ["--set", f"robot.ids={names}"]
-        assert main(["trials", str(SHORT), "--n", "1", "--jobs", "1", "--seed", "0", "--json", *extra]) == 0
-        runs.append(json.loads(capsys.readouterr().out.strip().splitlines()[-1])["results"][0])
-    default, renamed = runs
-    assert renamed["final_error_m"] == default["final_error_m"]
-    assert renamed["final_error_deg"] == default["final_error_deg"]
-    assert [p["primitive"] for p in renamed["primitives"]] == [p["primitive"] for p in default["primitives"]]
+    default = load_scenario(SHORT)
+    renamed = load_scenario(SHORT, ('robot.ids=["left", "right"]',))
+    assert renamed.robot_ids == ("left", "right")
+    model = prepare_task(default, 0)  # the path and envelopes do not depend on the robots' names
+    a, b = run_task(default, model, 0, 0), run_task(renamed, model, 0, 0)
+    assert b.final_error_m == a.final_error_m
+    assert b.final_error_deg == a.final_error_deg
+    assert b.primitives == a.primitives
