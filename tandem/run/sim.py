@@ -9,7 +9,6 @@ driver. The simulated cell's last line of output is the truth: the part's true f
 from __future__ import annotations
 
 import json
-import logging
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -24,8 +23,6 @@ from tandem.cell.lifetime import child_environment
 from tandem.run.host import BusPlan, Children, RunningCell, RunSummary, Truth, child_arguments, daemon_command, host_run
 from tandem.task.loop import LoopResult, Progress
 from tandem.task.model import TaskModel
-
-_log = logging.getLogger(__name__)
 
 # A simulated world that stalls (CPU contention) stalls its robots too, so a gap in wall time is no hazard
 # there; a hardware daemon keeps the 0.25 s default.
