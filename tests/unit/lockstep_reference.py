@@ -17,7 +17,7 @@ from estimator.body_filter import BodyEstimate, FilterLimits
 from executor.follower import FollowerGains, FollowerOutput
 from executor.profile import Trapezoid
 from executor.trajectory import Reference, _facing, segment_end, segment_point, segment_profile
-from geometry.linalg import F64
+from geometry.linalg import F64, sum_in_order
 from geometry.se2 import wrap_angle
 from geometry.units import NS
 from messages.control import Event, Schedule, SegmentKind
@@ -103,14 +103,14 @@ class ReferenceBodyFilter:
         if len(pts) < 2:
             return 0.0, 0.0, 0.0
         n = len(pts)
-        tm = sum(p[0] for p in pts) / n
+        tm = sum(p[0] for p in pts) / n  # integers [ns]: exact on every Python
         ts = [(p[0] - tm) / NS for p in pts]
-        den = sum(t * t for t in ts)
+        den = sum_in_order(t * t for t in ts)
         if den <= 0.0:
             return 0.0, 0.0, 0.0
-        vx = sum(t * p[1] for t, p in zip(ts, pts, strict=True)) / den
-        vy = sum(t * p[2] for t, p in zip(ts, pts, strict=True)) / den
-        om = sum(t * p[3] for t, p in zip(ts, pts, strict=True)) / den
+        vx = sum_in_order(t * p[1] for t, p in zip(ts, pts, strict=True)) / den
+        vy = sum_in_order(t * p[2] for t, p in zip(ts, pts, strict=True)) / den
+        om = sum_in_order(t * p[3] for t, p in zip(ts, pts, strict=True)) / den
         return vx, vy, om
 
     def estimate(self, t_ns: int) -> BodyEstimate | None:
@@ -138,9 +138,9 @@ class ReferenceBodyFilter:
         return BodyEstimate(
             self.name,
             t0,
-            sum(p[1] for p in pts) / n,
-            sum(p[2] for p in pts) / n,
-            sum(p[3] for p in pts) / n,
+            sum_in_order(p[1] for p in pts) / n,
+            sum_in_order(p[2] for p in pts) / n,
+            sum_in_order(p[3] for p in pts) / n,
             vx,
             vy,
             om,
