@@ -208,20 +208,22 @@ def plan_primitive(
 
     events: list[Event] = []
     cap = push_speed_cap(scenario)
+    # Over the cap, both speeds scale by one factor: the primitive's speed ratio is part of its mechanics.
+    scale = min(1.0, cap / prim.speed)
     speeds = []
     for j in range(2):
         v = float(prim.speeds[j])
-        if v > cap:
+        if v * scale < v:
             events.append(
                 Event(
                     t_now_ns,
                     "executor.sequencer",
                     "speed_limit",
-                    f"{robot_ids[j]}: Table I speed {v:.3f} m/s capped to {cap:.3f} m/s (Eq. 8)",
+                    f"{robot_ids[j]}: Table I speed {v:.3f} m/s capped to {v * scale:.3f} m/s (Eq. 8)",
                 )
             )
-            v = cap
-        speeds.append(v)
+        speeds.append(v * scale)
+    fractions = [float(f) for f in prim.travel_fractions]
     radius = transition_radius_m(scenario, part)
     headings, approach, push_len, units = [], [], [], []
     for j in range(2):
@@ -233,7 +235,7 @@ def plan_primitive(
         headings.append(heading)
         approach.append(world(start))
         units.append((math.cos(heading), math.sin(heading)))
-        push_len.append(ctl.approach_gap_m / cos_phi + distance_m)
+        push_len.append(ctl.approach_gap_m / cos_phi + distance_m * fractions[j])
 
     hull = transform_points(np.array([sensed_part]), part.vertices[None])[0]
     problems = []
@@ -251,6 +253,10 @@ def plan_primitive(
         routes.append(
             ("circle", _circle_route(scenario, robot_poses, pre, approach, headings, sensed_part[:2], radius))
         )
+        # Last, the hull route at half the clearance: between a part and a wall (the T's stem above a bay's
+        # fixture) the usual margin can leave a robot a few centimetres short of the room it needs.
+        close = 0.5 * ctl.clearance_margin_m
+        routes.append(("around close", _hull_route(scenario, robot_poses, pre, approach, headings, hull, close)))
         tag = "" if lead == leads[0] else f" (lead-in {lead:.2f} m)"
         for label, candidate in routes:
             trouble = _route_trouble(
@@ -277,14 +283,39 @@ def plan_primitive(
 
     push_start = max(b.t for b in builders) + ctl.start_slack_s
     push_end = 0.0
+    ends = [
+        (approach[j][0] + push_len[j] * math.cos(headings[j]), approach[j][1] + push_len[j] * math.sin(headings[j]))
+        for j in range(2)
+    ]
+    if speeds[0] == speeds[1]:
+        for j, b in enumerate(builders):
+            b.hold(push_start - b.t, headings[j])
+            b.line(*ends[j], speeds[j], ctl.accel_m_s2, push=True)
+            push_end = max(push_end, b.t)
+    else:
+        # Unequal speeds: both robots first close their approach gaps at the faster speed and meet the part
+        # together, then push for one common time, each profile the other's scaled by the speed ratio (robot j
+        # covers d v_j / v, as the rollout has it); a robot of speed 0 holds at its contact (a pivot).
+        for j, b in enumerate(builders):
+            b.hold(push_start - b.t, headings[j])
+            gap = push_len[j] - distance_m * fractions[j]
+            b.line(
+                approach[j][0] + gap * math.cos(headings[j]),
+                approach[j][1] + gap * math.sin(headings[j]),
+                max(speeds),
+                ctl.accel_m_s2,
+                push=True,
+            )
+        contact = max(b.t for b in builders)
+        duration = Trapezoid(distance_m, max(speeds), ctl.accel_m_s2).duration_s
+        for j, b in enumerate(builders):
+            b.hold(contact - b.t, headings[j])
+            if fractions[j] > 0.0:
+                b.line(*ends[j], speeds[j], ctl.accel_m_s2 * fractions[j], push=True)
+            b.hold(contact + duration - b.t, headings[j])
+            push_end = max(push_end, b.t)
     for j, b in enumerate(builders):
-        b.hold(push_start - b.t, headings[j])
-        end = (
-            approach[j][0] + push_len[j] * math.cos(headings[j]),
-            approach[j][1] + push_len[j] * math.sin(headings[j]),
-        )
-        b.line(*end, speeds[j], ctl.accel_m_s2, push=True)
-        push_end = max(push_end, b.t)
+        end = ends[j]
         back = (end[0] - ctl.retreat_m * math.cos(headings[j]), end[1] - ctl.retreat_m * math.sin(headings[j]))
         b.line(*back, ctl.transit_speed_m_s, ctl.accel_m_s2, reverse=True)
     schedules = tuple(
@@ -428,8 +459,10 @@ def _hull_route(
     approach: list[tuple[float, float]],
     headings: list[float],
     part_world: F64,
+    margin_m: float | None = None,
 ) -> list[_Builder]:
-    """Out to the part's convex hull grown by r + margin, along that outline, and in.
+    """Out to the part's convex hull grown by r + margin (the clearance margin unless `margin_m`), along that
+    outline, and in.
 
     The tight version of the transition circle: it needs room for the robots only around the part's outline,
     not around its circumcircle, so corrections stay possible in doorways and bays. Directions are chosen as
@@ -437,9 +470,8 @@ def _hull_route(
     """
     ctl = scenario.control
     r = scenario.robot.radius_m
-    grown = orient(
-        Polygon(part_world).convex_hull.buffer(r + ctl.clearance_margin_m, join_style="mitre", mitre_limit=2.0)
-    )
+    gap = ctl.clearance_margin_m if margin_m is None else margin_m
+    grown = orient(Polygon(part_world).convex_hull.buffer(r + gap, join_style="mitre", mitre_limit=2.0))
     ring = grown.exterior
     corners = np.asarray(ring.coords, dtype=np.float64)[:-1]
     at = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(np.asarray(ring.coords), axis=0).T))))[:-1]

@@ -303,7 +303,9 @@ class PlanningSpec:
 
     Attributes:
         planner: `rrtconnect` (default; reproducible with a seed) or `prm`.
-        time_limit_s: planning time limit [s].
+        time_limit_s: planning effort [s of the reference host]: the planner stops after
+            `planner.path_planning.MOTION_CHECKS_PER_S` motion checks per second of it (so a busy host plans the
+            same path), or after 10 times it of wall time.
         margin_m: clearance beyond the robots' diameter and E_p that the part's footprint keeps [m].
         check_step_m: largest footprint displacement between two collision checks along a motion [m].
         attempts: plans made per request, the one with the least length + turning kept.
@@ -332,6 +334,9 @@ class TrackingSpec:
         stop_fraction: the goal counts as reached when the sensed error is below this share of the goal
             tolerance (the sensing error is the rest).
         max_primitives: a run gives up after this many primitives.
+        goal_corrections: corrective pushes at the goal after which a pose within the goal tolerance less the
+            sensing error (E_t, E_θ; never less than the `stop_fraction` share) counts as reached: a part whose
+            turns move it (a pivot's COM moves 0.1 m per push) can circle the stop region and never enter it.
         envelope_samples: Monte Carlo rollouts behind each rotation primitive's reachable-set envelope
             (`planner.rotation_envelope`).
     """
@@ -342,6 +347,7 @@ class TrackingSpec:
     push_step_m: float = 0.05
     stop_fraction: float = 0.5
     max_primitives: int = 80
+    goal_corrections: int = 8
     envelope_samples: int = 200
 
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,31 +43,66 @@ from planner.primitives import PrimitiveGeometry
 
 @dataclass(frozen=True)
 class Box:
-    """An axis-aligned box of poses in the primitive's start frame.
+    """A box of poses in the primitive's start frame, its position axes turned by `frame_rad`.
+
+    A translation's box is a rectangle along its push and across it; for a push along a body axis that is the
+    start frame's own axes (`frame_rad` = 0), for one along any other direction (a triangle's hypotenuse) the
+    rectangle is kept in the push frame, since an axis-aligned box around it would be up to √2 wider across the
+    push and leave a tracking tube the rectangle fits.
 
     Attributes:
-        x: (lo, hi) [m].
-        y: (lo, hi) [m].
+        x: (lo, hi) along the frame's first axis [m].
+        y: (lo, hi) along its second axis [m].
         theta: (lo, hi) [rad].
+        frame_rad: the frame's first axis, CCW from the start frame's x axis [rad].
     """
 
     x: tuple[float, float]
     y: tuple[float, float]
     theta: tuple[float, float]
+    frame_rad: float = 0.0
+
+    def in_frame(self, poses: F64) -> F64:
+        """Start-frame poses `(N, 3)` as (x, y, θ) in the box's frame."""
+        if self.frame_rad == 0.0:
+            return poses
+        c, s = math.cos(self.frame_rad), math.sin(self.frame_rad)
+        out = poses.copy()
+        out[:, 0] = c * poses[:, 0] + s * poses[:, 1]
+        out[:, 1] = -s * poses[:, 0] + c * poses[:, 1]
+        return out
+
+    def to_start(self, x: float, y: float) -> tuple[float, float]:
+        """A point of the box's frame in the start frame."""
+        if self.frame_rad == 0.0:
+            return x, y
+        c, s = math.cos(self.frame_rad), math.sin(self.frame_rad)
+        return c * x - s * y, s * x + c * y
+
+    def corners(self) -> F64:
+        """The 8 corners `(8, 3)` as start-frame poses."""
+        return np.array([(*self.to_start(x, y), t) for x in self.x for y in self.y for t in self.theta])
+
+    def centre(self) -> tuple[float, float, float]:
+        """The box's centre as a start-frame pose."""
+        x, y = self.to_start(0.5 * (self.x[0] + self.x[1]), 0.5 * (self.y[0] + self.y[1]))
+        return x, y, 0.5 * (self.theta[0] + self.theta[1])
 
     def contains(self, poses: F64, tol: float = 1e-9) -> NDArray[np.bool_]:
         """`(N,)` whether each pose `(N, 3)` lies in the box (with a rounding tolerance)."""
+        framed = self.in_frame(poses)
         ok = np.ones(poses.shape[0], dtype=bool)
         for axis, (lo, hi) in enumerate((self.x, self.y, self.theta)):
-            ok &= (poses[:, axis] >= lo - tol) & (poses[:, axis] <= hi + tol)
+            ok &= (framed[:, axis] >= lo - tol) & (framed[:, axis] <= hi + tol)
         return ok
 
-    def to_json(self) -> dict[str, list[float]]:
-        """{"x": [lo, hi], "y": [lo, hi], "theta_deg": [lo, hi]}."""
+    def to_json(self) -> dict[str, Any]:
+        """{"x": [lo, hi], "y": [lo, hi], "theta_deg": [lo, hi], "frame_deg": angle of its x axis}."""
         return {
             "x": [self.x[0], self.x[1]],
             "y": [self.y[0], self.y[1]],
             "theta_deg": [math.degrees(self.theta[0]), math.degrees(self.theta[1])],
+            "frame_deg": math.degrees(self.frame_rad),
         }
 
 
@@ -188,7 +224,10 @@ def translation_box(scenario: Scenario, prim: PrimitiveGeometry, distance_m: flo
 def _push_frame_box(
     u: F64, along: tuple[float, float], lateral: tuple[float, float], theta: tuple[float, float]
 ) -> Box:
-    """Axis-aligned start-frame box of a box given along the push direction u and across it."""
+    """The start-frame box of a box given along the push direction u and across it: axis-aligned for a push
+    along a body axis, else in the push frame."""
+    if abs(float(u[0])) > 1e-12 and abs(float(u[1])) > 1e-12:
+        return Box(x=along, y=lateral, theta=theta, frame_rad=math.atan2(float(u[1]), float(u[0])))
     lat_dir = np.array([-u[1], u[0]])
     corners = np.array([a * u + b * lat_dir for a in along for b in lateral])
     lo, hi = corners.min(axis=0), corners.max(axis=0)

@@ -53,8 +53,18 @@ class PrimitiveGeometry:
 
     @property
     def speed(self) -> float:
-        """Mean robot speed v [m/s]."""
-        return float(np.mean(self.speeds))
+        """The faster robot's speed v [m/s]: a primitive's distance d is that robot's travel.
+
+        The robots of a primitive may drive at different speeds (a rotation whose outer robot runs faster, or
+        a pivot whose robot holds still while the other pushes); both drive for the same time d / v, robot j
+        covering d v_j / v (`travel_fractions`).
+        """
+        return float(np.max(self.speeds))
+
+    @property
+    def travel_fractions(self) -> F64:
+        """`(2,)` each robot's travel as a share of d: v_j / v (1 for both when the speeds are equal)."""
+        return self.speeds / self.speed
 
     @property
     def push_direction(self) -> F64:
@@ -69,7 +79,7 @@ class PrimitiveGeometry:
         return 1.0 if couple > 0.0 else -1.0
 
     def duration_s(self, distance_m: float) -> float:
-        """Time to drive `distance_m` at the mean speed [s]."""
+        """Time for the faster robot to drive `distance_m` [s]."""
         return distance_m / self.speed
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,12 +22,8 @@ from planner.bounds import Box, reachable_box
 from planner.errors import BoundsError
 from planner.primitives import scenario_primitive
 from planner.rollout import CAUSES, ProgressFn, RolloutResult, simulate_primitive
-from planner.uncertainty import draw_uncertainty, nominal_uncertainty
-
-
-def primitive_rng(seed: int, primitive: str) -> np.random.Generator:
-    """The generator of one primitive's samples: fixed by (seed, name), whatever else is verified with it."""
-    return np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(primitive.encode("ascii"))]))
+from planner.rotation_envelope import bound_envelope
+from planner.uncertainty import draw_uncertainty, nominal_uncertainty, primitive_rng
 
 
 def failure_upper_95(failures: int, samples: int) -> float:
@@ -57,6 +52,9 @@ class Verification:
         bounds: the reachable-set bound compared against (None if undefined, see `bounds_error`).
         bounds_form: which form of the bound.
         bounds_error: why the bound is undefined, if it is.
+        bounds_source: `closed form` (Eqs. 12–14 corrected or printed), `kinematic` (the two-disk rotation
+            bound), `envelope` (the Monte Carlo bound of `planner.rotation_envelope`), `observed` (a search's
+            provisional box: the samples' own range, no bound), or None.
         outside_bounds: passing samples whose final pose lies outside the bound.
         max_force_N: largest contact force over every sample, step and solution, at μ_s,max [N].
         multi_solution_steps: (sample, step) pairs with more than one distinct solution.
@@ -75,6 +73,7 @@ class Verification:
     bounds: Box | None
     bounds_form: BoundsForm
     bounds_error: str | None
+    bounds_source: str | None
     outside_bounds: int
     max_force_N: float
     multi_solution_steps: int
@@ -102,6 +101,7 @@ class Verification:
             "bounds": None if self.bounds is None else self.bounds.to_json(),
             "bounds_form": self.bounds_form,
             "bounds_error": self.bounds_error,
+            "bounds_source": self.bounds_source,
             "outside_bounds": self.outside_bounds,
             "max_force": self.max_force_N,
             "multi_solution_steps": self.multi_solution_steps,
@@ -110,11 +110,18 @@ class Verification:
         }
 
 
-def _observed_box(poses: F64) -> Box | None:
+def _observed_box(poses: F64, frame_rad: float = 0.0) -> Box | None:
+    """The range of `poses` (start frame), taken in a box frame turned by `frame_rad` (the bound's)."""
     if poses.shape[0] == 0:
         return None
-    lo, hi = poses.min(axis=0), poses.max(axis=0)
-    return Box(x=(float(lo[0]), float(hi[0])), y=(float(lo[1]), float(hi[1])), theta=(float(lo[2]), float(hi[2])))
+    framed = Box((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), frame_rad).in_frame(poses)
+    lo, hi = framed.min(axis=0), framed.max(axis=0)
+    return Box(
+        x=(float(lo[0]), float(hi[0])),
+        y=(float(lo[1]), float(hi[1])),
+        theta=(float(lo[2]), float(hi[2])),
+        frame_rad=frame_rad,
+    )
 
 
 SAMPLES_PER_ITEM = 250
@@ -172,6 +179,32 @@ def rollout_range(
     return simulate_primitive(scenario, part, prim, draws, d, scenario.friction.mu_s_range[1], progress=progress)
 
 
+def primitive_bound(
+    scenario: Scenario, primitive: str, distance_m: float, form: BoundsForm | None = None, *, envelopes: bool = True
+) -> tuple[Box | None, str]:
+    """The reachable-set bound of `primitive` after robot travel `distance_m`, and its source.
+
+    Sources: `closed form` (Eqs. 12–14, or every printed form), `kinematic` (the two-disk rotation bound), and,
+    for a corrected rotation without a kinematic bound, `envelope` (its Monte Carlo envelope,
+    docs/physics.md §4.3) or, with `envelopes=False`, `observed` with no box (the caller's samples stand in).
+
+    Raises:
+        BoundsError: the bound is undefined (a translation whose contacts are too close across the push, a
+            printed rotation form that does not apply).
+    """
+    part, prim = scenario_primitive(scenario, primitive)
+    form = form or scenario.bounds.form
+    try:
+        source = "closed form" if prim.kind == "translation" or form == "printed" else "kinematic"
+        return reachable_box(scenario, part, prim, distance_m, form), source
+    except BoundsError:
+        if prim.kind != "rotation" or form != "corrected":
+            raise
+    if not envelopes:
+        return None, "observed"
+    return bound_envelope(scenario, primitive, distance_m).box(distance_m), "envelope"
+
+
 def verification(
     scenario: Scenario,
     primitive: str,
@@ -179,20 +212,29 @@ def verification(
     distance_m: float | None,
     form: BoundsForm | None,
     result: RolloutResult,
+    *,
+    envelopes: bool = True,
 ) -> Verification:
-    """The robustness check's verdict on `result`, the rollout of all of a primitive's samples."""
+    """The robustness check's verdict on `result`, the rollout of all of a primitive's samples.
+
+    `envelopes=False` skips the Monte Carlo bound of a rotation without a kinematic one (a search's early
+    rounds, where it would cost more than the check): the box is then the samples' own range, for ranking only.
+    """
     samples = int(result.cause.shape[0])
     d = _checked(scenario, primitive, max(1, samples), distance_m)
-    part, prim = scenario_primitive(scenario, primitive)
     ok = result.passed
     form = form or scenario.bounds.form
+    final = result.final_pose[ok]
+    box: Box | None
+    source: str | None
     try:
-        box: Box | None = reachable_box(scenario, part, prim, d, form)
+        box, source = primitive_bound(scenario, primitive, d, form, envelopes=envelopes)
         bounds_error = None
     except BoundsError as err:
-        box, bounds_error = None, str(err)
-    final = result.final_pose[ok]
-    outside = 0 if box is None else int(np.sum(~box.contains(final)))
+        box, bounds_error, source = None, str(err), None
+    if source == "observed":
+        box = _observed_box(final)
+    outside = 0 if box is None or source == "observed" else int(np.sum(~box.contains(final)))
     failures = {cause.value: int(np.sum(result.cause == i)) for i, cause in enumerate(CAUSES)}
     return Verification(
         primitive=primitive,
@@ -201,10 +243,11 @@ def verification(
         seed=seed,
         passed=int(np.sum(ok)),
         failures=failures,
-        observed=_observed_box(final),
+        observed=_observed_box(final, 0.0 if box is None else box.frame_rad),
         bounds=box,
         bounds_form=form,
         bounds_error=bounds_error,
+        bounds_source=source,
         outside_bounds=outside,
         max_force_N=float(np.max(result.max_force_N)),
         multi_solution_steps=int(np.sum(result.multi_solution_steps)),
@@ -222,6 +265,8 @@ def verify_primitive(
     distance_m: float | None = None,
     form: BoundsForm | None = None,
     progress: ProgressFn | None = None,
+    *,
+    envelopes: bool = True,
 ) -> Verification:
     """Monte Carlo robustness check of one primitive.
 
@@ -233,13 +278,14 @@ def verify_primitive(
         distance_m: robot travel d; the primitive's default when None.
         form: bound form to compare against; the scenario's when None.
         progress: called as progress(step, steps).
+        envelopes: see `verification`.
 
     Raises:
         KeyError: unknown primitive.
         ValueError: samples < 1 or a non-positive distance.
     """
     result = rollout_range(scenario, primitive, samples, seed, distance_m, progress=progress)
-    return verification(scenario, primitive, seed, distance_m, form, result)
+    return verification(scenario, primitive, seed, distance_m, form, result, envelopes=envelopes)
 
 
 @dataclass(frozen=True)

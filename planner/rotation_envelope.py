@@ -7,11 +7,19 @@ to come "from Monte Carlo tables of d": one batched rollout of the primitive at 
 pose of every sample at every step, hence the envelope at every shorter distance (robot travel is linear in
 time). Every sample counts (not only those that keep Φ), because the tracker executes the primitive whatever
 the force check says; the envelope is grown by a margin for the samples not drawn.
+
+The same envelope is the reachable-set *bound* of a rotation whose geometry has no kinematic bound (edges that
+are not parallel and facing, one edge pushed by both robots, a pivot: docs/physics.md §4.3). `bound_envelope`
+draws its samples from a stream of their own, fixed by the primitive's name alone (never the seed of a
+`verify`), over the three corners of the support-friction range, so every sample a verify or a search later
+draws is fresh to it: with none of N fresh samples outside, the one-sided 95 % upper bound on the probability
+that an outcome leaves the bound is 1 − 0.05^(1/N) (0.3 % for N = 1000).
 """
 
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,9 +28,8 @@ from geometry.linalg import F64
 from messages.scenario import Scenario
 from planner.bounds import Box
 from planner.primitives import scenario_primitive
-from planner.robustness import primitive_rng
 from planner.rollout import ProgressFn, StepTrace, simulate_primitive
-from planner.uncertainty import draw_uncertainty
+from planner.uncertainty import draw_uncertainty, primitive_rng
 
 
 @dataclass(frozen=True)
@@ -34,6 +41,7 @@ class RotationEnvelope:
         distances_m: `(K,)` robot travel at each step end [m], increasing.
         lo: `(K, 3)` smallest (x, y, θ) seen.
         hi: `(K, 3)` largest.
+        mean: `(K, 3)` the samples' mean (x, y, θ): the primitive's typical turn at each distance.
         samples: rollouts behind it.
         margin_m, margin_rad: growth applied in `box`.
     """
@@ -42,6 +50,7 @@ class RotationEnvelope:
     distances_m: F64
     lo: F64
     hi: F64
+    mean: F64
     samples: int
     margin_m: float
     margin_rad: float
@@ -58,44 +67,101 @@ class RotationEnvelope:
             theta=(float(lo[2]) - a, float(hi[2]) + a),
         )
 
+    def turn_rad(self, distance_m: float) -> float:
+        """The mean turn after robot travel `distance_m` (interpolated) [rad]."""
+        return float(np.interp(distance_m, self.distances_m, self.mean[:, 2]))
+
+    def distance_for_turn(self, turn_rad: float) -> float:
+        """The robot travel whose mean turn is `|turn_rad|`, capped at the tabulated distance [m]."""
+        turned = np.maximum.accumulate(np.abs(self.mean[:, 2]))
+        want = min(abs(turn_rad), float(turned[-1]))
+        return float(np.interp(want, turned, self.distances_m))
+
 
 def rotation_envelope(
     scenario: Scenario, primitive: str, samples: int = 200, seed: int = 0, progress: ProgressFn | None = None
 ) -> RotationEnvelope:
     """Roll `primitive` out `samples` times at its default distance and tabulate the pose envelope."""
-    part, prim = scenario_primitive(scenario, primitive)
-    d_max = prim.distance_m
-    draws = draw_uncertainty(scenario, part, samples, prim.duration_s(d_max), primitive_rng(seed, primitive))
-    lo_rows: list[F64] = []
-    hi_rows: list[F64] = []
-    travel: list[float] = []
-
-    def record(tr: StepTrace) -> None:
-        lo_rows.append(np.min(tr.pose, axis=0))
-        hi_rows.append(np.max(tr.pose, axis=0))
-        travel.append(tr.time_s * prim.speed)
-
-    result = simulate_primitive(
+    _, prim = scenario_primitive(scenario, primitive)
+    return _envelope(
         scenario,
-        part,
-        prim,
-        draws,
-        d_max,
-        scenario.friction.mu_s_nominal,
-        stop_on_failure=False,
-        observer=record,
-        progress=progress,
+        primitive,
+        prim.distance_m,
+        [(samples, scenario.friction.mu_s_nominal, primitive_rng(seed, primitive))],
+        progress,
     )
-    # The observer sees each step's start; the final poses close the table.
-    lo_rows.append(np.min(result.final_pose, axis=0))
-    hi_rows.append(np.max(result.final_pose, axis=0))
-    travel.append(d_max)
+
+
+BOUND_SAMPLES = 240
+"""Rollouts behind a bound envelope (a third at each of μ_s,min, nominal and μ_s,max)."""
+
+
+def bound_rng(primitive: str, part: int) -> np.random.Generator:
+    """The generator of a bound envelope's samples: a stream no verify or search seed draws from."""
+    return np.random.default_rng(np.random.SeedSequence([0xB0D, zlib.crc32(primitive.encode("ascii")), part]))
+
+
+def bound_envelope(scenario: Scenario, primitive: str, distance_m: float) -> RotationEnvelope:
+    """The reachable-set bound of `primitive` up to robot travel `distance_m`, as a Monte Carlo envelope.
+
+    Deterministic in the scenario and the primitive: its samples come from `bound_rng`, not from a seed.
+    """
+    lo, hi = scenario.friction.mu_s_range
+    third = BOUND_SAMPLES // 3
+    runs = [(third, mu, bound_rng(primitive, k)) for k, mu in enumerate((lo, scenario.friction.mu_s_nominal, hi))]
+    return _envelope(scenario, primitive, distance_m, runs, None)
+
+
+def _envelope(
+    scenario: Scenario,
+    primitive: str,
+    d_max: float,
+    runs: list[tuple[int, float, np.random.Generator]],
+    progress: ProgressFn | None,
+) -> RotationEnvelope:
+    """The envelope over `runs` = (samples, support friction μ_s, generator) rollouts up to travel `d_max`."""
+    part, prim = scenario_primitive(scenario, primitive)
+    lo_runs, hi_runs, sum_runs = [], [], []
+    travel: list[float] = []
+    total = 0
+    for samples, mu_s, rng in runs:
+        draws = draw_uncertainty(scenario, part, samples, prim.duration_s(d_max), rng)
+        lo_rows: list[F64] = []
+        hi_rows: list[F64] = []
+        sum_rows: list[F64] = []
+        travel = []
+
+        def record(
+            tr: StepTrace,
+            lo_rows: list[F64] = lo_rows,
+            hi_rows: list[F64] = hi_rows,
+            sum_rows: list[F64] = sum_rows,
+            travel: list[float] = travel,
+        ) -> None:
+            lo_rows.append(np.min(tr.pose, axis=0))
+            hi_rows.append(np.max(tr.pose, axis=0))
+            sum_rows.append(np.sum(tr.pose, axis=0))
+            travel.append(tr.time_s * prim.speed)
+
+        result = simulate_primitive(
+            scenario, part, prim, draws, d_max, mu_s, stop_on_failure=False, observer=record, progress=progress
+        )
+        # The observer sees each step's start; the final poses close the table.
+        lo_rows.append(np.min(result.final_pose, axis=0))
+        hi_rows.append(np.max(result.final_pose, axis=0))
+        sum_rows.append(np.sum(result.final_pose, axis=0))
+        travel.append(d_max)
+        lo_runs.append(np.array(lo_rows))
+        hi_runs.append(np.array(hi_rows))
+        sum_runs.append(np.array(sum_rows))
+        total += samples
     return RotationEnvelope(
         primitive=primitive,
         distances_m=np.array(travel),
-        lo=_running(np.array(lo_rows), np.minimum),
-        hi=_running(np.array(hi_rows), np.maximum),
-        samples=samples,
+        lo=_running(np.min(lo_runs, axis=0), np.minimum),
+        hi=_running(np.max(hi_runs, axis=0), np.maximum),
+        mean=np.sum(sum_runs, axis=0) / total,
+        samples=total,
         margin_m=0.5 * scenario.errors.E_t_m + 0.01,
         margin_rad=math.radians(1.0),
     )

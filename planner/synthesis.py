@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import math
+import re
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -30,8 +32,9 @@ import numpy as np
 import shapely
 
 from geometry.part import PartGeometry
+from geometry.se2 import wrap_angle
 from messages.scenario import ContactSpec, PrimitiveKind, PrimitiveSpec, Scenario
-from planner.bounds import Box, facing_edges
+from planner.bounds import Box
 from planner.primitives import PrimitiveGeometry, primitive_geometry
 from planner.robustness import failure_upper_95, verify_primitive
 from planner.rollout import PhiLimits
@@ -44,7 +47,52 @@ MOTIONS: dict[str, tuple[PrimitiveKind, tuple[float, float], float]] = {
     "theta+": ("rotation", (0.0, 0.0), 1.0),
     "theta-": ("rotation", (0.0, 0.0), -1.0),
 }
-"""Motion name → (kind, body-frame push direction of a translation, rotation sense of a rotation)."""
+"""Table I's motions: name → (kind, body-frame push direction of a translation, rotation sense of a rotation).
+A translation along any other body direction is named `trDDD`, DDD its angle in whole degrees CCW from the body
+x axis (`tr225`); `motion_spec` reads both."""
+
+_DIRECTION_RE = re.compile(r"^tr(\d{3})$")
+
+
+def motion_spec(motion: str) -> tuple[PrimitiveKind, tuple[float, float], float]:
+    """(kind, direction, sense) of a motion name: one of `MOTIONS` or `trDDD` (0 ≤ DDD < 360).
+
+    Raises:
+        ValueError: neither.
+    """
+    if motion in MOTIONS:
+        return MOTIONS[motion]
+    m = _DIRECTION_RE.match(motion)
+    if m is None or int(m.group(1)) >= 360:
+        msg = f"motion {motion!r}: expected one of {' '.join(MOTIONS)} or trDDD (a body direction in degrees, 000-359)"
+        raise ValueError(msg)
+    angle = math.radians(int(m.group(1)))
+    axis = {0: (1.0, 0.0), 90: (0.0, 1.0), 180: (-1.0, 0.0), 270: (0.0, -1.0)}.get(int(m.group(1)))
+    return "translation", axis or (math.cos(angle), math.sin(angle)), 0.0
+
+
+def direction_name(angle_rad: float) -> str:
+    """The motion name of a translation along body direction `angle_rad` (an axis gets Table I's name)."""
+    deg = round(math.degrees(angle_rad)) % 360
+    return {0: "x+", 90: "y+", 180: "x-", 270: "y-"}.get(deg, f"tr{deg:03d}")
+
+
+def part_motions(part: PartGeometry, settings: SearchSettings) -> list[str]:
+    """The motions worth searching for `part`: every translation direction its edges allow, both rotations.
+
+    A direction is allowed when some edge's inward normal lies within `max_push_angle_rad` of it (a push off
+    the normal by more slides along the edge). Tried: each edge's inward normal, and the body axes; a normal
+    within `direction_merge_rad` of an axis or of an earlier normal is that direction already.
+    """
+    normals = [math.atan2(float(n[1]), float(n[0])) for n in part.edges.inward_normal]
+    found: list[float] = []
+    for angle in [0.0, 0.5 * math.pi, math.pi, -0.5 * math.pi, *normals]:
+        if any(abs(wrap_angle(angle - a)) <= settings.direction_merge_rad for a in found):
+            continue
+        if any(abs(wrap_angle(angle - n)) <= settings.max_push_angle_rad for n in normals):
+            found.append(angle)
+    return [direction_name(a) for a in found] + ["theta+", "theta-"]
+
 
 MAP_FN = Callable[[Callable[[Any], Any], Sequence[Any], Callable[[int], None]], list[Any]]
 """How a stage's candidates are evaluated: (function, items, progress(i)) → results in item order."""
@@ -76,6 +124,10 @@ class SearchSettings:
         approach_m: each robot's straight approach to its contact must be clear of the part for this long.
         robot_clearance_m: the two disks keep at least this gap between them over the push.
         min_pass: translation and rotation pass rates (at the last round) that count as robust.
+        shorter_translations_m: a translation not robust at its distance is searched again at each of these.
+        direction_merge_rad: translation directions closer than this are one (`part_motions`).
+        rotation_speed_ratios: besides equal speeds, a rotation's slower robot tries these shares of the
+            faster one's speed; 0 is a pivot (that robot holds still at its contact while the other pushes).
         distances_m: robot travel d of a synthesised translation and rotation [m]. A rotation's d sets how
             far it turns per push; 0.25 m turns the L by about 30–45°, where Table I's 0.5 m turns it ~60° and
             leaves a third of the samples' contacts off their edges or unloaded.
@@ -94,6 +146,9 @@ class SearchSettings:
     robot_clearance_m: float = 0.02
     min_pass: tuple[float, float] = (0.98, 0.90)
     distances_m: tuple[float, float] = (1.0, 0.25)
+    shorter_translations_m: tuple[float, ...] = (0.5,)
+    direction_merge_rad: float = math.radians(10.0)
+    rotation_speed_ratios: tuple[float, ...] = (0.5, 0.0)
 
     def distance_m(self, kind: PrimitiveKind) -> float:
         """Robot travel d of a synthesised primitive of `kind` [m]."""
@@ -183,6 +238,8 @@ class MotionResult:
         least_peak_force_N: the smallest largest-force over the first round's candidates that touched the
             part [N].
         pareto: those candidates' non-dominated (pass rate, peak force) pairs, best pass rate first.
+        not_robust_at: the longer distances searched first, where the best candidate was not robust, as
+            (distance [m], its pass rate).
     """
 
     motion: str
@@ -196,6 +253,7 @@ class MotionResult:
     rounds: tuple[int, ...]
     least_peak_force_N: float | None
     pareto: tuple[tuple[float, float], ...]
+    not_robust_at: tuple[tuple[float, float], ...] = ()
 
     def to_json(self, t_max_N: float) -> dict[str, Any]:
         """The `tandem synthesize --json` record of this motion."""
@@ -222,6 +280,7 @@ class MotionResult:
             "candidates_per_round": list(self.rounds),
             "chosen": None if self.chosen is None or self.evaluation is None else row(self.chosen, self.evaluation),
             "runners_up": [row(c, e) for c, e in self.runners_up],
+            "not_robust_at": [{"distance_m": d, "pass_rate": rate} for d, rate in self.not_robust_at],
         }
         if not self.robust:
             out["limits"] = {
@@ -302,7 +361,7 @@ def translation_candidates(
     is within `max_push_angle_rad` of u. Static score: how far the contacts straddle the COM across the push
     (the smaller side), less a little for pushing off the normal.
     """
-    _, direction, _ = MOTIONS[motion]
+    _, direction, _ = motion_spec(motion)
     u = np.array(direction)
     lateral = np.array([-u[1], u[0]])
     r = scenario.robot.radius_m
@@ -361,30 +420,32 @@ def translation_candidates(
 def rotation_candidates(
     scenario: Scenario, part: PartGeometry, motion: str, distance_m: float, settings: SearchSettings
 ) -> tuple[list[Candidate], dict[str, int]]:
-    """Every admissible two-robot push turning the part in the motion's sense, best static first.
+    """Every admissible two-robot push turning the part in the motion's sense, in screening order.
 
-    Each robot pushes an edge at a heading among `headings_rad` off its inward normal; both pushes must turn
-    the part the same way about the COM with an arm of at least `min_arm_m`. Static score: the pair's
-    moment about the COM per unit push, less their net force (a pure couple turns without dragging the part).
+    Four families:
+    - `pair`: both robots at one speed on two different edges (any two, parallel or not), each at a heading
+      among `headings_rad` off its inward normal, both pushes turning the part the motion's way about the COM
+      with an arm of at least `min_arm_m`;
+    - `same_edge`: the same on one edge, at two positions;
+    - `unequal`: a pair or same-edge push whose slower robot drives at a share `rotation_speed_ratios` of the
+      faster one's speed (the outer robot runs faster, keeping both contacts loaded as the part turns);
+    - `pivot`: one robot holds still at its contact, pushing along the normal (a fence the part turns
+      against), the other pushes with an arm of at least `min_arm_m` about the held contact.
+    Static score: the pair's moment about the COM per unit push (about the held contact for a pivot) less
+    half their net push. The families are interleaved by rank, so the first round screens the best of each.
     """
-    _, _, sense = MOTIONS[motion]
+    _, _, sense = motion_spec(motion)
     r = scenario.robot.radius_m
     clear = scenario.phi.vertex_clearance_m + settings.grid_m
     e = part.edges
     check = _Feasibility(part, r, settings.approach_m)
     vmax = _phi_limit_speed(scenario, part)
     speeds = [v for v in settings.rotation_speeds_m_s if v < vmax]
-    rejected = {
-        "near_end": 0,
-        "approach_blocked": 0,
-        "robots_overlap": 0,
-        "wrong_sense": 0,
-        "no_bounds": 0,
-        "too_fast": 0,
-    }
+    rejected = {"near_end": 0, "approach_blocked": 0, "robots_overlap": 0, "wrong_sense": 0, "too_fast": 0}
     rejected["too_fast"] = len(settings.rotation_speeds_m_s) - len(speeds)
     grid = 2.0 * settings.grid_m  # rotations have two more dimensions: a coarser grid along the edges
-    singles: list[tuple[int, float, float, np.ndarray, float]] = []
+    singles: list[tuple[int, float, float, np.ndarray, float, np.ndarray]] = []
+    fences: list[tuple[int, float, np.ndarray]] = []
     for k in range(len(e.length)):
         n = e.inward_normal[k]
         for s in _edge_positions(float(e.length[k]), clear, grid):
@@ -392,6 +453,8 @@ def rotation_candidates(
             if min(s, float(e.length[k]) - s) < _start_margin(scenario, p):
                 rejected["near_end"] += len(settings.headings_rad)
                 continue
+            if check.start_clear(p - r * n, n):
+                fences.append((k, s, p))
             for phi in settings.headings_rad:
                 c, sn = math.cos(phi), math.sin(phi)
                 u = np.array([c * n[0] - sn * n[1], sn * n[0] + c * n[1]])
@@ -402,29 +465,56 @@ def rotation_candidates(
                 if not check.start_clear(p - r * n, u):
                     rejected["approach_blocked"] += 1
                     continue
-                singles.append((k, s, phi, u, abs(arm)))
-    out: list[Candidate] = []
-    for i, (k1, s1, phi1, u1, arm1) in enumerate(singles):
-        for k2, s2, phi2, u2, arm2 in singles[i + 1 :]:
-            if k1 == k2:
-                continue  # one edge pushed twice turns the part only by the difference of two arms
-            net = math.hypot(*(u1 + u2))
+                singles.append((k, s, phi, u, abs(arm), p))
+    families: dict[str, list[Candidate]] = {"pair": [], "same_edge": [], "unequal": [], "pivot": []}
+
+    def add(family: str, robots: tuple[ContactSpec, ContactSpec], score: float) -> None:
+        spec = PrimitiveSpec(name=motion, kind="rotation", robots=robots, distance_m=distance_m)
+        prim = primitive_geometry(part, spec, r)
+        if not _robots_apart(prim, distance_m, settings.robot_clearance_m, r):
+            rejected["robots_overlap"] += 1
+            return
+        families[family].append(Candidate(spec, score))
+
+    for i, (k1, s1, phi1, u1, arm1, _p1) in enumerate(singles):
+        for k2, s2, phi2, u2, arm2, _p2 in singles[i + 1 :]:
+            if k1 == k2 and s1 == s2:
+                continue
+            family = "same_edge" if k1 == k2 else "pair"
             for v in speeds:
-                spec = PrimitiveSpec(
-                    name=motion,
-                    kind="rotation",
-                    robots=(ContactSpec(k1, s1, v, phi1), ContactSpec(k2, s2, v, phi2)),
-                    distance_m=distance_m,
+                add(
+                    family,
+                    (ContactSpec(k1, s1, v, phi1), ContactSpec(k2, s2, v, phi2)),
+                    arm1 + arm2 - 0.5 * math.hypot(*(u1 + u2)),
                 )
-                prim = primitive_geometry(part, spec, r)
-                if scenario.bounds.form == "corrected" and not facing_edges(prim):
-                    rejected["no_bounds"] += 1
+                for ratio in settings.rotation_speed_ratios:
+                    if ratio <= 0.0:
+                        continue
+                    # The robot with the longer arm runs faster: it has the farther to go as the part turns.
+                    (fa, fb) = (1.0, ratio) if arm1 >= arm2 else (ratio, 1.0)
+                    score = fa * arm1 + fb * arm2 - 0.5 * math.hypot(*(fa * u1 + fb * u2))
+                    add(
+                        "unequal",
+                        (
+                            ContactSpec(k1, s1, v, phi1) if fa == 1.0 else ContactSpec(k1, s1, round(v * fa, 9), phi1),
+                            ContactSpec(k2, s2, v, phi2) if fb == 1.0 else ContactSpec(k2, s2, round(v * fb, 9), phi2),
+                        ),
+                        score,
+                    )
+    if 0.0 in settings.rotation_speed_ratios:
+        for k1, s1, phi1, u1, _arm, p1 in singles:
+            for kf, sf, pf in fences:
+                if kf == k1 and sf == s1:
                     continue
-                if not _robots_apart(prim, distance_m, settings.robot_clearance_m, r):
-                    rejected["robots_overlap"] += 1
+                about = float((p1 - pf)[0] * u1[1] - (p1 - pf)[1] * u1[0])  # the push's moment about the fence
+                if sense * about < settings.min_arm_m:
+                    rejected["wrong_sense"] += 1
                     continue
-                out.append(Candidate(spec, arm1 + arm2 - 0.5 * net))
-    out.sort(key=_static_key)
+                for v in speeds:
+                    add("pivot", (ContactSpec(k1, s1, v, phi1), ContactSpec(kf, sf, 0.0, 0.0)), abs(about) - 0.5)
+    for members in families.values():
+        members.sort(key=_static_key)
+    out = [c for rank in itertools.zip_longest(*families.values()) for c in rank if c is not None]
     return out, rejected
 
 
@@ -444,11 +534,16 @@ def stage_seed(seed: int, motion: str, stage: int) -> int:
     return int(state[0])
 
 
-def evaluate_candidate(scenario: Scenario, samples: int, seed: int, item: tuple[int, PrimitiveSpec]) -> Evaluation:
-    """One work item: the Monte Carlo check of candidate `item` = (index, primitive) at `samples` samples."""
+def evaluate_candidate(
+    scenario: Scenario, samples: int, seed: int, envelopes: bool, item: tuple[int, PrimitiveSpec]
+) -> Evaluation:
+    """One work item: the Monte Carlo check of candidate `item` = (index, primitive) at `samples` samples.
+
+    `envelopes`: build the Monte Carlo bound of a rotation without a kinematic one (the last round only).
+    """
     index, spec = item
     trial = dataclasses.replace(scenario, primitives=(spec,))
-    v = verify_primitive(trial, spec.name, samples, seed)
+    v = verify_primitive(trial, spec.name, samples, seed, envelopes=envelopes)
     return Evaluation(
         index=index,
         samples=samples,
@@ -518,7 +613,34 @@ def synthesize_motion(
         progress: called with the candidate-samples of each candidate evaluated.
         candidates: `motion_candidates`' result, when the caller has it already.
     """
-    kind = MOTIONS[motion][0]
+    kind = motion_spec(motion)[0]
+    result = _search(scenario, part, motion, seed, settings, map_fn, progress, candidates)
+    if result.robust or kind != "translation":
+        return result
+    # Not robust at full length (a contact that runs off a short edge over 1 m, say): the same search at the
+    # shorter lengths, the first robust one kept; the tracker pushes at most that far.
+    tried = [(settings.distance_m(kind), result.evaluation.pass_rate if result.evaluation else 0.0)]
+    for d in settings.shorter_translations_m:
+        shorter = dataclasses.replace(settings, distances_m=(d, settings.distances_m[1]))
+        again = _search(scenario, part, motion, seed, shorter, map_fn, progress, None)
+        if again.robust:
+            return dataclasses.replace(again, not_robust_at=tuple(tried))
+        tried.append((d, again.evaluation.pass_rate if again.evaluation else 0.0))
+    return dataclasses.replace(result, not_robust_at=tuple(tried[1:]))
+
+
+def _search(
+    scenario: Scenario,
+    part: PartGeometry,
+    motion: str,
+    seed: int,
+    settings: SearchSettings,
+    map_fn: MAP_FN,
+    progress: Callable[[int], None] | None,
+    candidates: tuple[list[Candidate], dict[str, int]] | None,
+) -> MotionResult:
+    """One coarse-to-fine search of `motion` at the settings' distance."""
+    kind = motion_spec(motion)[0]
     pool, rejected = candidates or motion_candidates(scenario, part, motion, settings)
     done = progress or (lambda _n: None)
     if not pool:
@@ -529,13 +651,13 @@ def synthesize_motion(
     first: list[Evaluation] = []
     ranked: list[Evaluation] = []
     for k, stage in enumerate(settings.stages):
-        fn = functools.partial(evaluate_candidate, scenario, stage.samples, stage_seed(seed, motion, k))
+        last = k == len(settings.stages) - 1
+        fn = functools.partial(evaluate_candidate, scenario, stage.samples, stage_seed(seed, motion, k), last)
         step = functools.partial(_count, done, stage.samples)
         evals: list[Evaluation] = map_fn(fn, [(i, pool[i].spec) for i in alive], step)
         rounds.append(len(alive))
         if k == 0:
             first = evals
-        last = k == len(settings.stages) - 1
         ranked = sorted(evals, key=_rank_key(part, scenario.phi.t_max_N, target, last))
         alive = [ev.index for ev in ranked[: stage.keep]]
     best = ranked[0]
@@ -561,7 +683,7 @@ def motion_candidates(
     scenario: Scenario, part: PartGeometry, motion: str, settings: SearchSettings
 ) -> tuple[list[Candidate], dict[str, int]]:
     """The admissible candidates of `motion`, best static first, and the counts of what was discarded."""
-    kind = MOTIONS[motion][0]
+    kind = motion_spec(motion)[0]
     d = settings.distance_m(kind)
     if kind == "translation":
         return translation_candidates(scenario, part, motion, d, settings)

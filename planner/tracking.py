@@ -22,12 +22,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
+from shapely.geometry import Point, Polygon
 
 from geometry.linalg import F64
 from geometry.part import PartGeometry
 from geometry.se2 import Pose, compose, relative, rotate, wrap_angle
 from messages.scenario import Scenario
-from planner.bounds import Box, nominal_rotation, reachable_box
+from planner.bounds import Box, facing_edges, nominal_rotation, reachable_box
 from planner.errors import BoundsError
 from planner.path_planning import Leg, PartPath
 from planner.primitives import PrimitiveGeometry, primitive_geometry
@@ -36,8 +38,8 @@ from planner.workspace import Footprint, WorkspaceChecker
 
 
 def box_corners(box: Box) -> F64:
-    """The 8 corners `(8, 3)` of a pose box."""
-    return np.array([(x, y, t) for x in box.x for y in box.y for t in box.theta])
+    """The 8 corners `(8, 3)` of a pose box, as start-frame poses."""
+    return box.corners()
 
 
 def distance_to_polyline(points: F64, polyline: F64) -> F64:
@@ -108,7 +110,8 @@ class PathTracker:
     leg: int = field(init=False, default=0)
     _prims: dict[str, PrimitiveGeometry] = field(init=False)
     _boxes: dict[tuple[str, float], Box | None] = field(init=False, default_factory=dict)
-    _footprint: Footprint = field(init=False)
+    _footprints: dict[str, Footprint] = field(init=False)
+    _goal_pushes: int = field(init=False, default=0)
     _polyline: F64 = field(init=False)
 
     def __post_init__(self) -> None:
@@ -116,8 +119,15 @@ class PathTracker:
         self._prims = {
             p.name: primitive_geometry(self.part, p, self.scenario.robot.radius_m) for p in self.scenario.primitives
         }
-        # The robots push from outside the part: its footprint during a push is grown by their diameter.
-        self._footprint = Footprint.grown(self.part.vertices, 2.0 * self.scenario.robot.radius_m)
+        # During a push the part and the primitive's two robots sweep the workspace, wherever else the robots
+        # could stand: each primitive's footprint is the part and its robots' disks at their contacts (grown by
+        # the robots' obstacle margin), not the part grown by a diameter all round, which a larger part or a
+        # sharp corner (a triangle's 45°, mitred) could not take into a bay it fits.
+        margin = self.scenario.control.obstacle_margin_m
+        self._footprints = {
+            name: _push_footprint(self.part, prim, self.scenario.robot.radius_m + margin)
+            for name, prim in self._prims.items()
+        }
         self._polyline = np.array([s[:2] for s in self.path.states])
 
     # ---- geometry of the path -----------------------------------------------------------------------------
@@ -153,9 +163,7 @@ class PathTracker:
         if float(np.max(off)) > e_p:
             return None, f"{name} d={d:.2f}: box leaves the E_p tube by {float(np.max(off)) - e_p:.3f} m"
         if self.checker is not None:
-            centre = compose(
-                sensed, ((box.x[0] + box.x[1]) / 2, (box.y[0] + box.y[1]) / 2, (box.theta[0] + box.theta[1]) / 2)
-            )
+            centre = compose(sensed, box.centre())
             sweep = np.array(
                 [
                     (
@@ -167,7 +175,7 @@ class PathTracker:
                 ]
             )
             poses = np.concatenate((corners, sweep), axis=0)
-            if not np.all(self.checker.footprint_free(self._footprint, poses)):
+            if not np.all(self.checker.footprint_free(self._footprints[name], poses)):
                 return None, f"{name} d={d:.2f}: the part and its robots would touch an obstacle"
         return box, ""
 
@@ -201,15 +209,30 @@ class PathTracker:
         return best, err
 
     def _rotation_for(self, delta: float) -> tuple[str, float]:
-        """The rotation primitive turning by `delta` and the robot travel that does so nominally."""
+        """The rotation primitive turning by `delta` and the robot travel that does so nominally.
+
+        The nominal turn is the two-disk kinematics where the pushed edges are parallel and facing, else the
+        mean turn of the primitive's Monte Carlo envelope (a pivot, edges at an angle, one edge pushed twice).
+        """
         for name, prim in self._prims.items():
-            if prim.kind != "rotation" or prim.rotation_sign * delta <= 0:
+            if prim.kind != "rotation" or self._turn_sign(name, prim) * delta <= 0:
                 continue
+            envelope = self.rotation_boxes.get(name)
+            if envelope is not None and not facing_edges(prim):
+                return name, envelope.distance_for_turn(delta)
             grid = np.linspace(0.0, prim.distance_m, 201)
             turn = np.abs(nominal_rotation(prim, self.scenario.robot.radius_m, grid))
             d = float(np.interp(min(abs(delta), float(turn[-1])), turn, grid))
             return name, d
         return "", 0.0
+
+    def _turn_sign(self, name: str, prim: PrimitiveGeometry) -> float:
+        """+1 for a primitive that turns the part CCW: its envelope's mean turn where it has one (a pivot's
+        sense is not its robots' couple about the COM), else the sign of that couple."""
+        envelope = self.rotation_boxes.get(name)
+        if envelope is not None and not facing_edges(prim):
+            return 1.0 if envelope.turn_rad(prim.distance_m) > 0.0 else -1.0
+        return prim.rotation_sign
 
     # ---- decisions ------------------------------------------------------------------------------------------
 
@@ -238,6 +261,15 @@ class PathTracker:
         err_rad = abs(wrap_angle(sensed[2] - goal[2]))
         if err_m <= tol_m and err_rad <= tol_rad:
             return Done(err_m, err_rad)
+        if self._goal_pushes >= trk.goal_corrections and task is not None:
+            # After that many corrections, the goal tolerance less the sensing error will do (never less than
+            # the stop share): the true pose is then still within the tolerance.
+            er = self.scenario.errors
+            loose_m = max(tol_m, task.goal_tolerance_m - er.E_t_m)
+            loose_rad = max(tol_rad, task.goal_tolerance_rad - er.E_theta_rad)
+            if err_m <= loose_m and err_rad <= loose_rad:
+                return Done(err_m, err_rad)
+        self._goal_pushes += 1
         # At the end of the path but off the goal: one more corrective push toward it.
         action = self._first_feasible(self._correct_at_goal(sensed, tol_m, tol_rad, reasons), feasible, reasons)
         if action is not None:
@@ -299,11 +331,13 @@ class PathTracker:
         if abs(cross) > trk.lateral_tolerance_m or (last and remaining <= finish and abs(cross) > tol_m):
             toward = math.atan2(ty, tx) + (-0.5 * math.pi if cross > 0 else 0.5 * math.pi)
             candidates += _some(self._push(sensed, toward, abs(cross), "lateral", reasons))
-        if remaining <= finish:
-            # Progress along the leg is done; only the corrections above (if any) remain.
+        # Progress along the leg is done when it is within `finish` of its end, or past the leg's end when the
+        # turn would rather start beyond it than the tube admits (a pivot's box lies well off its start): then
+        # only the corrections above (if any) remain, and the turn's own push back (`_recentre_to`) takes over.
+        advance = None if remaining <= finish else self._push(sensed, math.atan2(ty, tx), remaining, "advance", reasons)
+        if advance is None and (remaining <= finish or (turn_start is not None and along >= length - finish)):
             return not candidates, candidates
-        candidates += _some(self._push(sensed, math.atan2(ty, tx), remaining, "advance", reasons))
-        return False, candidates
+        return False, [*candidates, *_some(advance)]
 
     def _orient(self, sensed: Pose, need: float, reasons: list[str]) -> Action | None:
         name, d = self._rotation_for(need)
@@ -364,7 +398,7 @@ class PathTracker:
         box = self._box(name, round(d, 3))
         if box is None:
             return None
-        cx, cy = 0.5 * (box.x[0] + box.x[1]), 0.5 * (box.y[0] + box.y[1])
+        cx, cy, _ = box.centre()
         dx, dy = rotate(sensed[2], cx, cy)
         return corner[0] - dx, corner[1] - dy
 
@@ -389,7 +423,11 @@ class PathTracker:
         """The translation closest to `direction`, pushed to cover `wanted` along it, or (`project`) only its
         component along the primitive's axis (the rest is left to a later push along the other axis)."""
         name, misalign = self._translation_towards(sensed, direction)
-        limit = 45.0 if project else 30.0
+        # A part with few directions (a triangle's three) may have none within 30° of a correction it needs: a
+        # push up to 50° off still corrects it (the along-leg error it adds, the next advance takes up), and a
+        # projected push, whose remainder the next push takes, up to 70°. With Table I's four axes, no correction
+        # is ever more than 45° off one of them.
+        limit = 70.0 if project else (30.0 if mode == "advance" else 50.0)
         if misalign > math.radians(limit) + 1e-9:
             reasons.append(f"{mode}: no translation primitive points within {limit:.0f}° of the path")
             return None
@@ -410,9 +448,19 @@ class PathTracker:
         dx, dy = goal[0] - sensed[0], goal[1] - sensed[1]
         dist = math.hypot(dx, dy)
         if dist > tol_m:
-            # Any direction is reachable from the four body axes: push along the one closest to the goal.
+            # Any direction is reachable from the part's directions (they span the plane): push along the one
+            # closest to the goal.
             candidates += _some(self._push(sensed, math.atan2(dy, dx), dist, "advance", reasons, project=True))
         return candidates
+
+
+def _push_footprint(part: PartGeometry, prim: PrimitiveGeometry, disk_m: float) -> Footprint:
+    """The part and the primitive's two robot disks (radius `disk_m`) at their start, as one body-frame outline."""
+    shape = shapely.union_all([Polygon(part.vertices), *(Point(*c).buffer(disk_m) for c in prim.start_centres)])
+    if shape.geom_type != "Polygon":
+        shape = shape.convex_hull
+    coords = np.asarray(shape.exterior.coords, dtype=np.float64)[:-1]
+    return Footprint(vertices=coords, radius_m=float(np.max(np.hypot(coords[:, 0], coords[:, 1]))))
 
 
 def _some(action: Action | None) -> list[Action]:
@@ -421,9 +469,9 @@ def _some(action: Action | None) -> list[Action]:
 
 def violates(action: Action, sensed_after: Pose, scenario: Scenario) -> bool:
     """Whether the sensed outcome lies outside the predicted box grown by the sensing error (E_t, E_θ)."""
-    rel = relative(action.start, sensed_after)
-    e_t, e_th = scenario.errors.E_t_m, scenario.errors.E_theta_rad
     b = action.box
+    rel = b.in_frame(np.array([relative(action.start, sensed_after)]))[0]
+    e_t, e_th = scenario.errors.E_t_m, scenario.errors.E_theta_rad
     return not (
         b.x[0] - e_t <= rel[0] <= b.x[1] + e_t
         and b.y[0] - e_t <= rel[1] <= b.y[1] + e_t

@@ -13,6 +13,7 @@ worst case rather than a sample of it.
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,3 +132,8 @@ def nominal_uncertainty(scenario: Scenario, part: PartGeometry) -> UncertaintySa
         velocity=VelocityErrors(switch_s=np.zeros((1, 2, 1)), vectors=np.zeros((1, 2, 1, 2))),
         vertex_set=np.zeros(1, dtype=bool),
     )
+
+
+def primitive_rng(seed: int, primitive: str) -> np.random.Generator:
+    """The generator of one primitive's samples: fixed by (seed, name), whatever else is verified with it."""
+    return np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(primitive.encode("ascii"))]))

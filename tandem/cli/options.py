@@ -18,8 +18,8 @@ from typing import Any, TextIO
 
 from messages.keys import CellKeys
 from messages.scenario import PrimitiveSpec, Scenario
-from tandem.config.rules import count_problem
-from tandem.config.scenario_file import load_scenario, parse_override, shortened
+from tandem.config.rules import count_problem, shortened
+from tandem.config.scenario_file import load_scenario, parse_override
 from tandem.config.shipped import resolve_scenario, shipped_names
 from tandem.errors import UsageError
 
@@ -474,3 +474,21 @@ def progress_bar(total: int, desc: str, enabled: bool = True) -> Iterator[Any]:
         yield update
     finally:
         bar.close()
+
+
+def chosen_primitives(scenario: Scenario, asked: Sequence[str] | None, purpose: str) -> list[str]:
+    """The primitives a command works on: `asked`, or every one of the scenario's, checked by name.
+
+    Raises:
+        UsageError: the scenario has none (`purpose` says what for), or an asked name is not among them.
+    """
+    if not scenario.primitives:
+        msg = f"scenario {scenario.name!r} has no primitives to {purpose}: make them with `tandem synthesize`"
+        raise UsageError(msg)
+    names = list(asked) if asked else [p.name for p in scenario.primitives]
+    valid = {p.name for p in scenario.primitives}
+    unknown = [n for n in names if n not in valid]
+    if unknown:
+        msg = f"unknown primitive(s) {' '.join(unknown)}; valid: {' '.join(p.name for p in scenario.primitives)}"
+        raise UsageError(msg)
+    return names

@@ -68,7 +68,7 @@ def plot_plan(path: Path, scenario: Scenario, model: TaskModel, plan: NominalPla
         ax.add_patch(Patch(_outline(part, a.start), closed=True, fill=False, lw=0.6, color="0.35", alpha=0.6))
         b = a.box
         corners = [
-            compose(a.start, (x, y, 0.0))
+            compose(a.start, (*b.to_start(x, y), 0.0))
             for x, y in ((b.x[0], b.y[0]), (b.x[1], b.y[0]), (b.x[1], b.y[1]), (b.x[0], b.y[1]))
         ]
         kind = "advance" if a.mode == "advance" else "correction"

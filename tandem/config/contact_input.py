@@ -40,6 +40,7 @@ from tandem.config.rules import (
     number_ok,
     polygon_problem,
     range_text,
+    shortened,
 )
 from tandem.errors import InputError
 
@@ -83,12 +84,6 @@ class ContactInput:
     dt_s: float | None
 
 
-def shortened(value: object, limit: int = 80) -> object:
-    """`value`, or its text cut to `limit` characters for an error message (a 5000-vertex polygon is not shown)."""
-    text = repr(value)
-    return value if len(text) <= limit else text[: limit - 1] + "…"
-
-
 class _Reader:
     def __init__(self, path: str, text: str) -> None:
         self.path = path
@@ -99,7 +94,7 @@ class _Reader:
         match = re.search(rf'"{re.escape(key)}"\s*:', self.text)
         line = self.text.count("\n", 0, match.start()) + 1 if match else None
         where = f"{self.path}:{line}" if line else self.path
-        return InputError(f"{where}: {field}: expected {expected}, found {shortened(found)!r}")
+        return InputError(f"{where}: {field}: expected {expected}, found {shortened(repr(found), 80)}")
 
     def number(
         self,

@@ -135,6 +135,11 @@ def polygon_problem(vertices: Sequence[Sequence[float]] | F64, *, clockwise: boo
     return None
 
 
+def shortened(text: str, limit: int = 60) -> str:
+    """`text` for an error message: cut to `limit` characters (a hostile --set or polygon can be megabytes)."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def count_problem(n: int, most: int = MAX_SAMPLES) -> str | None:
     """Why a count of samples, trials or runs cannot be used, or None (1 ≤ n ≤ `most`)."""
     if n < 1:

@@ -50,7 +50,7 @@ from messages.scenario import (
     field_default,
 )
 from sim_backend.mechanics.support_friction import support_loads
-from tandem.config.rules import as_number, bounds, number_ok, polygon_problem, range_text
+from tandem.config.rules import as_number, bounds, number_ok, polygon_problem, range_text, shortened
 from tandem.config.shipped import resolve_scenario, shipped_scenario
 from tandem.errors import InputError
 
@@ -362,13 +362,16 @@ def _read_primitives(chk: _Checker, raw: Mapping[str, object], part: PartSpec | 
                     f"an arc length within edge {vert} ([0, {lengths[vert]:.4g}] m)",
                     s,
                 )
-            speed = rt.number("v_m_s", lo=0.0, lo_open=True, unit="m/s")
+            # 0 is a robot that holds still at its contact while the other pushes (a pivot).
+            speed = rt.number("v_m_s", lo=0.0, unit="m/s")
             phi = rt.number("phi_rad", lo=-math.pi / 2, hi=math.pi / 2, lo_open=True, unit="rad")
             if math.isfinite(phi) and abs(abs(phi) - math.pi / 2) < 1e-9:
                 chk.add(f"{prefix}.robot{r}.phi_rad", "a heading that pushes into the edge (|φ| < π/2)", phi)
             rt.close()
             robots.append(ContactSpec(vertex=vert, s_m=s, v_m_s=speed, phi_rad=phi))
         t.close()
+        if all(rb.v_m_s == 0.0 for rb in robots):
+            chk.add(f"{prefix}.robot2.v_m_s", "a speed > 0 for at least one of the two robots", 0.0)
         if part and kind and all(0 <= rb.vertex < n and math.isfinite(rb.phi_rad) for rb in robots):
             _check_kind(chk, prefix, kind, part, robots)
         out.append(
@@ -391,11 +394,12 @@ def _check_kind(chk: _Checker, prefix: str, kind: str, part: PartSpec, robots: l
         n_in = np.array([e[1], -e[0]])
         c, s = math.cos(rb.phi_rad), math.sin(rb.phi_rad)
         heads.append(np.array([c * n_in[0] - s * n_in[1], s * n_in[0] + c * n_in[1]]))
-    same = float(np.hypot(*(heads[0] - heads[1]))) < 1e-6
+    # Both robots on one line of motion at one speed translate the part; anything else turns it.
+    same = float(np.hypot(*(heads[0] - heads[1]))) < 1e-6 and robots[0].v_m_s == robots[1].v_m_s
     if kind == "translation" and not same:
-        chk.add(f"{prefix}.kind", "'rotation' (the two robots' headings differ)", kind)
+        chk.add(f"{prefix}.kind", "'rotation' (the two robots' headings or speeds differ)", kind)
     if kind == "rotation" and same:
-        chk.add(f"{prefix}.kind", "'translation' (both robots move the same way)", kind)
+        chk.add(f"{prefix}.kind", "'translation' (both robots move the same way at the same speed)", kind)
 
 
 def _read_supports(chk: _Checker, raw: Mapping[str, object], part: PartSpec | None) -> SupportSpec:
@@ -549,6 +553,9 @@ def _read_tracking(chk: _Checker, raw: Mapping[str, object]) -> TrackingSpec:
         push_step_m=t.number("push_step_m", default=d.push_step_m, lo=1e-3, unit="m"),
         stop_fraction=t.number("stop_fraction", default=d.stop_fraction, lo=0.0, lo_open=True, hi=1.0),
         max_primitives=max_prims,
+        goal_corrections=(
+            d.goal_corrections if "goal_corrections" not in t.data else t.integer("goal_corrections", lo=0, hi=100_000)
+        ),
         envelope_samples=(
             d.envelope_samples if "envelope_samples" not in t.data else t.integer("envelope_samples", lo=10, hi=100_000)
         ),
@@ -836,11 +843,6 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
         hardware=hardware,
         source=chk.path,
     )
-
-
-def shortened(text: str, limit: int = 60) -> str:
-    """`text` for an error message: cut to `limit` characters (a hostile --set can be megabytes)."""
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def parse_override(text: str) -> tuple[str, object]:

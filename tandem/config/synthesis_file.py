@@ -75,6 +75,7 @@ def _summary(result: MotionResult) -> str:
         else (
             f"box x [{ev.box.x[0]:+.3f}, {ev.box.x[1]:+.3f}] m, y [{ev.box.y[0]:+.3f}, {ev.box.y[1]:+.3f}] m, "
             f"θ [{math.degrees(ev.box.theta[0]):+.1f}, {math.degrees(ev.box.theta[1]):+.1f}]°"
+            + (f" (x along the push, {math.degrees(ev.box.frame_rad):.0f}°)" if ev.box.frame_rad else "")
         )
     )
     return (

@@ -221,7 +221,7 @@ def run_trial(
     both = False
     held = True
     min_normal = math.inf
-    cruise = float(np.min(prim.speeds))
+    cruise = prim.speed
     s1, s2 = plan.schedules[0], plan.schedules[1]
     while world.t_ns < end + round(0.3 * NS):
         loop.tick(plan.schedules)
@@ -229,7 +229,8 @@ def run_trial(
             continue
         # Fields 8, 2 and 3 of a reference: push, vx, vy.
         r1, r2 = reference_values(s1, world.t_ns), reference_values(s2, world.t_ns)
-        at_speed = math.hypot(r1[2], r1[3]) > 0.2 * cruise and math.hypot(r2[2], r2[3]) > 0.2 * cruise
+        # The robots at speed: a pivot's robot (speed 0) holds, so the faster one's reference decides.
+        at_speed = max(math.hypot(r1[2], r1[3]), math.hypot(r2[2], r2[3])) > 0.2 * cruise
         if not (r1[8] and r2[8] and at_speed):
             continue
         ln = world.contact_normals()

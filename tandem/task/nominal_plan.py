@@ -76,7 +76,7 @@ def nominal_plan(scenario: Scenario, model: TaskModel, seed: int) -> NominalPlan
         if isinstance(decision, Stuck):
             return NominalPlan(tuple(steps), f"stuck: {decision.reason}")
         box = decision.box
-        centre = ((box.x[0] + box.x[1]) / 2, (box.y[0] + box.y[1]) / 2, (box.theta[0] + box.theta[1]) / 2)
+        centre = box.centre()
         predicted = compose(pose, centre)
         steps.append(NominalStep(decision, predicted))
         ends = []

@@ -272,7 +272,7 @@ def test_the_work_items_pickle_by_reference() -> None:
         functools.partial(verify._rollout_item, scenario, 8, 0, None),
         functools.partial(rollout._trial, scenario, "x+", 0.3, 0, None),
         functools.partial(trials._run, task, prepare_task(task, 0), 0),
-        functools.partial(evaluate_candidate, scenario, 8, 0),
+        functools.partial(evaluate_candidate, scenario, 8, 0, True),
     ]
     for item in items:
         for dumps in (pickle.dumps, cloudpickle.dumps):

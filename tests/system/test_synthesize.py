@@ -47,6 +47,29 @@ def test_synthesize_writes_a_scenario_that_verify_then_checks(
     assert check["outside_bounds"] == 0
 
 
+@pytest.mark.slow
+def test_a_triangle_gets_a_push_along_its_hypotenuse_and_a_rotation_with_an_envelope_bound(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """No parallel edges: Table I's family gave it x+ and y+ only; the rotation is bounded by its envelope."""
+    out = tmp_path / "tri.toml"
+    args = ["synthesize", "triangle", "--motions", "tr225", "theta+", "--samples", "32", "--budget-s", "20"]
+    assert main([*args, "--out", str(out), "--json", "--jobs", "2"]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for m in report["motions"]:
+        assert m["chosen"] is not None, m["motion"]
+        assert m["chosen"]["box"] is not None
+        assert m["chosen"]["outside_bounds"] == 0
+    tr225, theta = report["motions"]
+    assert tr225["chosen"]["box"]["frame_deg"] == pytest.approx(-135.0)  # the box along the push
+    assert tr225["robust"] is True
+    assert theta["chosen"]["pass_rate"] >= 0.9
+    assert main(["verify", "theta+", "--scenario", str(out), "--samples", "40", "--seed", "999", "--json"]) == 0
+    check = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["primitives"][0]
+    assert check["bounds_source"] == "envelope"
+    assert check["outside_bounds"] == 0
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
@@ -68,7 +91,7 @@ def test_unknown_motions_are_a_usage_error(capsys: pytest.CaptureFixture[str], t
     with pytest.raises(SystemExit) as info:
         main(["synthesize", L_SHAPE, "--motions", "z+", "--out", str(tmp_path / "x.toml")])
     assert info.value.code == 2
-    assert "invalid choice: 'z+'" in capsys.readouterr().err
+    assert "motion 'z+': expected one of x+ y+ x- y- theta+ theta- or trDDD" in capsys.readouterr().err
 
 
 def test_a_part_without_primitives_loads_and_every_command_that_needs_them_says_how_to_make_them(

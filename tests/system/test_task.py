@@ -73,7 +73,7 @@ def test_plan_command_json_and_png(tmp_path: object, capsys: pytest.CaptureFixtu
     assert out["primitives"], "the nominal plan has no primitives"
     first = out["primitives"][0]
     assert set(first) >= {"primitive", "distance", "start", "bounds"}
-    assert set(first["bounds"]) == {"x", "y", "theta_deg"}
+    assert set(first["bounds"]) == {"x", "y", "theta_deg", "frame_deg"}
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -10,9 +10,8 @@ from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.phi_check import phi_violations, phi_violations_reference
 from planner.primitives import scenario_primitive
-from planner.robustness import primitive_rng
 from planner.rollout import CAUSES, PhiLimits, StepTrace, simulate_primitive
-from planner.uncertainty import draw_uncertainty
+from planner.uncertainty import draw_uncertainty, primitive_rng
 
 
 def test_every_step_of_a_rollout_gets_the_reference_cause_and_force(scenario: Scenario, part: PartGeometry) -> None:

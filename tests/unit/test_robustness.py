@@ -13,6 +13,8 @@ from planner.robustness import (
     verify_primitive,
 )
 from planner.rollout import RolloutResult
+from tandem.config.scenario_file import load_scenario
+from tandem.config.shipped import SHIPPED_DIR
 
 
 def test_failure_upper_bound_is_the_rule_of_three_when_nothing_fails() -> None:
@@ -67,3 +69,26 @@ def test_fewer_samples_than_vertex_support_sets_take_the_first_sets(scenario: Sc
     assert result.samples == samples
     assert sum(result.failures.values()) + result.passed == samples
     assert int(result.rollout.passed.shape[0]) == samples
+
+
+def test_a_rotation_without_a_kinematic_bound_is_bounded_by_its_monte_carlo_envelope() -> None:
+    """The triangle has no parallel edges: its θ+ (a pivot) has no two-disk bound, its envelope bounds it."""
+    tri = load_scenario(SHIPPED_DIR / "triangle_synth.toml")
+    v = verify_primitive(tri, "theta+", 120, 7)
+    assert v.bounds_source == "envelope"
+    assert v.bounds_error is None
+    assert v.bounds is not None
+    assert v.observed is not None
+    assert v.outside_bounds == 0
+    for axis in ("x", "y", "theta"):
+        lo, hi = getattr(v.bounds, axis)
+        seen = getattr(v.observed, axis)
+        assert lo < seen[0] <= seen[1] < hi
+    # The envelope belongs to the primitive, not to the verify's seed: its samples are fresh to every seed.
+    assert verify_primitive(tri, "theta+", 30, 8).bounds == v.bounds
+    # A search's early rounds skip it: the samples' own range stands in, counting nothing as outside.
+    quick = verify_primitive(tri, "theta+", 30, 8, envelopes=False)
+    assert quick.bounds_source == "observed"
+    assert quick.outside_bounds == 0
+    # The translations keep their closed form.
+    assert verify_primitive(tri, "tr225", 20, 7).bounds_source == "closed form"

@@ -347,3 +347,27 @@ def test_robot_ids_name_the_team_everywhere() -> None:
     assert s.robot_ids == ("left", "right")
     assert s.bodies == ("part", "left", "right")
     assert load_scenario(SCENARIO).robot_ids == ("r1", "r2")
+
+
+def _one_primitive(tmp_path: Path, kind: str, v1: float, v2: float, phi2: float = 0.0) -> Path:
+    return write(
+        tmp_path,
+        f'extends = "{SHIPPED_DIR / "l_shape.toml"}"\n\n[[primitives]]\nname = "p"\nkind = "{kind}"\n'
+        f"distance_m = 0.2\nrobot1 = {{ vertex = 5, s_m = 0.9, v_m_s = {v1}, phi_rad = 0.0 }}\n"
+        f"robot2 = {{ vertex = 5, s_m = 0.1, v_m_s = {v2}, phi_rad = {phi2} }}\n",
+    )
+
+
+def test_a_robot_may_hold_still_and_speeds_may_differ_but_a_translation_is_one_motion(tmp_path: Path) -> None:
+    # One edge pushed at two speeds turns the part; a robot of speed 0 is a pivot's fence.
+    assert load_scenario(_one_primitive(tmp_path, "rotation", 0.1, 0.05)).primitive("p").robots[1].v_m_s == 0.05
+    assert load_scenario(_one_primitive(tmp_path, "rotation", 0.1, 0.0)).primitive("p").robots[1].v_m_s == 0.0
+    (bad,) = problems(_one_primitive(tmp_path, "translation", 0.1, 0.05))
+    assert "primitives[0].kind" in bad
+    assert "headings or speeds differ" in bad
+    (same,) = problems(_one_primitive(tmp_path, "rotation", 0.1, 0.1))
+    assert "same speed" in same
+    stopped = problems(_one_primitive(tmp_path, "rotation", 0.0, 0.0, 0.2))
+    assert any("primitives[0].robot2.v_m_s" in p and "at least one of the two robots" in p for p in stopped)
+    negative = problems(_one_primitive(tmp_path, "rotation", 0.1, -0.1))
+    assert any("primitives[0].robot2.v_m_s" in p for p in negative)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -91,3 +92,41 @@ def test_trapezoid_and_triangle_profiles() -> None:
     short = Trapezoid(0.05, 0.1, 0.05)
     assert short.peak_m_s == pytest.approx(math.sqrt(0.05 * 0.05))
     assert short.at(0.5 * short.duration_s)[0] == pytest.approx(0.025)
+
+
+@pytest.mark.parametrize("ratio", [0.5, 0.0])
+def test_unequal_speeds_meet_the_part_together_and_push_for_one_time(
+    scenario: Scenario, part: PartGeometry, ratio: float
+) -> None:
+    """A rotation whose second robot drives at `ratio` of the first one's speed (0: a pivot that holds)."""
+    spec = scenario.primitive("theta+")
+    fast, slow = spec.robots
+    slow = dataclasses.replace(slow, v_m_s=fast.v_m_s * ratio)
+    unequal = dataclasses.replace(scenario, primitives=(dataclasses.replace(spec, robots=(fast, slow)),))
+    _, prim = scenario_primitive(unequal, "theta+")
+    radius = part.circumradius_m + scenario.robot.radius_m + scenario.control.clearance_margin_m
+    d = 0.2
+    plan = plan_primitive(unequal, part, prim, d, (0.0, 0.0, 0.0), parked(radius, 2.0, -2.5), 0)
+    gaps = [scenario.control.approach_gap_m / math.cos(r.phi_rad) for r in (fast, slow)]
+    closing = [[seg for seg in s.segments if seg.push] for s in plan.schedules]
+    for j, pushes in enumerate(closing):
+        # First the approach gap, at the faster speed, from the common push start.
+        assert pushes[0].start_s == pytest.approx(plan.push_start_s)
+        assert pushes[0].length_m == pytest.approx(gaps[j])
+        assert pushes[0].speed_m_s == pytest.approx(fast.v_m_s)
+    # Then the push after contact: robot j covers d v_j / v over one common time; a pivot's robot holds.
+    contact = max(p[0].start_s + p[0].duration_s for p in closing)
+    first = closing[0][1]
+    assert first.start_s == pytest.approx(contact)
+    assert first.length_m == pytest.approx(d)
+    if ratio > 0.0:
+        second = closing[1][1]
+        assert second.start_s == pytest.approx(contact)
+        assert second.length_m == pytest.approx(d * ratio)
+        assert second.duration_s == pytest.approx(first.duration_s)
+    else:
+        assert len(closing[1]) == 1
+        held = next(seg for seg in plan.schedules[1].segments if seg.start_s >= contact - 1e-9)
+        assert held.kind is SegmentKind.HOLD
+        assert held.start_s + held.duration_s == pytest.approx(first.start_s + first.duration_s)
+    assert plan.push_end_s == pytest.approx(first.start_s + first.duration_s)

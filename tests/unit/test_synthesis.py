@@ -14,12 +14,16 @@ import pytest
 
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
+from planner.bounds import facing_edges
 from planner.primitives import primitive_geometry
 from planner.synthesis import (
     MOTIONS,
     SearchSettings,
     Stage,
+    direction_name,
     motion_candidates,
+    motion_spec,
+    part_motions,
     rotation_candidates,
     synthesize_motion,
     translation_candidates,
@@ -72,11 +76,30 @@ def test_rotation_candidates_turn_the_part_the_asked_way(scenario: Scenario, par
     assert len(cands) > 100
     assert rejected["wrong_sense"] > 0
     sense = MOTIONS[motion][2]
-    for c in cands[:200]:
+    families = {"pair": 0, "same_edge": 0, "unequal": 0, "pivot": 0}
+    for c in cands[:400]:
         prim = primitive_geometry(part, c.spec, scenario.robot.radius_m)
         arms = prim.points[:, 0] * prim.headings[:, 1] - prim.points[:, 1] * prim.headings[:, 0]
+        moving = prim.speeds > 0.0
+        if not np.all(moving):
+            # A pivot: the pusher turns the part the asked way about the held contact.
+            held, pusher = int(np.argmin(prim.speeds)), int(np.argmax(prim.speeds))
+            lever = prim.points[pusher] - prim.points[held]
+            about = lever[0] * prim.headings[pusher][1] - lever[1] * prim.headings[pusher][0]
+            assert sense * about >= 0.05
+            np.testing.assert_allclose(prim.headings[held], prim.normals[held])
+            families["pivot"] += 1
+            continue
         assert np.all(sense * arms >= 0.05)
         assert prim.rotation_sign == sense
+        if prim.speeds[0] != prim.speeds[1]:
+            # The faster robot is the one with the longer arm.
+            assert abs(arms[int(np.argmax(prim.speeds))]) >= abs(arms[int(np.argmin(prim.speeds))])
+            families["unequal"] += 1
+        else:
+            families["same_edge" if prim.edges[0] == prim.edges[1] else "pair"] += 1
+    # The families are interleaved: the first round screens the best of each.
+    assert min(families.values()) >= 50, families
 
 
 def test_the_search_depends_on_its_seed_only_not_on_the_processes(scenario: Scenario, part: PartGeometry) -> None:
@@ -146,3 +169,37 @@ def test_every_motion_has_candidates_on_the_l(scenario: Scenario, part: PartGeom
     for motion in MOTIONS:
         cands, _ = motion_candidates(scenario, part, motion, SearchSettings())
         assert cands, motion
+
+
+def test_motion_names_read_as_directions() -> None:
+    assert motion_spec("x-") == MOTIONS["x-"]
+    kind, direction, sense = motion_spec("tr225")
+    assert kind == "translation"
+    assert sense == 0.0
+    np.testing.assert_allclose(direction, (-math.sqrt(0.5), -math.sqrt(0.5)))
+    assert motion_spec("tr090")[1] == (0.0, 1.0)
+    for bad in ("tr360", "tr45", "x", "theta"):
+        with pytest.raises(ValueError, match="trDDD"):
+            motion_spec(bad)
+    assert direction_name(math.radians(225.0)) == "tr225"
+    assert direction_name(-0.5 * math.pi) == "y-"
+
+
+def test_a_triangle_gets_a_push_along_each_edge_normal_and_rotations_on_edges_at_an_angle() -> None:
+    """A right triangle with its legs on the axes: Table I's family gave it x+ and y+ only."""
+    tri = load_scenario(SHIPPED_DIR / "triangle.toml")
+    part = PartGeometry.from_spec(tri.part)
+    settings = SearchSettings()
+    motions = part_motions(part, settings)
+    # x- and y- are off every edge normal by 45° (> the 35° a push may be off the normal): not offered.
+    assert motions == ["x+", "y+", "tr225", "theta+", "theta-"]
+    # The three directions span the plane: every direction is a positive combination of them.
+    angles = [0.0, 90.0, 225.0]
+    gaps = sorted((b - a) % 360.0 for a, b in zip(angles, angles[1:] + angles[:1], strict=True))
+    assert max(gaps) < 180.0
+    for motion in motions:
+        cands, rejected = motion_candidates(tri, part, motion, settings)
+        assert cands, (motion, rejected)
+    # No edges are parallel: every rotation candidate's edges meet at an angle, or one edge is pushed twice.
+    cands, _ = motion_candidates(tri, part, "theta+", settings)
+    assert not any(facing_edges(primitive_geometry(part, c.spec, tri.robot.radius_m)) for c in cands)

@@ -140,15 +140,18 @@ def test_at_the_goal_it_is_done(tasked: Scenario, part: PartGeometry) -> None:
 def test_an_obstacle_shortens_the_push(tasked: Scenario, part: PartGeometry) -> None:
     from messages.scenario import ObstacleSpec
 
-    wall = ObstacleSpec("wall", ((1.9, -2.0), (1.9, 2.0), (2.2, 2.0), (2.2, -2.0)))
+    wall = ObstacleSpec("wall", ((1.5, -2.0), (1.5, 2.0), (1.8, 2.0), (1.8, -2.0)))
     walled = dataclasses.replace(tasked, workspace=WorkspaceSpec(bounds_m=(-3.0, -3.0, 6.0, 3.0), obstacles=(wall,)))
     free = _tracker(tasked, part, ((0.0, 0.0, 0.0), (3.0, 0.0, 0.0))).decide((0.0, 0.0, 0.0))
     short = _tracker(walled, part, ((0.0, 0.0, 0.0), (3.0, 0.0, 0.0))).decide((0.0, 0.0, 0.0))
     assert isinstance(free, Action)
     assert isinstance(short, Action)
     assert short.distance_m < free.distance_m
-    # The part's leading edge (0.61 m ahead of the COM) plus the robots' room stays short of the wall.
-    assert short.box.x[1] + 0.6125 + 2 * tasked.robot.radius_m <= 1.9 + 1e-9
+    # The part's leading edge (0.61 m ahead of the COM) stays short of the wall. The robots push from behind:
+    # no room for them is kept in front of the part (a part grown by their diameter all round would stop 0.3 m
+    # earlier, and a part that fits a bay could not be pushed into it).
+    assert short.box.x[1] + 0.6125 <= 1.5 + 1e-9
+    assert short.box.x[1] + 0.6125 + 2 * tasked.robot.radius_m > 1.5
 
 
 def test_a_model_violation_is_an_outcome_outside_the_box_grown_by_the_sensing_error(tasked: Scenario) -> None:
@@ -244,8 +247,13 @@ def test_a_turn_that_would_land_short_along_the_next_leg_is_taken_without_a_push
     action = tracker.decide(sensed)
     assert isinstance(action, Action)
     assert (action.mode, action.primitive) == ("orient", "theta+")
+    # 0.11 m across it a push back is tried first; the synthesised pivot's turn starts 0.14 m beside the leg
+    # (its COM moves that far as it turns), where no push back fits the tube: the turn is taken instead.
     pushed_back = _tracker(synth, part, corner, envelopes)
     pushed_back.leg = 1
+    reasons: list[str] = []
+    assert pushed_back._recentre_to(across, start, reasons) is None
+    assert "box leaves the E_p tube" in reasons[0]
     first = pushed_back.decide(across)
     assert isinstance(first, Action)
-    assert first.mode == "recentre"
+    assert (first.mode, first.primitive) == ("orient", "theta+")

@@ -7,8 +7,7 @@ import numpy as np
 from geometry.part import PartGeometry
 from geometry.polygon import contains_point
 from messages.scenario import Scenario
-from planner.robustness import primitive_rng
-from planner.uncertainty import draw_uncertainty
+from planner.uncertainty import draw_uncertainty, primitive_rng
 from sim_backend.mechanics.support_friction import support_loads
 from sim_backend.mechanics.supports import vertex_support_sets
 

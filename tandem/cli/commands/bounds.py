@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from planner.bounds import reachable_box
 from planner.errors import BoundsError
-from planner.primitives import scenario_primitive
+from planner.robustness import primitive_bound
 from tandem.cli.options import (
     add_json_option,
     add_primitive_arguments,
@@ -32,17 +31,20 @@ def run(args: argparse.Namespace) -> int:
     """Print the box in the primitive's start frame."""
     scenario = scenario_from_args(args)
     _, d = primitive_distance(scenario, args.primitive, args.distance)
-    part, prim = scenario_primitive(scenario, args.primitive)
     form = args.form or scenario.bounds.form
     try:
-        box = reachable_box(scenario, part, prim, d, form)
+        box, source = primitive_bound(scenario, args.primitive, d, form)
     except BoundsError as err:
         raise UsageError(str(err)) from err
+    if box is None:  # only with envelopes=False, which this command never asks for
+        msg = f"{args.primitive}: no bound at d = {d:g} m"
+        raise UsageError(msg)
     out = box.to_json()
     if args.json:
-        emit_json({**out, "primitive": args.primitive, "distance_m": d, "form": form})
+        emit_json({**out, "primitive": args.primitive, "distance_m": d, "form": form, "source": source})
     else:
-        print(f"{args.primitive} after d = {d:g} m ({form} bounds, start frame):")
+        frame = f", x along {out['frame_deg']:.0f}°" if box.frame_rad else ""
+        print(f"{args.primitive} after d = {d:g} m ({form} bounds, {source}, start frame{frame}):")
         print(f"  x     [{out['x'][0]:+.4f}, {out['x'][1]:+.4f}] m")
         print(f"  y     [{out['y'][0]:+.4f}, {out['y'][1]:+.4f}] m")
         print(f"  theta [{out['theta_deg'][0]:+.3f}, {out['theta_deg'][1]:+.3f}] deg")

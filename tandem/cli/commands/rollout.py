@@ -129,7 +129,7 @@ def plot_trials(path: Path, primitive: str, distance: float, results: list[Trial
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
+    from matplotlib.patches import Polygon
 
     fig, (ax, axt) = plt.subplots(1, 2, figsize=(11, 5), gridspec_kw={"width_ratios": [1.4, 1]})
     span = max(float(np.ptp(np.concatenate([r.path[:, :2] for r in results]), axis=0).max()), 0.05)
@@ -150,10 +150,12 @@ def plot_trials(path: Path, primitive: str, distance: float, results: list[Trial
         )
     if box is not None:
         ax.add_patch(
-            Rectangle(
-                (box.x[0], box.y[0]),
-                box.x[1] - box.x[0],
-                box.y[1] - box.y[0],
+            Polygon(
+                [
+                    box.to_start(x, y)
+                    for x, y in ((box.x[0], box.y[0]), (box.x[1], box.y[0]), (box.x[1], box.y[1]), (box.x[0], box.y[1]))
+                ],
+                closed=True,
                 fill=False,
                 ec="k",
                 ls="--",

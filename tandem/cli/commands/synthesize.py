@@ -25,6 +25,8 @@ from planner.synthesis import (
     SearchSettings,
     Stage,
     motion_candidates,
+    motion_spec,
+    part_motions,
     planned_work,
     synthesize_motion,
 )
@@ -55,10 +57,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument(
         "--motions",
         nargs="+",
-        choices=tuple(MOTIONS),
-        default=list(MOTIONS),
+        type=_motion,
+        default=None,
         metavar="MOTION",
-        help=f"motions to synthesise, of {' '.join(MOTIONS)} (default: all)",
+        help=f"motions to synthesise: {' '.join(MOTIONS)} or trDDD, a translation along body direction DDD° "
+        "(default: every translation direction the part's edges allow, and both rotations)",
     )
     p.add_argument(
         "--samples",
@@ -80,6 +83,14 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     add_work_options(p)
     add_json_option(p)
     p.set_defaults(run=run)
+
+
+def _motion(text: str) -> str:
+    try:
+        motion_spec(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from err
+    return text
 
 
 def _settings(samples: int, budget_s: float) -> SearchSettings:
@@ -109,6 +120,10 @@ def _print(result: dict[str, Any]) -> None:
         f"r2 e{r2['vertex']} s {r2['s_m']:.3f} φ {r2['phi_rad']:+.2f} v {r2['v_m_s']}  "
         f"[{result['candidates_generated']} candidates, rounds {rounds}]{'  ' + fails if fails else ''}"
     )
+    if result["not_robust_at"]:
+        longer = ", ".join(f"{t['pass_rate'] * 100:.1f} % at {t['distance_m']} m" for t in result["not_robust_at"])
+        where = "longer pushes, searched first" if result["robust"] else "shorter pushes either"
+        print(f"{'':>9}not robust at {where}: {longer}")
     if not result["robust"]:
         lim = result["limits"]
         front = ", ".join(f"{100 * a:.0f} %@{f:.1f} N" for a, f in lim["pareto_pass_rate_vs_peak_force"][:6])
@@ -135,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(err)) from err
     settings = _settings(args.samples, args.budget_s)
     part = PartGeometry.from_spec(scenario.part)
-    motions = list(dict.fromkeys(args.motions))
+    motions = list(dict.fromkeys(args.motions or part_motions(part, settings)))
     jobs = args.jobs or (os.cpu_count() or 1)
     started = time.perf_counter()
     pools = {m: motion_candidates(scenario, part, m, settings) for m in motions}

@@ -21,13 +21,13 @@ from tandem.cli.options import (
     add_json_option,
     add_scenario_options,
     add_work_options,
+    chosen_primitives,
     emit_json,
     non_negative_int,
     sample_count,
     scenario_from_args,
 )
 from tandem.compute.work_pool import map_items
-from tandem.errors import UsageError
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -110,8 +110,10 @@ def print_table(results: list[dict[str, Any]]) -> None:
     for r in results:
         b = r["bounds"]
         obs = r["observed"]
+        frame = f", x along {b['frame_deg']:.0f}°" if b and b["frame_deg"] else ""
         bound_text = (
-            f"x {_range(b, 'x', 3)}  y {_range(b, 'y', 3)}  θ {_range(b, 'theta_deg', 2)}"
+            f"x {_range(b, 'x', 3)}  y {_range(b, 'y', 3)}  θ {_range(b, 'theta_deg', 2)}  "
+            f"({r['bounds_source']}{frame})"
             if b
             else f"undefined: {r['bounds_error']}"
         )
@@ -129,15 +131,7 @@ def print_table(results: list[dict[str, Any]]) -> None:
 def run(args: argparse.Namespace) -> int:
     """Check each primitive and print the table (or the JSON object)."""
     scenario = scenario_from_args(args)
-    if not scenario.primitives:
-        msg = f"scenario {scenario.name!r} has no primitives to verify: make them with `tandem synthesize`"
-        raise UsageError(msg)
-    names = args.primitives or [p.name for p in scenario.primitives]
-    valid = {p.name for p in scenario.primitives}
-    unknown = [n for n in names if n not in valid]
-    if unknown:
-        msg = f"unknown primitive(s) {' '.join(unknown)}; valid: {' '.join(p.name for p in scenario.primitives)}"
-        raise UsageError(msg)
+    names = chosen_primitives(scenario, args.primitives, "verify")
     started = time.perf_counter()
     results = _run_all(scenario, names, args, show=not args.json)
     records = [r.to_json() for r in results]
