@@ -20,7 +20,7 @@ from typing import Any
 
 from bench.reference import reference_mechanics
 from geometry.part import PartGeometry
-from planner.path_planning import PlannerName, _solve, correction_footprint, plan_path
+from planner.path_planning import PlannerName, _solve, correction_footprint, plan_path, translation_axes
 from planner.workspace import WorkspaceChecker
 from tandem.config.scenario_file import load_scenario
 from tandem.config.shipped import SHIPPED_DIR
@@ -59,6 +59,7 @@ def planning(seeds: int = 20) -> dict[str, float]:
             footprint,
             step,
             scenario,
+            translation_axes(scenario),
             False,
         )
         bare.append(time.perf_counter() - started)

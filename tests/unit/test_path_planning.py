@@ -13,7 +13,15 @@ import pytest
 from geometry.part import PartGeometry
 from messages.scenario import ObstacleSpec, Scenario
 from planner.errors import PathPlanningError
-from planner.path_planning import check_path, correction_footprint, plan_path, planning_footprint, rotation_cost
+from planner.path_planning import (
+    BODY_AXES,
+    check_path,
+    correction_footprint,
+    plan_path,
+    planning_footprint,
+    rotation_cost,
+    translation_axes,
+)
 from planner.workspace import WorkspaceChecker
 from tandem.config.scenario_file import load_scenario
 from tandem.config.shipped import SHIPPED_DIR
@@ -84,7 +92,8 @@ def test_goal_outside_the_workspace_is_refused(assembly: Scenario) -> None:
 def test_a_closed_doorway_ends_with_no_path(assembly: Scenario) -> None:
     closed = _with_obstacle(assembly, "door", [[5.5, 2.5], [5.5, 5.5], [5.8, 5.5], [5.8, 2.5]])
     quick = dataclasses.replace(closed, planning=dataclasses.replace(closed.planning, attempts=1))
-    with pytest.raises(PathPlanningError, match=r"found no collision-free path in 0\.5 s"):
+    # The planner gives up after 0.5 s worth of motion checks on the reference host: a count, not a time.
+    with pytest.raises(PathPlanningError, match=r"found no collision-free path in 1000 motion checks \(0\.5 s"):
         plan_path(quick, 0, time_limit_s=0.5)
 
 
@@ -112,3 +121,23 @@ def test_smoothing_prefers_two_pushes_to_a_turn(assembly: Scenario) -> None:
         dx, dy = b[0] - a[0], b[1] - a[1]
         assert min(abs(dx), abs(dy)) < 1e-9  # every edge along a body axis of the unrotated part
     assert np.isclose(path.length_m(), 3.0)
+
+
+def test_a_part_with_three_directions_travels_every_leg_along_one_of_them() -> None:
+    """The triangle translates along x+, y+ and its hypotenuse's normal (225°), not along four body axes."""
+    tri = load_scenario(SHIPPED_DIR / "triangle_synth.toml")
+    axes = translation_axes(tri)
+    assert axes == pytest.approx((0.0, 0.5 * math.pi, math.radians(225.0)))
+    assert translation_axes(load_scenario(ASSEMBLY)) == BODY_AXES
+    # One tight plan (no attempts with room for corrections around the part): what the test is about is the
+    # legs' directions, and the triangle's roomy attempts take a minute to fail through the doorway.
+    quick = dataclasses.replace(tri, planning=dataclasses.replace(tri.planning, attempts=1, correction_room=False))
+    path = plan_path(quick, seed=0)
+    assert path.axes == axes
+    translations = [leg for leg in path.legs() if leg.kind == "translate"]
+    assert translations
+    for leg in translations:
+        heading = math.atan2(leg.end[1] - leg.start[1], leg.end[0] - leg.start[0])
+        # The leg's direction, seen in the body frame, is one of the part's directions.
+        body = heading - leg.start[2]
+        assert min(abs(math.remainder(body - a, 2 * math.pi)) for a in axes) < 1e-9
