@@ -124,7 +124,7 @@ class Create2Emulator:
         # State below is written by the emulator thread under `_cond` and read by callers under it.
         self._rx = bytearray()
         self._received: list[tuple[int, bytes]] = []
-        self.drives = 0  # Drive Direct commands received (the sim host's per-period tally reads it)
+        self.drives = 0  # Drive Direct commands received and acted on (the sim host waits for them, `wait_for_drives`)
         self._received_ns: list[int] = []
         self._mode = OIMode.OFF
         self._speeds_mm_s = (0, 0)  # (left, right)
@@ -207,6 +207,20 @@ class Create2Emulator:
             return self._cond.wait_for(
                 lambda: sum(1 for op, _ in self._received if op == opcode) >= count, timeout=timeout_s
             )
+
+    def wait_for_drives(self, count: int, timeout_s: float) -> bool:
+        """Wait until `count` Drive Direct commands were received in all, each handed to `on_wheels` if it changed
+        the speeds.
+
+        Args:
+            count: total Drive Directs.
+            timeout_s: longest wait [s; real time] (0: just look).
+
+        Returns:
+            Whether they arrived in time.
+        """
+        with self._cond:
+            return self._cond.wait_for(lambda: self.drives >= count, timeout=timeout_s)
 
     def wait_for_frames(self, count: int, timeout_s: float = 2.0) -> bool:
         """Wait until `count` stream frames were written in all.
@@ -324,13 +338,13 @@ class Create2Emulator:
         now = self._clock()
         with self._cond:
             self._received.append((op, data))
-            if op == _DRIVE_DIRECT:
-                self.drives += 1
             self._received_ns.append(time.monotonic_ns())
             self._cond.notify_all()
             old_speeds = self._speeds_mm_s
             self._integrate(now)
             if self._mode is OIMode.OFF and op != _START:
+                if op == _DRIVE_DIRECT:  # received, and without effect
+                    self.drives += 1
                 return  # Off mode listens for Start only
             if op == _START:
                 self._mode = OIMode.PASSIVE
@@ -364,6 +378,11 @@ class Create2Emulator:
             new_speeds = self._speeds_mm_s
         if new_speeds != old_speeds and self._on_wheels is not None:
             self._on_wheels(new_speeds[0] / 1000.0, new_speeds[1] / 1000.0)
+        if op == _DRIVE_DIRECT:
+            # Counted once the world has the speeds: whoever waits for a command (`wait_for_drives`) finds it there.
+            with self._cond:
+                self.drives += 1
+                self._cond.notify_all()
 
     def _tick(self) -> None:
         """Write pending garbage, and a frame when one is due."""

@@ -27,6 +27,7 @@ from messages.stop_reason import StopReason, estop_reason
 from messages.tracker import TrackerFrame
 from tandem.bus.config_digest import DigestServer, serve_scenario_digest
 from tandem.bus.session import Bus
+from tandem.cell.sim_clock import clock_grant, clock_key, period_end, period_ns
 from tandem.task.loop import SENSE_MARGIN_S, LoopResult, Progress, TaskAbortedError, TaskLoop
 from tandem.task.model import TaskModel
 
@@ -45,6 +46,11 @@ class CoordinatorSettings:
             clock allows since the last frame, in cell time [s].
         max_clock_rate: the fastest the cell clock runs against the wall clock (a sim cell's `--speed`; 1 on
             hardware): with `frame_jump_s`, what a frame's stamp may be ahead of the last one.
+        holds_clock: the cell's clock is held by this coordinator (a simulated cell, `tandem.cell.sim_clock`): it
+            grants the cell time to the end of each wait, on a period boundary, and before a primitive's time
+            runs it waits until each daemon has taken its schedule. The tracker timeout counts from the grant.
+        ack_timeout_s: with `holds_clock`, the longest wait for a daemon to take its schedule (wall clock) [s].
+        initial_s: with `holds_clock`, the cell time granted before the task, for every body to be seen [s].
     """
 
     tracker_timeout_s: float = 1.0
@@ -52,6 +58,9 @@ class CoordinatorSettings:
     start_delay_s: float = 0.3
     frame_jump_s: float = 1.0
     max_clock_rate: float = 100.0
+    holds_clock: bool = False
+    ack_timeout_s: float = 2.0
+    initial_s: float = 0.2
 
 
 class Coordinator:
@@ -104,6 +113,11 @@ class Coordinator:
         self._digest: DigestServer | None = None
         self.events: list[Event] = []
         self.progress = progress
+        self.period_ns = period_ns(scenario)
+        self._granted_ns = 0  # cell time granted to a held clock
+        self._sent: dict[str, int] = dict.fromkeys(scenario.robot_ids, 0)  # schedules sent to each robot
+        self._taken: dict[str, int] = dict.fromkeys(scenario.robot_ids, 0)  # ... and taken (or refused) by it
+        self.late_acks = 0  # primitives whose schedules a daemon had not taken after `ack_timeout_s`
 
     def start(self) -> None:
         """Subscribe, declare the coordinator's liveliness token and serve the scenario digest."""
@@ -113,6 +127,8 @@ class Coordinator:
         for rid in self.scenario.robot_ids:
             self.bus.watch_liveliness(k.robot(rid, "alive"), functools.partial(self._on_alive_key, rid))
             self.bus.subscribe(k.robot(rid, "status"), BaseStatus, lambda _k, s: self._on_status(s))
+            if self.settings.holds_clock:
+                self.bus.subscribe(k.events_from(rid), Event, functools.partial(self._on_robot_event, rid))
         self.bus.declare_token(k.coordinator_alive)
         # Daemons and the sim cell move only once their own resolved scenario matches this one.
         self._digest = serve_scenario_digest(self.bus, k, self.scenario)
@@ -162,6 +178,13 @@ class Coordinator:
         if was and not alive:
             self._set_fault(f"robot {robot} lost")
 
+    def _on_robot_event(self, robot: str, _key: str, event: Event) -> None:
+        # A daemon reports every schedule it is sent, once: taken ("schedule") or refused ("schedule_rejected").
+        if event.kind in ("schedule", "schedule_rejected"):
+            with self._cond:
+                self._taken[robot] += 1
+                self._cond.notify_all()
+
     def rejected(self) -> int:
         """What this process refused: tracker frames stamped implausibly and undecodable bus messages."""
         return self.rejected_frames + sum(sum(d.rejected.values()) for d in self.bus.decoders)
@@ -189,6 +212,17 @@ class Coordinator:
 
     # -- waiting -----------------------------------------------------------------------------------------
 
+    def _grant(self, t_ns: int) -> None:
+        """Grant a held clock cell time up to `t_ns` (again: a grant lost on the way costs one retry); caller holds
+        `_cond`."""
+        if not self.settings.holds_clock:
+            return
+        if t_ns > self._granted_ns:
+            self._granted_ns = t_ns
+            # The cell was held while this coordinator decided: its silence counts from now.
+            self._last_frame_wall = self.wall()
+        self.bus.publish(clock_key(self.keys), clock_grant(self._granted_ns))
+
     def _check(self) -> None:
         silent = self.wall() - self._last_frame_wall
         if not self._fault and silent > self.settings.tracker_timeout_s:
@@ -204,16 +238,27 @@ class Coordinator:
             self.bus.publish(self.keys.estop_from(COORDINATOR), EStop(max(self._t_ns, 0), COORDINATOR, reason))
 
     def wait_for_cell(self) -> None:
-        """Wait until both robots are alive and every body has been seen."""
+        """Wait until both robots are alive and every body has been seen.
+
+        A held clock runs only once both robots are alive (so both daemons see every frame), to `initial_s`, then
+        a period at a time until every body has been seen.
+        """
         deadline = self.wall() + self.settings.start_timeout_s
+        held = self.settings.holds_clock
         with self._cond:
             while True:
                 if self._fault:
                     self._stop_robots(self._fault)
                     raise TaskAbortedError(self._fault)
-                ready = all(self._alive.values()) and self._t_ns >= 0
+                alive = all(self._alive.values())
+                initial = period_end(round(self.settings.initial_s * NS), self.period_ns) if held else 0
+                ready = alive and self._t_ns >= max(initial, self._granted_ns)
                 if ready and all(self.estimator.estimate(b, self._t_ns) is not None for b in self.scenario.bodies):
                     return
+                if held and alive:
+                    # To `initial_s`, then a period more while a body is still unseen (the frames decide, not the wall).
+                    caught_up = self._granted_ns >= initial and self._t_ns >= self._granted_ns
+                    self._grant(self._granted_ns + self.period_ns if caught_up else max(initial, self._granted_ns))
                 if self.wall() > deadline:
                     missing = [r for r, a in self._alive.items() if not a]
                     msg = f"cell not ready after {self.settings.start_timeout_s:g} s (robots missing: {missing})"
@@ -222,11 +267,17 @@ class Coordinator:
                 self._cond.wait(0.05)
 
     def wait_until(self, t_ns: int) -> int:
-        """Block until the cell clock reaches `t_ns`; returns the cell time then."""
+        """Block until the cell clock reaches `t_ns`; returns the cell time then.
+
+        A held clock is granted the first period boundary at or after `t_ns`, where it stops: the wait ends there.
+        """
+        if self.settings.holds_clock:
+            t_ns = period_end(t_ns, self.period_ns)
         with self._cond:
             self._wake_ns = t_ns
             try:
                 while self._t_ns < t_ns:
+                    self._grant(t_ns)
                     self._check()
                     self._cond.wait(0.05)
             finally:
@@ -278,10 +329,32 @@ class Coordinator:
         self._active = True
         try:
             for sch in schedules:
+                with self._cond:
+                    self._sent[sch.robot] += 1
                 self.bus.publish(self.keys.robot(sch.robot, "schedule"), sch)
+            if self.settings.holds_clock:
+                self._wait_for_schedules_taken()
             self.wait_until(until_ns)
         finally:
             self._active = False
+
+    def _wait_for_schedules_taken(self) -> None:
+        """Hold the clock until each daemon has taken (or refused) every schedule sent to it (at most
+        `ack_timeout_s`): its first tick after the grant then follows it, however long the schedule took to come."""
+        deadline = self.wall() + self.settings.ack_timeout_s
+        with self._cond:
+            while any(self._taken[r] < n for r, n in self._sent.items()):
+                self._check()
+                if self.wall() > deadline:
+                    late = sorted(r for r, n in self._sent.items() if self._taken[r] < n)
+                    self.late_acks += 1
+                    _log.warning(
+                        "%s had not taken its schedule after %.1f s: the cell clock runs on",
+                        ", ".join(late),
+                        self.settings.ack_timeout_s,
+                    )
+                    return
+                self._cond.wait(0.01)
 
     def publish(self, kind: str, detail: str) -> None:
         """An event of the task, on the bus and in `events`."""

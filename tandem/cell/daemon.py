@@ -1,10 +1,16 @@
 """The on-robot daemon: tracker frames and schedules in, wheel commands to the base out.
 
-Control ticks are driven by the tracker frames (every tracker_rate / control_rate-th frame, on the frames'
-cell-clock time), so the same schedule gives the same commands in real time, in a faster-than-real-time sim and
-in replay, and a command leaves a few hundred microseconds after the frame that caused it. A watchdog thread on
-the monotonic clock covers what frames cannot: when frames stop (stale tracking) the base is stopped; the
-driver's dead-man sends zero when no command came in time; a lost serial port is reopened with back-off.
+Control ticks are driven by the tracker frames (the frames whose sequence number is a multiple of
+tracker_rate / control_rate, on the frames' cell-clock time), so the same schedule gives the same commands in
+real time, in a faster-than-real-time sim and in replay, and a command leaves a few hundred microseconds after the
+frame that caused it. A watchdog thread on the monotonic clock covers what frames cannot: when frames stop (stale
+tracking) the base is stopped; the driver's dead-man sends zero when no command came in time; a lost serial port
+is reopened with back-off.
+
+A simulated cell's clock is held by the coordinator (`tandem.cell.sim_clock`) and slows down when its host is
+busy; the daemon hears the grants, and then its timeouts follow the cell clock: the dead-man counts cell time
+since the last command, and frames are not missed while the cell is held (its time used up), only while it may
+run. A slowed or held simulated clock then stops no base that its world does not stop too.
 
 One configuration everywhere: the daemon accepts no schedule (its base stays at zero) until the coordinator's
 scenario digest matches its own, and declares its liveliness token only then, so the coordinator, which waits
@@ -39,6 +45,7 @@ from messages.tracker import TrackerFrame
 from tandem.bus.config_digest import DigestCheck, DigestState, watch_scenario_digest
 from tandem.bus.session import Bus
 from tandem.cell.loop_stats import LoopStats
+from tandem.cell.sim_clock import CLOCK_KIND, clock_key
 
 _log = logging.getLogger(__name__)
 
@@ -117,6 +124,10 @@ class RobotDaemon:
         self._locker = _Locked(self)
         self._next_seq: int | None = None
         self._cell_t_ns = 0
+        self._held_clock = False  # a coordinator grants this cell its time (a simulated cell): timeouts follow it
+        self._granted_ns = 0
+        self._sent_wall = 0  # when the last command went to the base [ns; `clock`] ...
+        self._sent_cell_ns = 0  # ... and the cell time then
         self._last_frame_wall: int | None = None
         self._tracking_lost = False
         self._sensor_frames = 0  # the driver's frame count when the watchdog last looked
@@ -161,6 +172,7 @@ class RobotDaemon:
         self.bus.subscribe(k.robot(self.robot, "schedule"), Schedule, lambda _k, s: self.on_schedule(s))
         self.bus.subscribe(k.estop, EStop, lambda key, e: self.on_estop(e, CellKeys.estop_identity(key)))
         self.bus.watch_liveliness(k.coordinator_alive, lambda _k, alive: self.on_coordinator(alive))
+        self.bus.subscribe(clock_key(k), Event, lambda _k, e: self.on_clock(e))
         self.bus.watch_liveliness(k.robot(self.partner, "alive"), lambda _k, alive: self.on_partner(alive))
         with self._locked():
             if self.digest.state is DigestState.PENDING:
@@ -204,9 +216,11 @@ class RobotDaemon:
             if self._tracking_lost and mine:
                 self._tracking_lost = False
                 self._event("tracking", "tracker frames resumed")
-            # The first frame ticks; a source that restarted its count starts over.
+            # Ticks on the frames whose number is a multiple of the decimation: the same frames whichever came first
+            # (a simulated cell's last frame of each control period, as the lockstep ticks); a source that
+            # restarted its count starts over.
             if self._next_seq is None or frame.seq < self._next_seq - self.decimation:
-                self._next_seq = frame.seq
+                self._next_seq = -(-frame.seq // self.decimation) * self.decimation
             if frame.seq < self._next_seq:
                 return
             skipped = (frame.seq - self._next_seq) // self.decimation  # frames lost on the way
@@ -217,6 +231,19 @@ class RobotDaemon:
             except Exception as err:  # a fault in a tick stops the base; it must not throw on every frame
                 self._tick_fault(err)
             self.loop.add(self.clock() - received)
+
+    def on_clock(self, event: Event) -> None:
+        """The coordinator granted the (simulated) cell time up to `event.t_ns`: timeouts follow the cell clock."""
+        if event.kind != CLOCK_KIND:
+            return
+        with self._locked():
+            if not self._held_clock:
+                self._held_clock = True
+                _log.info("%s: the cell clock is held by the coordinator: timeouts follow it", self.robot)
+            if event.t_ns > self._granted_ns:
+                self._granted_ns = event.t_ns
+                if self._last_frame_wall is not None:
+                    self._last_frame_wall = max(self._last_frame_wall, self.clock())  # silence counts from here
 
     def on_serial(self, direction: str, data: bytes) -> None:
         """The driver's tap: raw serial traffic goes to the log (called from inside driver calls, under the lock)."""
@@ -346,6 +373,7 @@ class RobotDaemon:
         except ConnectionError as err:
             self._set_state(BaseState.DISCONNECTED, str(err))
             return
+        self._sent_wall, self._sent_cell_ns = self.clock(), t
         cmd = WheelCommand(self.robot, t, sent_left, sent_right, tick, frame_seq, schedule_t0_ns, reason)
         # Only the last one is kept: a list of every command grew without bound over a run, and the garbage
         # collector's passes over it showed as tens of milliseconds of latency.
@@ -372,12 +400,17 @@ class RobotDaemon:
         with self._locked():
             last = self._last_frame_wall
             timeout = round(self.settings.tracking_timeout_s * NS)
+            # A held cell that used its granted time sends no frames until the coordinator grants more.
+            held = self._held_clock and self._cell_t_ns >= self._granted_ns
+            if last is not None and held:
+                self._last_frame_wall = last = now
             if last is not None and now - last > timeout and not self._tracking_lost:
                 self._tracking_lost = True
                 self._send(0.0, 0.0)
                 self._event("stale", f"no tracker frame for {(now - last) / NS:.2f} s: base stopped")
                 self._set_state(BaseState.STOPPED, StopReason.STALE_TRACKING)
-            self.driver.service(now)
+            # The dead-man on a held (simulated) clock: the cell time since the last command, on the driver's clock.
+            self.driver.service(self._sent_wall + (self._cell_t_ns - self._sent_cell_ns) if self._held_clock else now)
             for sample in self.driver.poll():
                 self.odometry_mm = (sample.left_mm, sample.right_mm)
             self._watch_sensors(now)

@@ -1,9 +1,23 @@
 """The simulated cell on the bus: the world, its overhead tracker and one emulated Create 2 per robot.
 
-The world advances on the sim clock, paced against the monotonic clock at `speed` × real time. Each base is a
-`Create2Emulator` on its own pseudo-terminal: the robot daemons' real serial drivers talk to it byte for byte,
-and the wheel speeds it receives drive the simulated base. The tracker publishes frames on the same key as a
-real tracker bridge, stamped with the sim clock (the cell clock every process follows).
+The world advances on the sim clock one control period at a time. Each base is a `Create2Emulator` on its own
+pseudo-terminal: the robot daemons' real serial drivers talk to it byte for byte, and the wheel speeds it
+receives drive the simulated base. The tracker publishes frames on the same key as a real tracker bridge,
+stamped with the sim clock (the cell clock every process follows).
+
+The simulated cell never runs ahead of the control it simulates, so a run's outcome does not depend on how busy
+its host is (issue 22 §3):
+- a period starts only once each robot's command for it (the daemon's tick on the previous period's last frame)
+  has reached its emulated base, or after `COMMAND_WAIT_S` of wall time (counted: `command_waits`; a robot whose
+  commands stop coming, a dead daemon or an unplugged port, is waited for no more until they resume);
+- in a `tandem run` the coordinator holds the clock (`held`): it grants cell time up to the end of each of its
+  waits (`tandem.cell.sim_clock`), so deciding costs no cell time, as in the lockstep trials, and its sensing
+  windows and schedule start times fall on the same periods however long the deciding took;
+- the world is paced at `speed` × real time; when the host cannot keep that pace (more than `SLOWDOWN_S` behind)
+  the pace is re-anchored instead of caught up in a burst: the sim clock slows down, one log line per episode,
+  counted in `slowdowns`, and the summary's `sim_speed` is the speed it kept.
+The physics and the control are those of a period whatever the wall clock did: the same commands in the same
+periods, the same frames.
 """
 
 from __future__ import annotations
@@ -21,6 +35,7 @@ import numpy as np
 
 from geometry.part import PartGeometry
 from geometry.units import NS
+from messages.control import Event
 from messages.keys import SIM, CellKeys
 from messages.runtime import ContactForces
 from messages.scenario import Scenario
@@ -30,6 +45,7 @@ from sim_backend.create2_emulator import Create2Emulator
 from sim_backend.tracker import SimTracker
 from sim_backend.world import SimWorld
 from tandem.bus.session import Bus
+from tandem.cell.sim_clock import CLOCK_KIND, period_ns
 from tandem.compute.warm_cache import load_world_kernels
 from tandem.task.model import park_robots
 
@@ -37,6 +53,19 @@ _log = logging.getLogger(__name__)
 
 # The GIL switch interval of a process that hosts the sim cell [s] (see `SimHost.start`).
 SWITCH_INTERVAL_S = 0.0002
+
+COMMAND_WAIT_S = 0.5
+"""Longest wall wait for a robot's command before a period starts without it [s] (a daemon descheduled for
+140 ms on a loaded 2-core host answers well within it; a dead one is not waited for after `GIVE_UP_WAITS`)."""
+
+GIVE_UP_WAITS = 2
+"""Consecutive periods without a robot's command after which the world stops waiting for it (until it answers)."""
+
+SLOWDOWN_S = 0.1
+"""The world this far behind its paced clock re-anchors the pace: the sim clock slows down [s of wall]."""
+
+EPISODE_END_S = 1.0
+"""A slowdown ends when the world kept its pace this long [s of wall] (one log line at each end)."""
 
 
 @dataclass(frozen=True)
@@ -54,10 +83,51 @@ class SimTruth:
     obstacle_contact: bool
 
 
+@dataclass(frozen=True)
+class ClockReport:
+    """How the simulated cell's clock kept its pace, for the run's summary.
+
+    Attributes:
+        overruns: periods that started more than `SLOWDOWN_S` behind the paced clock (each re-anchored the pace).
+        slowdowns: episodes of such periods (the sim clock slowed down; one log line each).
+        command_waits: periods that started without a robot's command after `COMMAND_WAIT_S`.
+        speed: sim time over wall time while the world was free to run (not held by the coordinator).
+        held_s: wall time the world waited for the coordinator's grant [s].
+    """
+
+    overruns: int
+    slowdowns: int
+    command_waits: int
+    speed: float
+    held_s: float
+
+
 class SimHost:
     """World + tracker + emulated bases, stepped on a paced sim clock in a thread."""
 
-    def __init__(self, scenario: Scenario, seed: int, bus: Bus, keys: CellKeys, speed: float = 1.0) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        seed: int,
+        bus: Bus,
+        keys: CellKeys,
+        speed: float = 1.0,
+        *,
+        held: bool = False,
+        run: int = 0,
+    ) -> None:
+        """A cell for `scenario`'s task (world seeded by `seed`), not stepping before `start()`.
+
+        Args:
+            scenario: the resolved scenario (with a task and a workspace).
+            seed: seed of the world, the tracker's noise and the robots' parking.
+            bus: the session frames and contact forces go out on.
+            keys: the cell's keys.
+            speed: sim clock rate against real time (the most it runs at).
+            held: the world steps only within the cell time granted on `clock_key` (a `tandem run`, whose
+                coordinator grants it); False: it runs on by itself (a cell without a coordinator).
+            run: run index under `seed`: run `i` is seeded as run `i` of the lockstep trials (`tandem trials`).
+        """
         if scenario.task is None or scenario.workspace is None:
             msg = f"scenario {scenario.name!r} has no task or workspace to simulate"
             raise ValueError(msg)
@@ -73,7 +143,7 @@ class SimHost:
         self._bare = Footprint(part.vertices, part.circumradius_m)
         self._watch = ClearanceWatch(self.checker, self._bare, scenario.robot.radius_m)
         world_rng, tracker_rng, park_rng = (
-            np.random.default_rng(s) for s in np.random.SeedSequence([seed, 0, 7]).spawn(3)
+            np.random.default_rng(s) for s in np.random.SeedSequence([seed, run, 7]).spawn(3)
         )
         start = scenario.task.start
         robots = park_robots(scenario, part, start, self.checker, park_rng)
@@ -82,6 +152,8 @@ class SimHost:
         ctl = scenario.control
         self.substeps = max(1, round(scenario.tracker.rate_hz / ctl.rate_hz))
         self.dt_sub = 1.0 / (ctl.rate_hz * self.substeps)
+        self.period_ns = period_ns(scenario)
+        self.held = held
         self._lock = threading.Lock()
         self._travel = [[0.0, 0.0], [0.0, 0.0]]
         self.emulators = [
@@ -100,6 +172,15 @@ class SimHost:
         self.touched = False
         self.contact = ""
         self.overruns = 0
+        self.slowdowns = 0
+        self.command_waits = 0
+        self._free_wall_s = 0.0  # wall time the world was free to run (not held)
+        self._free_sim_ns = 0  # sim time it advanced meanwhile
+        self._held_s = 0.0
+        self._grant = threading.Condition()
+        self._granted_ns = 0  # a held world steps while its clock is before this
+        self._misses = [0, 0]  # consecutive periods each robot's command did not come in time
+        self._given_up = [False, False]  # robots whose commands stopped coming: not waited for until they resume
         self.drives_per_period: list[Counter[int]] = [Counter(), Counter()]
         # False silences the tracker while the world goes on: what a tracker failure looks like.
         self.tracker_enabled = True
@@ -121,8 +202,8 @@ class SimHost:
         """Start stepping the world."""
         # The emulators' threads hand the daemons' wheel commands to the world; with CPython's default 5 ms GIL
         # switch interval one may wait up to 5 ms of wall (100 ms of sim time at --speed 20) behind the stepping
-        # thread. A shorter interval bounds that wait in this process. (It did not by itself remove the bursts of
-        # late commands seen at --speed 20: their main cause was the kernel load that `__init__` now does first.)
+        # thread. A shorter interval bounds that wait in this process. (Since the world waits for the commands,
+        # `_await_commands`, a late one costs wall time only.)
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         self._thread = threading.Thread(target=self._run, name="sim-world", daemon=True)
         self._thread.start()
@@ -142,20 +223,94 @@ class SimHost:
         with self._lock:
             return SimTruth(self.world.t_ns, self.world.part_pose, self.touched)
 
+    def grant(self, t_ns: int) -> None:
+        """Let a held world run until its clock reaches `t_ns` (it stops at the first period boundary ≥ it)."""
+        with self._grant:
+            if t_ns > self._granted_ns:
+                self._granted_ns = t_ns
+                self._grant.notify_all()
+
+    def on_clock(self, event: Event) -> None:
+        """A clock grant from the coordinator (`clock_key`); other events there are ignored."""
+        if event.kind == CLOCK_KIND:
+            self.grant(event.t_ns)
+
+    def clock_report(self) -> ClockReport:
+        """How the clock kept its pace so far."""
+        speed = self._free_sim_ns / NS / self._free_wall_s if self._free_wall_s > 0.0 else 0.0
+        return ClockReport(self.overruns, self.slowdowns, self.command_waits, speed, self._held_s)
+
+    def _wait_for_grant(self, t_ns: int) -> bool:
+        """Block while a held world has used its grant (False: told to stop meanwhile)."""
+        if not self.held:
+            return True
+        with self._grant:
+            if self._granted_ns > t_ns:
+                return True
+            started = time.monotonic()
+            while self._granted_ns <= t_ns:
+                if self._stop.is_set():
+                    return False
+                self._grant.wait(0.05)
+        self._held_s += time.monotonic() - started
+        return True
+
+    def _await_commands(self, seen: list[int]) -> None:
+        """Wait until each robot's command for the coming period reached its base (at most `COMMAND_WAIT_S`).
+
+        The daemons tick on the last frame of a period and answer with one Drive Direct each; `seen` holds each
+        emulator's count when the last period started. A robot never commanded yet (its daemon not up), or one
+        given up on, is not waited for; without frames (the tracker silenced) nobody can answer.
+        """
+        for j, (rid, emu) in enumerate(zip(self.scenario.robot_ids, self.emulators, strict=True)):
+            if not (self.tracker_enabled and emu.drives > 0):
+                seen[j] = emu.drives
+                continue
+            if emu.wait_for_drives(seen[j] + 1, 0.0 if self._given_up[j] else COMMAND_WAIT_S):
+                if self._given_up[j]:
+                    self._given_up[j] = False
+                    _log.warning("%s: commands come again; the world waits for them", rid)
+                self._misses[j] = 0
+                drives = emu.drives
+                # Drive Directs that came in for the period: 1 when each tick's command reached the world in time.
+                self.drives_per_period[j][drives - seen[j]] += 1
+                seen[j] = drives
+                continue
+            self.drives_per_period[j][0] += 1
+            # The late command still comes (it will count for this period): the next period waits for its own.
+            seen[j] = emu.drives + 1
+            if self._given_up[j]:
+                continue
+            self.command_waits += 1
+            self._misses[j] += 1
+            if self._misses[j] >= GIVE_UP_WAITS:
+                self._given_up[j] = True
+                _log.warning(
+                    "%s: no command in %d periods (%.1f s of wall each): the world goes on without waiting for it",
+                    rid,
+                    self._misses[j],
+                    COMMAND_WAIT_S,
+                )
+            elif self._misses[j] == 1:
+                _log.warning("%s: no command after %.1f s of wall at t = %.2f s", rid, COMMAND_WAIT_S, self.world.t_s)
+
     def _run(self) -> None:
-        wall0 = time.monotonic()
         latency = round(self.scenario.tracker.latency_s * NS)
-        lagging = False
+        slow: tuple[float, float] | None = None  # a slowdown under way: since (wall [s], sim time [s])
+        behind_wall = 0.0  # when the world was last behind its pace [s; monotonic]
         seen = [0, 0]
+        # The pace: sim time `anchor_t_s` is due at wall time `anchor_wall`; re-anchored after a hold or a slowdown.
+        anchor_wall, anchor_t_s = time.monotonic(), 0.0
         while not self._stop.is_set():
+            held_s = self._held_s
+            if not self._wait_for_grant(self.world.t_ns):
+                return
+            started = time.monotonic()
+            if self._held_s != held_s:  # held by the coordinator: the pace starts over from here
+                anchor_wall, anchor_t_s = started, self.world.t_s
+            self._await_commands(seen)
             with self._lock:
                 w = self.world
-                for j, emu in enumerate(self.emulators):
-                    # Drive Directs that came in during the last period: 1 when each tick's command reached the
-                    # world in time, 0 then 2 when one missed the period it was meant for (latency × speed).
-                    drives = emu.drives
-                    self.drives_per_period[j][drives - seen[j]] += 1
-                    seen[j] = drives
                 w.solve(self.dt_sub * self.substeps)
                 stalls = list(w.events)
                 w.events.clear()
@@ -185,11 +340,10 @@ class SimHost:
                         _log.warning("obstacle contact: %s", self.contact)
                 t_s = w.t_s
                 forces = ContactForces(w.t_ns, w.contact_normals(), w.contact_tangentials())
-            # The period's frames go out at once, then the next period waits for its time on the paced clock. The
-            # world takes wheel commands only between periods, so a daemon has the whole period (2 ms of wall at
-            # --speed 20) to answer whichever frame it ticks on; spreading the frames over the period, as a real
-            # tracker would, left the answer to the period's last frames a fraction of that. It also cost a sleep
-            # per frame (100 a sim second). Only the wall instant a frame leaves changes, not its content or stamp.
+            # The period's frames go out at once, then the next period waits for its time on the paced clock and
+            # for the daemons' answers to the last of them (`_await_commands`): the world takes wheel commands only
+            # between periods. Spreading the frames over the period, as a real tracker would, only cost a sleep per
+            # frame (100 a sim second). Only the wall instant a frame leaves changes, not its content or stamp.
             if self.tracker_enabled:
                 for frame in frames:
                     self.bus.publish(self.keys.tracker_frame, frame)
@@ -197,11 +351,29 @@ class SimHost:
             for event in stalls:
                 _log.warning("%s: %s", event.source, event.detail)
                 self.bus.publish(self.keys.events_from(SIM), event)
-            lag = time.monotonic() - (wall0 + t_s / self.speed)
-            if lag > 0.1:
+            now = time.monotonic()
+            lag = now - (anchor_wall + (t_s - anchor_t_s) / self.speed)
+            if lag > SLOWDOWN_S:
+                # Behind the paced clock: the clock slows down from here instead of catching up in a burst.
                 self.overruns += 1
-                if not lagging:  # once per episode: when and how far, not one line per control period
-                    _log.warning("world %.2f s behind its paced clock at t = %.2f s", lag, t_s)
-            lagging = lag > 0.1
+                anchor_wall, anchor_t_s = now, t_s
+                behind_wall = now
+                if slow is None:  # once per episode: when it began, and (below) when it ended and how slow it ran
+                    slow = (now, t_s)
+                    self.slowdowns += 1
+                    _log.warning(
+                        "sim clock slowed down at t = %.2f s: this host cannot keep --speed %g", t_s, self.speed
+                    )
+            elif slow is not None and now - behind_wall > EPISODE_END_S:
+                _log.warning(
+                    "sim clock back at --speed %g at t = %.2f s: it ran at %.1f for %.1f s of wall",
+                    self.speed,
+                    t_s,
+                    (t_s - slow[1]) / max(now - slow[0], 1e-9),
+                    now - slow[0],
+                )
+                slow = None
             if lag < 0.0 and self._stop.wait(-lag):
                 return
+            self._free_wall_s += time.monotonic() - started
+            self._free_sim_ns += self.period_ns

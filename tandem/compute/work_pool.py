@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import multiprocessing
 import socket
 import uuid
 from collections.abc import Callable, Sequence
@@ -50,8 +51,13 @@ def map_items(
     cluster: str | None = None,
     progress: Callable[[int], None] | None = None,
     label: str = "item",
+    start_method: str | None = None,
 ) -> list[R]:
     """`[fn(item) for item in items]`, computed here, in `jobs` processes or on the Dask cluster `cluster`.
+
+    `start_method`: how the local processes start (`multiprocessing`'s; the platform's default when None).
+    Work that opens Zenoh sessions needs "spawn": a process forked from one that had a session deadlocks in
+    Zenoh's runtime, which is not fork-safe.
 
     `fn` must be picklable (a module-level function or a `functools.partial` of one, with picklable arguments)
     and depend only on its argument. `progress(i)` is called in this process as item `i` completes, in
@@ -70,7 +76,8 @@ def map_items(
             done(i)
         return out
     results: dict[int, R] = {}
-    with ProcessPoolExecutor(max_workers=min(jobs, len(items)), initializer=_one_thread) as pool:
+    context = None if start_method is None else multiprocessing.get_context(start_method)
+    with ProcessPoolExecutor(max_workers=min(jobs, len(items)), initializer=_one_thread, mp_context=context) as pool:
         futures: dict[Future[R], int] = {pool.submit(fn, item): i for i, item in enumerate(items)}
         try:
             for f in as_completed(futures):

@@ -79,9 +79,7 @@ def bus_plan(
     )
 
 
-def check_bus_plan(
-    listen: Sequence[str], keys_dir: Path | None, insecure: bool, identities: Sequence[str] = cell_identities()
-) -> None:
+def check_bus_plan(listen: Sequence[str], keys_dir: Path | None, insecure: bool, identities: Sequence[str]) -> None:
     """`bus_plan`'s refusals, without making anything (checked before a run plans its task).
 
     Raises:
@@ -103,6 +101,8 @@ def check_bus_plan(
 
 class HardwareBackend:
     """The real cell's processes on this machine: a daemon per serial port, the tracker bridge."""
+
+    holds_clock = False  # the tracker's clock runs on its own
 
     def __init__(
         self, scenario: Scenario, scenario_path: Path, overrides: Sequence[str], daemon_log_level: str

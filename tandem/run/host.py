@@ -8,7 +8,7 @@ the truth is at the end. Everything else is the same on both, and lives here onc
    (recorder, event tally, live viewers) attached before anything moves;
 2. the coordinator, started before the children so no report of theirs is missed;
 3. the children, each in a session of its own (a Ctrl-C on the terminal reaches only this process, which
-   stops the rest in order) and with its identity's credentials only;
+   stops the rest in order), each pointed at its own identity's credentials;
 4. the task; on every way out (done, fault, Ctrl-C, SIGTERM) an e-stop goes out so both bases rest at zero;
 5. the stop: first the robot daemons (each stops its base), then the cell's infrastructure (the simulated cell,
    the tracker bridge), each group told to stop (SIGTERM), then killed if it lingers;
@@ -17,6 +17,7 @@ the truth is at the end. Everything else is the same on both, and lives here onc
 
 from __future__ import annotations
 
+import math
 import signal
 import subprocess
 import sys
@@ -34,9 +35,9 @@ from messages.runtime import BaseStatus, EStop, PlannedPush
 from messages.scenario import Scenario
 from tandem.bus.security import BusSecurity, RunCredentials
 from tandem.bus.session import Bus, router
-from tandem.cell.coordinator import Coordinator
+from tandem.cell.coordinator import Coordinator, CoordinatorSettings
 from tandem.cell.loop_stats import loop_report
-from tandem.task.loop import LoopResult, Progress, judge
+from tandem.task.loop import LoopResult, PrimitiveRecord, Progress, judge
 from tandem.task.model import TaskModel
 from tandem.task.nominal_plan import nominal_plan
 
@@ -52,13 +53,19 @@ class RunSummary:
         success: reached the goal within tolerance, no obstacle contact, no abort.
         outcome: the coordinator's outcome.
         final_error_m, final_error_deg: true final part pose against the goal (sensed on hardware).
+        final_part: the final part pose itself (x [m], y [m], θ [rad]; true in simulation, sensed on hardware).
         primitives: primitives executed.
         duration_s: wall time of the task [s].
         sim_time_s: cell-clock time of the task [s].
         obstacle_contact: the part or a robot touched an obstacle or wall (not observed on hardware).
         model_violations: sensed poses outside their predicted boxes.
         log: the run's log file (None until recording lands).
-        sim_overruns: control periods the simulated world fell more than 0.1 s behind its clock.
+        sim_overruns: control periods the simulated world started more than 0.1 s of wall behind its paced clock
+            (each slowed the sim clock down rather than being caught up in a burst).
+        sim_slowdowns: episodes of them: the host could not keep `--speed`, the sim clock slowed down.
+        sim_speed: the speed the sim clock kept while free to run (sim time over wall time; 0 on hardware).
+        sim_command_waits: control periods the simulated world started without a robot's command (it waits for
+            each command up to 0.5 s of wall; a dead daemon's are waited for no more).
         contact: who touched an obstacle first, when and where ("" without contact).
         daemons: exit status of each robot daemon this run started, by robot.
         deadman_stops: zero commands each daemon's driver sent because no command came in time (last status).
@@ -66,6 +73,7 @@ class RunSummary:
         events: every event of the cell by kind (filled in by `tandem run`'s tally; empty without one).
         rejected: per process (coordinator, each robot), the messages it refused (malformed, oversized,
             implausible, schedules failing their check); a robot's from its last status.
+        records: the executed primitives (not in the JSON object: `tandem trials --cell runtime` tabulates them).
     """
 
     success: bool
@@ -78,13 +86,18 @@ class RunSummary:
     obstacle_contact: bool
     model_violations: int
     log: str | None = None
+    final_part: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     sim_overruns: int = 0
+    sim_slowdowns: int = 0
+    sim_speed: float = 0.0
+    sim_command_waits: int = 0
     contact: str = ""
     daemons: dict[str, int | None] = field(default_factory=dict)
     deadman_stops: dict[str, int] = field(default_factory=dict)
     control_loop: dict[str, dict[str, float]] = field(default_factory=dict)
     events: dict[str, int] = field(default_factory=dict)
     rejected: dict[str, int] = field(default_factory=dict)
+    records: tuple[PrimitiveRecord, ...] = field(default=(), repr=False)
 
     def to_json(self) -> dict[str, Any]:
         """The `--json` object."""
@@ -92,6 +105,7 @@ class RunSummary:
             "success": self.success,
             "outcome": self.outcome,
             "final_error": {"position_m": self.final_error_m, "heading_deg": self.final_error_deg},
+            "final_part": {"x_m": self.final_part[0], "y_m": self.final_part[1], "theta_rad": self.final_part[2]},
             "primitives": self.primitives,
             "duration_s": self.duration_s,
             "sim_time_s": self.sim_time_s,
@@ -99,6 +113,9 @@ class RunSummary:
             "model_violations": self.model_violations,
             "log": self.log,
             "sim_overruns": self.sim_overruns,
+            "sim_slowdowns": self.sim_slowdowns,
+            "sim_speed": self.sim_speed,
+            "sim_command_waits": self.sim_command_waits,
             "contact": self.contact or None,
             "daemons": self.daemons,
             "deadman_stops": self.deadman_stops,
@@ -126,6 +143,23 @@ class BusPlan:
 
 
 @dataclass(frozen=True)
+class SimClockSummary:
+    """How a simulated cell's clock kept the asked speed.
+
+    Attributes:
+        slowdowns: episodes the host could not keep `--speed` and the sim clock slowed down.
+        command_waits: control periods the world started without a robot's command, after waiting for it.
+        speed: the speed the sim clock kept while the coordinator let it run (sim time over wall time).
+        held_s: wall time the cell waited for the coordinator (deciding costs no cell time) [s].
+    """
+
+    slowdowns: int = 0
+    command_waits: int = 0
+    speed: float = 0.0
+    held_s: float = 0.0
+
+
+@dataclass(frozen=True)
 class Truth:
     """What the cell says happened, once its children have stopped.
 
@@ -134,12 +168,14 @@ class Truth:
         touched: the part or a robot touched an obstacle (False where not observed).
         overruns: control periods the simulated world fell behind its clock.
         contact: who touched an obstacle first, when and where ("" without contact).
+        clock: how the simulated cell's clock kept its pace (None on hardware).
     """
 
     part: tuple[float, float, float]
     touched: bool = False
     overruns: int = 0
     contact: str = ""
+    clock: SimClockSummary | None = None
 
 
 class Children:
@@ -263,7 +299,14 @@ class RunningCell:
 
 
 class Backend(Protocol):
-    """What differs between the simulated and the hardware cell: its children and its truth."""
+    """What differs between the simulated and the hardware cell: its children, its clock and its truth.
+
+    Attributes:
+        holds_clock: the coordinator holds the cell's clock (a simulated cell, stepped only within the cell time
+            the coordinator grants); False for a real cell, whose clock nobody holds.
+    """
+
+    holds_clock: bool
 
     def start(self, children: Children, connect: Sequence[str]) -> None:
         """Start the cell's processes, connecting them to the router at `connect`; returns once they run."""
@@ -354,8 +397,9 @@ def host_run(
         for tap in (recorder, *taps):
             if tap is not None:
                 tap.attach(bus, keys)
+        settings = CoordinatorSettings(holds_clock=backend.holds_clock)
         coordinator = Coordinator(
-            scenario, model, bus, keys, pushes=nominal_pushes(scenario, model, seed), progress=progress
+            scenario, model, bus, keys, settings, pushes=nominal_pushes(scenario, model, seed), progress=progress
         )
         coordinator.start()
         try:
@@ -377,6 +421,10 @@ def host_run(
     )
     summary.rejected = {COORDINATOR: coordinator.rejected(), **summary.rejected}
     summary.sim_overruns = truth.overruns
+    if truth.clock is not None:
+        summary.sim_slowdowns = truth.clock.slowdowns
+        summary.sim_speed = truth.clock.speed
+        summary.sim_command_waits = truth.clock.command_waits
     summary.contact = truth.contact
     summary.log = None if recorder is None else str(recorder.path)
     return summary
@@ -404,8 +452,10 @@ def summarize(
         sim_time_s=result.cell_time_s,
         obstacle_contact=touched,
         model_violations=result.model_violations,
+        final_part=part,
         daemons=codes,
         deadman_stops={rid: st.deadman_stops for rid, st in sorted(statuses.items())},
         control_loop=loop_report(statuses, 1e3 / scenario.control.rate_hz),
         rejected={rid: st.rejected for rid, st in sorted(statuses.items())},
+        records=tuple(result.primitives),
     )

@@ -20,7 +20,17 @@ from messages.scenario import Scenario
 from tandem.bus.security import RunCredentials, cell_identities
 from tandem.bus.session import LOOPBACK_ANY_PORT
 from tandem.cell.lifetime import child_environment
-from tandem.run.host import BusPlan, Children, RunningCell, RunSummary, Truth, child_arguments, daemon_command, host_run
+from tandem.run.host import (
+    BusPlan,
+    Children,
+    RunningCell,
+    RunSummary,
+    SimClockSummary,
+    Truth,
+    child_arguments,
+    daemon_command,
+    host_run,
+)
 from tandem.task.loop import LoopResult, Progress
 from tandem.task.model import TaskModel
 
@@ -30,11 +40,18 @@ SIM_TRACKING_TIMEOUT_S = 1.0
 
 
 def sim_cell_command(
-    scenario_path: Path, overrides: Sequence[str], seed: int, speed: float, connect: Sequence[str], cell: str
+    scenario_path: Path,
+    overrides: Sequence[str],
+    seed: int,
+    speed: float,
+    connect: Sequence[str],
+    cell: str,
+    run: int = 0,
 ) -> list[str]:
-    """The command line of the simulated cell."""
+    """The command line of the simulated cell (`run`: its world seeded as that run of the lockstep trials)."""
     cmd = [sys.executable, "-m", "tandem.cli", "sim-cell", *child_arguments(scenario_path, overrides, connect, cell)]
-    return [*cmd, "--seed", str(seed), "--speed", repr(speed)]
+    # Held: the run's coordinator grants the cell its time, so deciding costs none (tandem.cell.sim_cell).
+    return [*cmd, "--seed", str(seed), "--run-index", str(run), "--speed", repr(speed), "--held"]
 
 
 def _last_json(text: str) -> dict[str, Any]:
@@ -47,7 +64,12 @@ def _last_json(text: str) -> dict[str, Any]:
 
 
 class SimBackend:
-    """The simulated cell: `tandem sim-cell` and one `tandem daemon` per robot, on this machine."""
+    """The simulated cell: `tandem sim-cell` and one `tandem daemon` per robot, on this machine.
+
+    Its clock is held by the coordinator (`holds_clock`): the cell steps only within the time granted.
+    """
+
+    holds_clock = True
 
     def __init__(
         self,
@@ -58,7 +80,9 @@ class SimBackend:
         speed: float,
         cell: str,
         daemon_log_level: str,
+        run: int = 0,
     ) -> None:
+        self.run = run
         self.scenario = scenario
         self.scenario_path = scenario_path
         self.overrides = overrides
@@ -69,7 +93,7 @@ class SimBackend:
 
     def start(self, children: Children, connect: Sequence[str]) -> None:
         """The simulated cell first (it makes the bases' ports), then a daemon per robot on its base's port."""
-        cmd = sim_cell_command(self.scenario_path, self.overrides, self.seed, self.speed, connect, self.cell)
+        cmd = sim_cell_command(self.scenario_path, self.overrides, self.seed, self.speed, connect, self.cell, self.run)
         sim = children.start("sim", cmd, SIM, infrastructure=True, pipe_stdout=True)
         assert sim.stdout is not None
         first = sim.stdout.readline()
@@ -103,6 +127,12 @@ class SimBackend:
             bool(out["obstacle_contact"]),
             int(out["overruns"]),
             str(out.get("contact", "")),
+            SimClockSummary(
+                int(out.get("slowdowns", 0)),
+                int(out.get("command_waits", 0)),
+                float(out.get("speed", 0.0)),
+                float(out.get("held_s", 0.0)),
+            ),
         )
 
 
@@ -119,6 +149,7 @@ def run_sim(
     recorder: Recorder | None = None,
     taps: Sequence[Any] = (),
     daemon_log_level: str = "info",
+    run: int = 0,
 ) -> RunSummary:
     """Run the task once through the whole runtime in the simulated backend.
 
@@ -133,6 +164,7 @@ def run_sim(
         recorder: records everything on the cell's keys (closed by the caller).
         progress: the task loop's progress reports (a status line).
         daemon_log_level: what the daemons log to the shared stderr (`tandem run` without `-v`: warning).
+        run: run index under `seed`: the world is seeded as that run of the lockstep trials (`tandem trials`).
     """
     assert scenario.task is not None
     keys = CellKeys(cell)
@@ -145,7 +177,7 @@ def run_sim(
         credentials,
         lambda identity: credentials.child_environment(identity, child_environment()),
     )
-    backend = SimBackend(scenario, scenario_path, overrides, seed, speed, cell, daemon_log_level)
+    backend = SimBackend(scenario, scenario_path, overrides, seed, speed, cell, daemon_log_level, run)
     return host_run(
         scenario,
         model,

@@ -100,3 +100,20 @@ def _tandem(*args: str) -> tuple[int, str, str]:
         [sys.executable, "-m", "tandem.cli", *args], check=False, capture_output=True, text=True, timeout=60
     )
     return proc.returncode, proc.stdout, proc.stderr
+
+
+def test_the_early_certificate_check_is_for_the_scenarios_own_robots(tmp_path: Path) -> None:
+    """Regression (issue 21 review): `tandem run` checked the default robots' certificates before planning."""
+    keys = tmp_path / "keys"
+    make_cell_keys(keys)  # the default robots' certificates (r1, r2), none for `left` and `right`
+    cell = tmp_path / "cell.toml"
+    cell.write_text(
+        f'extends = "{TINY}"\nname = "hw_named"\n\n[robot]\nids = ["left", "right"]\n\n[hardware]\n'
+        'cell = "hwnamed"\nports = { left = "/dev/null", right = "/dev/null" }\nlisten = ["tls/127.0.0.1:0"]\n'
+    )
+    # A goal no plan reaches: had the check passed (r1 and r2 have certificates), planning would refuse it.
+    args = ["--backend", "hardware", "--no-log", "--keys", str(keys), "--set", "task.goal.x_m=-50"]
+    code, _, err = _tandem("run", str(cell), *args)
+    assert code == 2
+    assert f"{keys / 'left.pem'}: no such certificate file" in err
+    assert "infeasible" not in err

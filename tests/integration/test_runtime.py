@@ -255,3 +255,19 @@ def test_sigterm_to_tandem_run_leaves_nothing_running_and_a_complete_log(tmp_pat
         proc.wait(timeout=10)
         for pid in _cell_processes("sigterm"):
             os.kill(pid, signal.SIGKILL)
+
+
+def test_trials_through_the_runtime_seed_each_run_as_the_lockstep_trials_do() -> None:
+    from tandem.cli.commands.trials import run_all, summarize
+
+    overrides = ("tracking.max_primitives=1",)
+    scenario = load_scenario(TINY, overrides)
+    model = prepare_task(scenario, 0)
+    results = run_all(scenario, model, 2, 0, 2, False, runtime=(TINY, overrides, 20.0))
+    assert [r.run for r in results] == [0, 1]
+    assert all(len(r.primitives) == 1 and r.outcome == "primitive_limit" for r in results), results
+    # Run 1's world is seeded apart from run 0's (as lockstep run 1 is): another parking, another final pose.
+    assert results[0].final_error_m != results[1].final_error_m
+    summary = summarize(results, 1.0)
+    assert summary["runs"] == 2
+    assert summary["outcomes"] == {"primitive_limit": 2}

@@ -79,9 +79,12 @@ def run(args: argparse.Namespace) -> int:
         msg = f"{path}: --backend hardware needs a [hardware] section (cell, ports, listen, tracker)"
         raise UsageError(msg)
     if args.backend == "hardware" and scenario.hardware is not None:
+        from tandem.bus.security import cell_identities
         from tandem.run.hardware import check_bus_plan
 
-        check_bus_plan(scenario.hardware.listen, args.keys, args.insecure)  # before seconds of planning
+        # Before seconds of planning, the same refusals `run_hardware` makes, for the scenario's own robots.
+        identities = cell_identities(scenario.robot_ids)
+        check_bus_plan(scenario.hardware.listen, args.keys, args.insecure, identities)
     if args.backend == "sim" and (args.keys is not None or args.insecure):
         msg = "--keys and --insecure are for --backend hardware (a sim run's bus admits its own processes only)"
         raise UsageError(msg)
@@ -155,6 +158,12 @@ def run(args: argparse.Namespace) -> int:
         f"log: {s.log or 'none'}",
         file=sys.stdout,
     )
+    if s.sim_slowdowns:
+        print(
+            f"sim clock: this host could not keep --speed {args.speed:g}; it slowed down {s.sim_slowdowns} times and "
+            f"ran at {s.sim_speed:.1f} (the physics and the control are unchanged, only the wall time)",
+            file=sys.stdout,
+        )
     for rid, loop in s.control_loop.items():
         print(loop_line(rid, loop, "tracker frame in → wheel command written"), file=sys.stdout)
     for line in tally.lines():

@@ -2,9 +2,10 @@
 
 Prints one JSON line with the emulated bases' serial devices as soon as they exist, runs the world until SIGTERM
 or Ctrl-C, then prints one JSON line with what only the simulation knows (the true part pose, obstacle contact).
-SIGUSR1 silences the tracker (the world goes on), SIGUSR2 brings it back: how tests make the tracker fail;
-SIGHUP unplugs r1's serial cable (its emulator closes; the simulated base keeps its last command, as a real
-Create 2 does).
+With `--held` (what `tandem run` starts) the world steps only within the cell time the coordinator grants on
+`tandem/<cell>/sim/clock` (`tandem.cell.sim_clock`). SIGUSR1 silences the tracker (the world goes on), SIGUSR2
+brings it back: how tests make the tracker fail; SIGHUP unplugs r1's serial cable (its emulator closes; the
+simulated base keeps its last command, as a real Create 2 does).
 
 The world runs only on the cell's scenario: before printing the ports the cell waits for the coordinator's
 scenario digest (`tandem.bus.config_digest`) and compares it with its own; on a mismatch it publishes an event
@@ -27,6 +28,7 @@ from tandem.bus.config_digest import DigestCheck, DigestState, watch_scenario_di
 from tandem.bus.session import Bus, BusConfig, client_security
 from tandem.cell.lifetime import die_with_parent
 from tandem.cell.sim_cell import SimHost
+from tandem.cell.sim_clock import clock_key
 from tandem.cli.options import (
     add_cell_option,
     add_scenario_options,
@@ -50,6 +52,18 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     add_scenario_options(p, positional=True, default=None)
     p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the simulated world")
     p.add_argument("--speed", type=positive_number, default=1.0, help="sim clock rate against real time")
+    p.add_argument(
+        "--run-index",
+        type=non_negative_int,
+        default=0,
+        help="run index under --seed: seeded as that run of `tandem trials` (default: 0)",
+    )
+    p.add_argument(
+        "--held",
+        action="store_true",
+        help="step only within the cell time the coordinator grants (what `tandem run` starts; "
+        "without it the world runs on by itself)",
+    )
     add_cell_option(p)
     p.add_argument(
         "--connect", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="Zenoh router endpoint"
@@ -83,11 +97,16 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(msg)
     done = threading.Event()
     keys = CellKeys(args.cell)
-    with Bus(BusConfig(mode="client", connect=tuple(args.connect), security=client_security("sim"))) as bus:
+    # Blocking publishers: under congestion a frame waits instead of being dropped (a dropped frame is a control
+    # tick a daemon misses, and the world then waits for its command); the world waits for its readers anyway.
+    config = BusConfig(mode="client", connect=tuple(args.connect), security=client_security("sim"), block=True)
+    with Bus(config) as bus:
         try:
-            host = SimHost(scenario, args.seed, bus, keys, args.speed)
+            host = SimHost(scenario, args.seed, bus, keys, args.speed, held=args.held, run=args.run_index)
         except ValueError as err:
             raise UsageError(str(err)) from err
+        if args.held:
+            bus.subscribe(clock_key(keys), Event, lambda _k, e: host.on_clock(e))
         check = DigestCheck(scenario, "sim cell")
 
         def on_digest(received: ScenarioDigest) -> None:
@@ -122,13 +141,18 @@ def run(args: argparse.Namespace) -> int:
         finally:
             host.close()
         truth = host.truth()
+        clock = host.clock_report()
         emit_json(
             {
                 "t_ns": truth.t_ns,
                 "part": list(truth.part),
                 "obstacle_contact": truth.obstacle_contact,
                 "contact": host.contact,
-                "overruns": host.overruns,
+                "overruns": clock.overruns,
+                "slowdowns": clock.slowdowns,
+                "command_waits": clock.command_waits,
+                "speed": clock.speed,
+                "held_s": clock.held_s,
             }
         )
     return 0
