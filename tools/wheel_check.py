@@ -28,7 +28,18 @@ import zipfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-TOP_LEVEL = ("drivers", "estimator", "executor", "geometry", "logs", "messages", "planner", "sim_backend", "tandem")
+TOP_LEVEL = (
+    "crosscheck",
+    "drivers",
+    "estimator",
+    "executor",
+    "geometry",
+    "logs",
+    "messages",
+    "planner",
+    "sim_backend",
+    "tandem",
+)
 NOT_SHIPPED = ("tests/", "bench/", "tools/", "docs/")
 
 

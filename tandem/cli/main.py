@@ -36,6 +36,7 @@ COMMANDS: dict[str, str] = {
     "logs": "logs",
     "replay": "replay",
     "inspect": "inspect",
+    "crosscheck": "crosscheck",
     "keys": "keys",
 }
 

@@ -29,7 +29,8 @@ def test_the_wheel_installs_and_runs_from_outside_the_repository() -> None:
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["contents"]["problems"] == []
     assert result["contents"]["top_level"] == [
-        "drivers", "estimator", "executor", "geometry", "logs", "messages", "planner", "sim_backend", "tandem",
+        "crosscheck", "drivers", "estimator", "executor", "geometry", "logs", "messages", "planner", "sim_backend",
+        "tandem",
     ]  # fmt: skip
     assert {"assembly", "l_shape", "t_shape_synth", "lab_hardware"} <= set(result["contents"]["scenarios"])
     assert "/venv/" in result["imported_from"]
