@@ -339,6 +339,9 @@ class TrackingSpec:
             turns move it (a pivot's COM moves 0.1 m per push) can circle the stop region and never enter it.
         envelope_samples: Monte Carlo rollouts behind each rotation primitive's reachable-set envelope
             (`planner.rotation_envelope`).
+        heading_bias_pushes: aligning translations (both contacts on parallel edges) after which the robots
+            are placed for the sensed heading less the tracker's heading bias those pushes measured
+            (`estimator.heading_bias`); 0 places them for the sensed heading always.
     """
 
     heading_tolerance_rad: float = math.radians(6.0)
@@ -349,6 +352,7 @@ class TrackingSpec:
     max_primitives: int = 80
     goal_corrections: int = 8
     envelope_samples: int = 200
+    heading_bias_pushes: int = 2
 
 
 @dataclass(frozen=True)

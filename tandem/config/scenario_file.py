@@ -556,6 +556,11 @@ def _read_tracking(chk: _Checker, raw: Mapping[str, object]) -> TrackingSpec:
         goal_corrections=(
             d.goal_corrections if "goal_corrections" not in t.data else t.integer("goal_corrections", lo=0, hi=100_000)
         ),
+        heading_bias_pushes=(
+            d.heading_bias_pushes
+            if "heading_bias_pushes" not in t.data
+            else t.integer("heading_bias_pushes", lo=0, hi=100_000)
+        ),
         envelope_samples=(
             d.envelope_samples if "envelope_samples" not in t.data else t.integer("envelope_samples", lo=10, hi=100_000)
         ),

@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from estimator.heading_bias import HeadingBias
 from executor.errors import PlanningError
 from executor.sequencer import PrimitivePlan, plan_primitive
 from geometry.part import PartGeometry
@@ -26,7 +27,7 @@ from geometry.se2 import Pose, wrap_angle
 from geometry.units import NS
 from messages.control import Schedule
 from messages.scenario import Scenario, TaskSpec
-from planner.primitives import scenario_primitive
+from planner.primitives import PrimitiveGeometry, scenario_primitive
 from planner.tracking import Action, Done, PathTracker, Stuck, violates
 from planner.workspace import WorkspaceChecker
 from tandem.errors import TandemError
@@ -36,6 +37,9 @@ SETTLE_S = 0.3
 """After the longer schedule ends, the robots rest this long before the part is sensed [s; cell clock]: the
 follower's last correction and the tracker's latency die out."""
 
+
+BIAS_NEWS_RAD = math.radians(0.25)
+"""A new estimate of the tracker's heading bias is an event when it moved this far from the last one said."""
 
 SENSE_MARGIN_S = 0.1
 """A cell senses for the window plus this, so the window holds only frames taken at rest [s]."""
@@ -173,17 +177,21 @@ def primitive_feasibility(
     robot_poses: tuple[Pose, Pose],
     t_ns: int,
     plans: dict[int, PrimitivePlan],
+    heading_bias_rad: float = 0.0,
 ) -> Callable[[Action], str | None]:
     """The tracker's feasibility test: can the robots' transitions and the push be sequenced from here?
 
     A feasible action's plan is kept in `plans` under `id(action)`, so the chosen one is not planned twice.
+    The robots are placed for the action's start turned back by `heading_bias_rad` (`HeadingBias`).
     """
 
     def feasible(action: Action) -> str | None:
         _, prim = scenario_primitive(scenario, action.primitive)
+        x, y, th = action.start
+        placed_for = (x, y, th - heading_bias_rad)
         try:
             plans[id(action)] = plan_primitive(
-                scenario, part, prim, action.distance_m, action.start, robot_poses, t_ns, checker=checker
+                scenario, part, prim, action.distance_m, placed_for, robot_poses, t_ns, checker=checker
             )
         except PlanningError as err:
             return str(err)
@@ -226,6 +234,7 @@ class TaskLoop:
         self.progress = progress
         self.part = PartGeometry.from_spec(scenario.part)
         self.checker = WorkspaceChecker(scenario.workspace)
+        self._told_bias = 0.0  # the tracker heading bias last said in an event [rad]
 
     def run(self) -> LoopResult:
         """Run the task to its end; a `TaskAbortedError` ends it `aborted: …` (never raised)."""
@@ -254,10 +263,28 @@ class TaskLoop:
             )
         )
 
+    def _learn_bias(self, bias: HeadingBias, placed_for: Pose, after: Pose) -> None:
+        m = bias.observe(placed_for, after)
+        if m is None:
+            self.cell.publish(
+                "heading_bias_rejected",
+                f"an aligning push turned the part {math.degrees(wrap_angle(after[2] - placed_for[2])):+.1f}° "
+                f"against its robots' line, beyond 2 E_θ: not a tracker bias, left out",
+            )
+        elif abs(bias.estimate_rad - self._told_bias) >= BIAS_NEWS_RAD:
+            # Said when it moves by a quarter degree, not at every push: the median moves a little each time.
+            self._told_bias = bias.estimate_rad
+            self.cell.publish(
+                "heading_bias",
+                f"the part's sensed heading reads {math.degrees(bias.estimate_rad):+.2f}° against the robots' line "
+                f"(median of {len(bias.samples)} aligning pushes): the robots are placed for it",
+            )
+
     def _run(self, result: LoopResult, t_first: int) -> None:
         sc, cell = self.scenario, self.cell
         tracker = PathTracker(sc, self.part, self.model.path, self.checker, self.model.envelopes)
         window = sc.control.sense_window_s
+        bias = HeadingBias(sc.errors.E_theta_rad, sc.tracking.heading_bias_pushes)
         sensed = cell.sense_part(window)
         result.sensed_final = sensed
         for _ in range(sc.tracking.max_primitives):
@@ -270,7 +297,9 @@ class TaskLoop:
                 return
             plans: dict[int, PrimitivePlan] = {}
             t = cell.now_ns()
-            decision = tracker.decide(sensed, primitive_feasibility(sc, self.part, self.checker, robots, t, plans))
+            used_bias = bias.estimate_rad
+            feasible = primitive_feasibility(sc, self.part, self.checker, robots, t, plans, used_bias)
+            decision = tracker.decide(sensed, feasible)
             if isinstance(decision, Done):
                 result.decisions.append(Decision(sensed, robots, "done"))
                 result.outcome = "goal"
@@ -292,6 +321,9 @@ class TaskLoop:
             end = t0 + round(max(s.duration_s for s in schedules) * NS)
             cell.execute(schedules, end + round(SETTLE_S * NS))
             after = cell.sense_part(window)
+            if after is not None and aligns_heading(scenario_primitive(sc, decision.primitive)[1]):
+                x, y, th = decision.start
+                self._learn_bias(bias, (x, y, th - used_bias), after)
             violation = after is not None and violates(decision, after, sc)
             if violation:
                 cell.publish("model_violation", f"{decision.primitive} d={decision.distance_m:.3f} m")
@@ -310,6 +342,13 @@ class TaskLoop:
             sensed = after
         if sensed is not None:
             self._report(result, "", sensed, t_first)
+
+
+def aligns_heading(prim: PrimitiveGeometry) -> bool:
+    """Whether a push of `prim` leaves the part's heading on its robots' line: a translation whose two
+    contacts lie on parallel edges (one edge, or two parallel ones), so that both disks touching fix it."""
+    n = prim.normals
+    return prim.kind == "translation" and float(n[0] @ n[1]) > 1.0 - 1e-9
 
 
 @dataclass(frozen=True)

@@ -371,3 +371,10 @@ def test_a_robot_may_hold_still_and_speeds_may_differ_but_a_translation_is_one_m
     assert any("primitives[0].robot2.v_m_s" in p and "at least one of the two robots" in p for p in stopped)
     negative = problems(_one_primitive(tmp_path, "rotation", 0.1, -0.1))
     assert any("primitives[0].robot2.v_m_s" in p for p in negative)
+
+
+def test_the_heading_bias_pushes_are_read_and_checked() -> None:
+    assert load_scenario(SCENARIO).tracking.heading_bias_pushes == 2
+    assert load_scenario(SCENARIO, ("tracking.heading_bias_pushes=0",)).tracking.heading_bias_pushes == 0
+    found = problems(SCENARIO, ("tracking.heading_bias_pushes=-1",))
+    assert any(p.startswith("--set: tracking.heading_bias_pushes: expected an integer") for p in found), found
