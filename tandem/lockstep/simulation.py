@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.registry import DEFAULT_PROTOCOL, base_class
 from estimator.cell_estimator import CellEstimator, filter_limits
 from executor.limits import transition_radius_m
 from executor.robot_controller import RobotController, follower_gains
@@ -105,6 +106,9 @@ class Lockstep:
         self.gains = follower_gains(scenario)
         # The daemon's controller, one per robot: lockstep drives the bases exactly as the runtime does.
         self.controllers = [RobotController(rid, self.gains) for rid in scenario.robot_ids]
+        # The wheel speeds the simulated bases get are the ones their driver puts on the wire (the runtime's sim
+        # cell drives Create 2 emulators through the Create 2 driver: Drive Direct's whole mm/s).
+        self.quantize = base_class(DEFAULT_PROTOCOL).quantize
         self.events: list[Event] = []
         # Frames held back for the tracker's latency: (delivery time, capture time, bodies as (name, x, y, θ)).
         # Raw tuples rather than `TrackerFrame`s: nothing but the estimator reads them, and building the frame
@@ -132,7 +136,7 @@ class Lockstep:
             left, right, _, _, events = ctl.tick_pose(self.estimator.newest_pose(rid, t), t)
             if events:
                 self.events.extend(events)
-            w.command(j, left, right)
+            w.command(j, *self.quantize(left, right))
         dt_sub = self.dt_sub
         w.solve(dt_sub * self.substeps)
         if w.events:
