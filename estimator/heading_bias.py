@@ -31,37 +31,49 @@ from geometry.se2 import Pose, wrap_angle
 class HeadingBias:
     """The median heading offset between the sensed part and the robots' line after aligning pushes.
 
+    Kept per primitive: the part's own bias is common to all, but the robots' tracking offsets turn the line of
+    each primitive's pair differently (r1 above r2 for one push, beside it for another). A primitive with fewer
+    than `min_pushes` measurements of its own is placed for the median of all.
+
     Attributes:
         bound_rad: the sensing bound E_θ: a measurement beyond 2 E_θ is not a bias (a contact was lost, the
-            part turned on its own) and is left out; the estimate never exceeds E_θ.
-        min_pushes: measurements needed before the estimate is used (0: never used).
-        samples: the kept measurements [rad], in push order.
+            part turned on its own) and is left out; an estimate never exceeds E_θ.
+        min_pushes: measurements needed before an estimate is used (0: never used).
+        samples: the kept measurements per primitive [rad], in push order.
         rejected: measurements left out as beyond 2 E_θ.
     """
 
     bound_rad: float
     min_pushes: int = 2
-    samples: list[float] = field(default_factory=list)
+    samples: dict[str, list[float]] = field(default_factory=dict)
     rejected: int = 0
 
     @property
-    def estimate_rad(self) -> float:
-        """The bias the robots are placed for: 0 until `min_pushes` measurements, then their median."""
-        if self.min_pushes <= 0 or len(self.samples) < self.min_pushes:
+    def count(self) -> int:
+        """Measurements kept, over every primitive."""
+        return sum(len(v) for v in self.samples.values())
+
+    def estimate_rad(self, primitive: str) -> float:
+        """The bias `primitive`'s robots are placed for: its own median once it has `min_pushes` measurements,
+        else the median of all once there are that many, else 0."""
+        if self.min_pushes <= 0:
             return 0.0
-        median = statistics.median(self.samples)
-        return max(-self.bound_rad, min(self.bound_rad, median))
+        own = self.samples.get(primitive, [])
+        pool = own if len(own) >= self.min_pushes else [m for v in self.samples.values() for m in v]
+        if len(pool) < self.min_pushes:
+            return 0.0
+        return max(-self.bound_rad, min(self.bound_rad, statistics.median(pool)))
 
-    def placement(self, sensed: Pose) -> Pose:
-        """The pose the robots are placed for: the sensed one turned back by the estimate."""
-        return sensed[0], sensed[1], sensed[2] - self.estimate_rad
+    def placement(self, primitive: str, sensed: Pose) -> Pose:
+        """The pose `primitive`'s robots are placed for: the sensed one turned back by its estimate."""
+        return sensed[0], sensed[1], sensed[2] - self.estimate_rad(primitive)
 
-    def observe(self, placed_for: Pose, sensed_after: Pose) -> float | None:
-        """Record one aligning push: the robots were placed for `placed_for`, the part was then sensed at
-        `sensed_after`. Returns the measurement, or None when it was left out."""
+    def observe(self, primitive: str, placed_for: Pose, sensed_after: Pose) -> float | None:
+        """Record one aligning push of `primitive`: its robots were placed for `placed_for`, the part was then
+        sensed at `sensed_after`. Returns the measurement, or None when it was left out."""
         m = wrap_angle(sensed_after[2] - placed_for[2])
         if not math.isfinite(m) or abs(m) > 2.0 * self.bound_rad:
             self.rejected += 1
             return None
-        self.samples.append(m)
+        self.samples.setdefault(primitive, []).append(m)
         return m

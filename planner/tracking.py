@@ -64,6 +64,8 @@ class Action:
         leg: index of the path leg it serves.
         start: the sensed start pose it was planned from.
         box: its reachable-set box in the start frame.
+        tube_m: the tube its box was kept in: E_p, or the wider recovery tube (`RECOVERY_TUBE`) when nothing
+            fitted in E_p.
     """
 
     primitive: str
@@ -72,6 +74,7 @@ class Action:
     leg: int
     start: Pose
     box: Box
+    tube_m: float = math.inf
 
     def predicted_world_box(self) -> F64:
         """The box's 8 corners as world poses `(8, 3)`."""
@@ -97,6 +100,16 @@ class Stuck:
     reason: str
 
 
+RECOVERY_TUBE = 1.5
+"""When no push keeps its box within E_p of the path, the tube is widened by this factor for one decision.
+
+A part that ends a turn off the path's line can be left where every box leaves the tube by a few millimetres
+(1-12 mm in the stuck runs of `trials assembly_synth` and `t_shape_synth`, seed 0): stopping there gives up a
+run that one short push would save. The tube keeps the part clear of obstacles only through the path's
+clearance; every box is also checked against the obstacles themselves (`admissible`), so the wider tube keeps
+that check and gives up only the margin. The loop reports every such push (`tube_widened`)."""
+
+
 @dataclass
 class PathTracker:
     """Follows a `PartPath` leg by leg; `decide` is called with each new sensed pose."""
@@ -112,6 +125,7 @@ class PathTracker:
     _boxes: dict[tuple[str, float], Box | None] = field(init=False, default_factory=dict)
     _footprints: dict[str, Footprint] = field(init=False)
     _goal_pushes: int = field(init=False, default=0)
+    _tube_scale: float = field(init=False, default=1.0)
     _polyline: F64 = field(init=False)
 
     def __post_init__(self) -> None:
@@ -157,8 +171,7 @@ class PathTracker:
         if box is None:
             return None, f"{name}: no bound at d = {d:.3f} m"
         corners = np.array([compose(sensed, tuple(c)) for c in box_corners(box)])
-        task = self.scenario.task
-        e_p = task.E_p_m if task is not None else math.inf
+        e_p = self._tube_m()
         off = distance_to_polyline(corners[:, :2], self._polyline)
         if float(np.max(off)) > e_p:
             return None, f"{name} d={d:.2f}: box leaves the E_p tube by {float(np.max(off)) - e_p:.3f} m"
@@ -178,6 +191,11 @@ class PathTracker:
             if not np.all(self.checker.footprint_free(self._footprints[name], poses)):
                 return None, f"{name} d={d:.2f}: the part and its robots would touch an obstacle"
         return box, ""
+
+    def _tube_m(self) -> float:
+        """The tube the boxes must stay in: E_p, widened in a recovery decision."""
+        task = self.scenario.task
+        return task.E_p_m * self._tube_scale if task is not None else math.inf
 
     def _longest(self, sensed: Pose, name: str, d_max: float) -> tuple[float, Box | None, str]:
         """The longest admissible push ≤ d_max on the tracker's grid, with its box (or why none is)."""
@@ -241,8 +259,24 @@ class PathTracker:
 
         Candidates are tried in the mode order orient → lateral → advance; `feasible`, when given, vets each
         (typically: can the robots reach its push start without touching anything?) and returns why not, so a
-        correction the robots cannot get to gives way to the next mode instead of stopping the run.
+        correction the robots cannot get to gives way to the next mode instead of stopping the run. When
+        nothing fits the tube, the decision is made once more in the wider recovery tube (`RECOVERY_TUBE`).
         """
+        goal_pushes = self._goal_pushes
+        decision = self._decide(sensed, feasible)
+        if not isinstance(decision, Stuck) or "E_p tube" not in decision.reason:
+            return decision
+        self._goal_pushes = goal_pushes
+        self._tube_scale = RECOVERY_TUBE
+        try:
+            recovery = self._decide(sensed, feasible)
+        finally:
+            self._tube_scale = 1.0
+        if isinstance(recovery, Stuck):
+            return Stuck(f"{decision.reason}; in the {RECOVERY_TUBE:g}x tube: {recovery.reason}")
+        return recovery
+
+    def _decide(self, sensed: Pose, feasible: Feasibility | None) -> Action | Done | Stuck:
         trk = self.scenario.tracking
         task = self.scenario.task
         tol_m = (task.goal_tolerance_m if task is not None else 0.05) * trk.stop_fraction
@@ -349,7 +383,7 @@ class PathTracker:
         if box is None:
             reasons.append(f"orient: {why}")
             return None
-        return Action(name, got, "orient", self.leg, sensed, box)
+        return Action(name, got, "orient", self.leg, sensed, box, self._tube_m())
 
     def _landing_miss(self, sensed: Pose, target: tuple[float, float]) -> float:
         """How far off the corner a turn from `sensed` lands, counting only what the next leg cannot absorb.
@@ -437,7 +471,7 @@ class PathTracker:
         if box is None:
             reasons.append(f"{mode}: {why}")
             return None
-        return Action(name, got, mode, self.leg, sensed, box)
+        return Action(name, got, mode, self.leg, sensed, box, self._tube_m())
 
     def _correct_at_goal(self, sensed: Pose, tol_m: float, tol_rad: float, reasons: list[str]) -> list[Action]:
         goal = self.goal

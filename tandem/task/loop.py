@@ -177,18 +177,17 @@ def primitive_feasibility(
     robot_poses: tuple[Pose, Pose],
     t_ns: int,
     plans: dict[int, PrimitivePlan],
-    heading_bias_rad: float = 0.0,
+    heading_bias: HeadingBias | None = None,
 ) -> Callable[[Action], str | None]:
     """The tracker's feasibility test: can the robots' transitions and the push be sequenced from here?
 
     A feasible action's plan is kept in `plans` under `id(action)`, so the chosen one is not planned twice.
-    The robots are placed for the action's start turned back by `heading_bias_rad` (`HeadingBias`).
+    With `heading_bias`, the robots are placed for the action's start turned back by its estimate.
     """
 
     def feasible(action: Action) -> str | None:
         _, prim = scenario_primitive(scenario, action.primitive)
-        x, y, th = action.start
-        placed_for = (x, y, th - heading_bias_rad)
+        placed_for = action.start if heading_bias is None else heading_bias.placement(action.primitive, action.start)
         try:
             plans[id(action)] = plan_primitive(
                 scenario, part, prim, action.distance_m, placed_for, robot_poses, t_ns, checker=checker
@@ -234,7 +233,7 @@ class TaskLoop:
         self.progress = progress
         self.part = PartGeometry.from_spec(scenario.part)
         self.checker = WorkspaceChecker(scenario.workspace)
-        self._told_bias = 0.0  # the tracker heading bias last said in an event [rad]
+        self._told_bias: dict[str, float] = {}  # per primitive, the heading bias last said in an event [rad]
 
     def run(self) -> LoopResult:
         """Run the task to its end; a `TaskAbortedError` ends it `aborted: …` (never raised)."""
@@ -263,21 +262,22 @@ class TaskLoop:
             )
         )
 
-    def _learn_bias(self, bias: HeadingBias, placed_for: Pose, after: Pose) -> None:
-        m = bias.observe(placed_for, after)
+    def _learn_bias(self, bias: HeadingBias, primitive: str, placed_for: Pose, after: Pose) -> None:
+        m = bias.observe(primitive, placed_for, after)
         if m is None:
             self.cell.publish(
                 "heading_bias_rejected",
                 f"an aligning push turned the part {math.degrees(wrap_angle(after[2] - placed_for[2])):+.1f}° "
                 f"against its robots' line, beyond 2 E_θ: not a tracker bias, left out",
             )
-        elif abs(bias.estimate_rad - self._told_bias) >= BIAS_NEWS_RAD:
+        elif abs(bias.estimate_rad(primitive) - self._told_bias.get(primitive, 0.0)) >= BIAS_NEWS_RAD:
             # Said when it moves by a quarter degree, not at every push: the median moves a little each time.
-            self._told_bias = bias.estimate_rad
+            now = self._told_bias[primitive] = bias.estimate_rad(primitive)
             self.cell.publish(
                 "heading_bias",
-                f"the part's sensed heading reads {math.degrees(bias.estimate_rad):+.2f}° against the robots' line "
-                f"(median of {len(bias.samples)} aligning pushes): the robots are placed for it",
+                f"{primitive}: the part's sensed heading reads {math.degrees(now):+.2f}° against its robots' line "
+                f"({len(bias.samples.get(primitive, []))} of its {bias.count} aligning pushes): its robots are "
+                "placed for it",
             )
 
     def _run(self, result: LoopResult, t_first: int) -> None:
@@ -297,8 +297,7 @@ class TaskLoop:
                 return
             plans: dict[int, PrimitivePlan] = {}
             t = cell.now_ns()
-            used_bias = bias.estimate_rad
-            feasible = primitive_feasibility(sc, self.part, self.checker, robots, t, plans, used_bias)
+            feasible = primitive_feasibility(sc, self.part, self.checker, robots, t, plans, bias)
             decision = tracker.decide(sensed, feasible)
             if isinstance(decision, Done):
                 result.decisions.append(Decision(sensed, robots, "done"))
@@ -313,6 +312,13 @@ class TaskLoop:
             result.decisions.append(Decision(sensed, robots, decision.primitive, decision.distance_m, decision.mode))
             self._report(result, decision.primitive, sensed, t_first)
             plan = plans[id(decision)]
+            placed_for = bias.placement(decision.primitive, decision.start)  # as `feasible` placed the robots
+            if decision.tube_m > self.task.E_p_m:
+                cell.publish(
+                    "tube_widened",
+                    f"{decision.mode} {decision.primitive} d={decision.distance_m:.3f} m: no push kept its box within "
+                    f"E_p = {self.task.E_p_m:g} m of the path; this one within {decision.tube_m:g} m",
+                )
             for e in plan.events:
                 cell.publish(e.kind, e.detail)
             # Deciding took time on a real cell while the robots rested: the schedules start from now.
@@ -322,8 +328,7 @@ class TaskLoop:
             cell.execute(schedules, end + round(SETTLE_S * NS))
             after = cell.sense_part(window)
             if after is not None and aligns_heading(scenario_primitive(sc, decision.primitive)[1]):
-                x, y, th = decision.start
-                self._learn_bias(bias, (x, y, th - used_bias), after)
+                self._learn_bias(bias, decision.primitive, placed_for, after)
             violation = after is not None and violates(decision, after, sc)
             if violation:
                 cell.publish("model_violation", f"{decision.primitive} d={decision.distance_m:.3f} m")

@@ -25,35 +25,48 @@ E_THETA = math.radians(5.0)
 
 def test_no_estimate_before_enough_pushes_then_the_median() -> None:
     bias = HeadingBias(E_THETA, min_pushes=2)
-    assert bias.observe((0.0, 0.0, 0.0), (0.1, 0.0, math.radians(3.0))) == pytest.approx(math.radians(3.0))
-    assert bias.estimate_rad == 0.0
-    assert bias.placement((1.0, 2.0, 0.5)) == (1.0, 2.0, 0.5)
-    bias.observe((0.0, 0.0, 0.2), (0.0, 0.0, 0.2 + math.radians(2.0)))
-    bias.observe((0.0, 0.0, -0.1), (0.0, 0.0, -0.1 + math.radians(9.0)))  # an outlier the median outvotes
-    assert bias.estimate_rad == pytest.approx(math.radians(3.0))
-    x, y, th = bias.placement((1.0, 2.0, 0.5))
+    assert bias.observe("x+", (0.0, 0.0, 0.0), (0.1, 0.0, math.radians(3.0))) == pytest.approx(math.radians(3.0))
+    assert bias.estimate_rad("x+") == 0.0
+    assert bias.placement("x+", (1.0, 2.0, 0.5)) == (1.0, 2.0, 0.5)
+    bias.observe("x+", (0.0, 0.0, 0.2), (0.0, 0.0, 0.2 + math.radians(2.0)))
+    bias.observe("x+", (0.0, 0.0, -0.1), (0.0, 0.0, -0.1 + math.radians(9.0)))  # an outlier the median outvotes
+    assert bias.estimate_rad("x+") == pytest.approx(math.radians(3.0))
+    x, y, th = bias.placement("x+", (1.0, 2.0, 0.5))
     assert (x, y) == (1.0, 2.0)
     assert th == pytest.approx(0.5 - math.radians(3.0))
 
 
+def test_each_primitive_has_its_own_estimate_and_borrows_the_pooled_one_until_then() -> None:
+    bias = HeadingBias(E_THETA, min_pushes=2)
+    for m in (3.0, 3.2, 2.8):
+        bias.observe("x+", (0.0, 0.0, 0.0), (0.0, 0.0, math.radians(m)))
+    bias.observe("y+", (0.0, 0.0, 0.0), (0.0, 0.0, math.radians(1.0)))
+    # y+ has one of its own: it borrows the median of all four (3.0, 3.2, 2.8, 1.0 -> 2.9).
+    assert math.degrees(bias.estimate_rad("y+")) == pytest.approx(2.9)
+    bias.observe("y+", (0.0, 0.0, 0.0), (0.0, 0.0, math.radians(1.4)))
+    assert math.degrees(bias.estimate_rad("y+")) == pytest.approx(1.2)
+    assert math.degrees(bias.estimate_rad("x+")) == pytest.approx(3.0)
+    assert bias.count == 5
+
+
 def test_a_turn_beyond_twice_the_bound_is_not_a_bias_and_the_estimate_stays_within_the_bound() -> None:
     bias = HeadingBias(E_THETA, min_pushes=1)
-    assert bias.observe((0.0, 0.0, 0.0), (0.0, 0.0, math.radians(10.5))) is None
+    assert bias.observe("x+", (0.0, 0.0, 0.0), (0.0, 0.0, math.radians(10.5))) is None
     assert bias.rejected == 1
-    assert bias.estimate_rad == 0.0
-    bias.observe((0.0, 0.0, 0.0), (0.0, 0.0, math.radians(8.0)))
-    assert bias.estimate_rad == pytest.approx(E_THETA)  # 8° measured, E_θ = 5° at most
+    assert bias.estimate_rad("x+") == 0.0
+    bias.observe("x+", (0.0, 0.0, 0.0), (0.0, 0.0, math.radians(8.0)))
+    assert bias.estimate_rad("x+") == pytest.approx(E_THETA)  # 8° measured, E_θ = 5° at most
     # Angles wrap: placed for 179°, sensed at -178° is +3°.
     wrapped = HeadingBias(E_THETA, min_pushes=1)
-    wrapped.observe((0.0, 0.0, math.radians(179.0)), (0.0, 0.0, math.radians(-178.0)))
-    assert wrapped.estimate_rad == pytest.approx(math.radians(3.0))
+    wrapped.observe("x+", (0.0, 0.0, math.radians(179.0)), (0.0, 0.0, math.radians(-178.0)))
+    assert wrapped.estimate_rad("x+") == pytest.approx(math.radians(3.0))
 
 
 def test_min_pushes_zero_never_corrects() -> None:
     bias = HeadingBias(E_THETA, min_pushes=0)
     for _ in range(5):
-        bias.observe((0.0, 0.0, 0.0), (0.0, 0.0, math.radians(3.0)))
-    assert bias.estimate_rad == 0.0
+        bias.observe("x+", (0.0, 0.0, 0.0), (0.0, 0.0, math.radians(3.0)))
+    assert bias.estimate_rad("x+") == 0.0
 
 
 def _push(loop: Lockstep, part: PartGeometry, name: str, placed_for: Pose) -> None:
@@ -97,12 +110,12 @@ def test_a_biased_tracker_turns_every_translation_by_its_bias_until_the_robots_a
     turns = []
     for _ in range(3):
         before = _sense(loop)
-        placed = bias.placement(before)
+        placed = bias.placement("x+", before)
         _push(loop, part, "x+", placed)
         after = _sense(loop)
-        bias.observe(placed, after)
+        bias.observe("x+", placed, after)
         turns.append(after[2] - before[2])
     assert math.degrees(turns[0]) == pytest.approx(3.0, abs=1.0)
     assert math.degrees(turns[1]) == pytest.approx(3.0, abs=1.0)
-    assert math.degrees(bias.estimate_rad) == pytest.approx(3.0, abs=1.0)
+    assert math.degrees(bias.estimate_rad("x+")) == pytest.approx(3.0, abs=1.0)
     assert abs(math.degrees(turns[2])) < 0.6, f"placed for the bias, x+ still turned {math.degrees(turns[2]):+.2f}°"

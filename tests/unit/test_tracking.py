@@ -15,7 +15,16 @@ from messages.scenario import Scenario, TaskSpec, WorkspaceSpec
 from planner.bounds import Box
 from planner.path_planning import PartPath
 from planner.rotation_envelope import RotationEnvelope, rotation_envelope
-from planner.tracking import Action, Done, PathTracker, Stuck, box_corners, distance_to_polyline, violates
+from planner.tracking import (
+    RECOVERY_TUBE,
+    Action,
+    Done,
+    PathTracker,
+    Stuck,
+    box_corners,
+    distance_to_polyline,
+    violates,
+)
 from planner.workspace import WorkspaceChecker
 from tandem.config.shipped import SHIPPED_DIR
 
@@ -257,3 +266,32 @@ def test_a_turn_that_would_land_short_along_the_next_leg_is_taken_without_a_push
     first = pushed_back.decide(across)
     assert isinstance(first, Action)
     assert (first.mode, first.primitive) == ("orient", "theta+")
+
+
+def test_when_no_box_fits_the_tube_one_decision_is_made_in_the_wider_recovery_tube(
+    tasked: Scenario, part: PartGeometry
+) -> None:
+    line = ((0.0, 0.0, 0.0), (3.0, 0.0, 0.0))
+    probe = _tracker(tasked, part, line)
+    d_min = tasked.tracking.min_push_m
+    box = probe.admissible((0.5, 0.0, 0.0), "x+", d_min)[0]
+    assert box is not None
+    # The shortest x+ leaves a tube a tenth narrower than its box's half-width, but fits the recovery tube.
+    half = max(abs(box.y[0]), abs(box.y[1]))
+    task = tasked.task
+    assert task is not None
+    narrow = dataclasses.replace(tasked, task=dataclasses.replace(task, E_p_m=0.9 * half))
+    tracker = _tracker(narrow, part, line)
+    action = tracker.decide((0.5, 0.0, 0.0))
+    assert isinstance(action, Action), action
+    assert action.tube_m == pytest.approx(RECOVERY_TUBE * 0.9 * half)
+    assert _inside_tube(action, np.array(line)[:, :2], action.tube_m)
+    assert not _inside_tube(action, np.array(line)[:, :2], 0.9 * half)
+    # Afterwards the tube is E_p again: a decision that fits it says so.
+    assert tracker._tube_m() == pytest.approx(0.9 * half)
+    # Too narrow even for the recovery tube: stuck, and the reason names both tubes.
+    hopeless = dataclasses.replace(tasked, task=dataclasses.replace(task, E_p_m=0.5 * half))
+    stuck = _tracker(hopeless, part, line).decide((0.5, 0.0, 0.0))
+    assert isinstance(stuck, Stuck)
+    assert "E_p tube" in stuck.reason
+    assert f"in the {RECOVERY_TUBE:g}x tube" in stuck.reason
