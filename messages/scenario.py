@@ -254,6 +254,38 @@ class TrackerSpec:
 
 
 @dataclass(frozen=True)
+class SimCellSpec:
+    """The errors a real cell has that the simulated backend gives its bases and tracker (`[sim_cell]`).
+
+    Only the simulated backend reads these; the controller, the model and the bounds do not know them (as they do
+    not know a real cell's until it is calibrated). Each run draws its own from its seed: per base and wheel, per
+    marker, per daemon host. All zero (the default): the simulated cell is the nominal one.
+
+    Attributes:
+        wheel_scale_max: each wheel's speed is its command times (1 + u), u uniform in ±this (fraction).
+        wheel_base_error_max: each base's effective wheel base is the nominal times (1 + u), u in ±this.
+        marker_offset_max_m: each robot's tracker marker sits this far at most from its axle centre [m] (uniform
+            in the disk).
+        marker_heading_max_rad: and is turned by at most this about the base's heading [rad] (uniform).
+        part_marker_offset_max_m: the part's marker's offset from its drawing frame, at most [m].
+        part_marker_heading_max_rad: its heading offset, at most [rad].
+        latency_max_s: the run's tracker latency, uniform in [0, this], on top of `tracker.latency_s` [s].
+        jitter_s: each frame's further delay, uniform in [0, this]; frames still arrive in order [s].
+        clock_offset_max_s: each daemon host's clock against the tracker's, uniform in ±this [s].
+    """
+
+    wheel_scale_max: float = 0.0
+    wheel_base_error_max: float = 0.0
+    marker_offset_max_m: float = 0.0
+    marker_heading_max_rad: float = 0.0
+    part_marker_offset_max_m: float = 0.0
+    part_marker_heading_max_rad: float = 0.0
+    latency_max_s: float = 0.0
+    jitter_s: float = 0.0
+    clock_offset_max_s: float = 0.0
+
+
+@dataclass(frozen=True)
 class ControlSpec:
     """The per-robot trajectory follower and the primitive sequencer (docs/physics.md §5.3, §6).
 
@@ -496,6 +528,7 @@ class Scenario:
     primitives: tuple[PrimitiveSpec, ...]
     base: BaseSpec = field(default_factory=BaseSpec)
     tracker: TrackerSpec = field(default_factory=TrackerSpec)
+    sim_cell: SimCellSpec = field(default_factory=SimCellSpec)
     control: ControlSpec = field(default_factory=ControlSpec)
     planning: PlanningSpec = field(default_factory=PlanningSpec)
     tracking: TrackingSpec = field(default_factory=TrackingSpec)

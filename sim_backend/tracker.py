@@ -9,12 +9,14 @@ bounds E_t, E_θ of the paper. Bodies drop out of frames with `dropout_probabili
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import cast
 
 import numpy as np
 
-from messages.scenario import ErrorSpec, TrackerSpec
+from messages.scenario import ErrorSpec, Scenario, TrackerSpec
 from messages.tracker import BodyPose, TrackerFrame
+from sim_backend.cell_errors import CellErrors, Pose, marker_pose
 
 _TWO_PI = 2.0 * math.pi  # the value `2.0 * math.pi * u` multiplies by first
 
@@ -30,8 +32,18 @@ class SimTracker:
 
     _BLOCK = 4096
 
-    def __init__(self, spec: TrackerSpec, errors: ErrorSpec, names: tuple[str, ...], rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        spec: TrackerSpec,
+        errors: ErrorSpec,
+        names: tuple[str, ...],
+        rng: np.random.Generator,
+        markers: Mapping[str, Pose] | None = None,
+    ) -> None:
+        """Args: `markers`: where each body's marker sits in its frame (`CellErrors.markers`; left out: at its
+        origin): the tracker reports the marker's pose, as a real one does."""
         self.spec = spec
+        self._markers = dict(markers or {})
         self.names = names
         self._rng = rng
         f = spec.bias_fraction
@@ -68,6 +80,7 @@ class SimTracker:
         dropout = self.spec.dropout_probability
         jitter_m, jitter_rad = self._jitter_m, self._jitter_rad
         bias = self._bias
+        markers = self._markers
         draws, used = self._draws, self._used
         for name in self.names:
             if used >= len(draws):
@@ -77,7 +90,7 @@ class SimTracker:
             used += 4
             if dropout > 0.0 and u3 < dropout:
                 continue
-            x, y, th = truth[name]
+            x, y, th = truth[name] if name not in markers else marker_pose(truth[name], markers[name])
             bx, by, bth = bias[name]
             r = jitter_m * math.sqrt(u0)
             a = _TWO_PI * u1
@@ -96,3 +109,32 @@ class SimTracker:
         """A frame of the bodies in `truth` at time `t_ns`."""
         bodies = tuple(BodyPose(*b) for b in self.samples(truth))
         return TrackerFrame(t_ns=t_ns, seq=self._seq, bodies=bodies)
+
+
+class FrameDelay:
+    """When each frame reaches the cell: its capture time plus the tracker's latency plus a jitter, in order.
+
+    A tracker's frames come over one link: a late one holds back the ones after it rather than being overtaken.
+    """
+
+    def __init__(self, latency_s: float, jitter_s: float, rng: np.random.Generator) -> None:
+        self._latency_ns = round(latency_s * 1e9)
+        self._jitter_ns = jitter_s * 1e9
+        self._rng = rng
+        self._last_ns = -(2**62)
+
+    def delivery_ns(self, captured_ns: int) -> int:
+        """The delivery time of a frame captured at `captured_ns` (never before the previous frame's)."""
+        at = captured_ns + self._latency_ns
+        if self._jitter_ns > 0.0:
+            at += round(self._jitter_ns * float(self._rng.random()))
+        self._last_ns = max(self._last_ns, at)
+        return self._last_ns
+
+
+def cell_tracker(
+    scenario: Scenario, errors: CellErrors, tracker_rng: np.random.Generator, errors_rng: np.random.Generator
+) -> tuple[SimTracker, FrameDelay]:
+    """The run's tracker (its noise from `tracker_rng`, the markers of `errors`) and when its frames arrive."""
+    tracker = SimTracker(scenario.tracker, scenario.errors, scenario.bodies, tracker_rng, errors.markers(scenario))
+    return tracker, FrameDelay(errors.latency_s, errors.jitter_s, errors_rng)

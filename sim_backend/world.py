@@ -29,6 +29,7 @@ from geometry.units import NS
 from messages.control import Event
 from messages.keys import PART_BODY
 from messages.scenario import Scenario
+from sim_backend.cell_errors import CellErrors
 from sim_backend.mechanics.contact_types import ContactMode
 from sim_backend.mechanics.stepper import (
     IMPLEMENTATIONS,
@@ -48,7 +49,8 @@ class RobotState:
 
     Attributes:
         x_m, y_m, psi_rad: pose [m, m, rad; world].
-        left_m_s, right_m_s: actual wheel speeds [m/s].
+        left_m_s, right_m_s: actual wheel speeds [m/s] (what the wheels do: the command times the wheel's scale
+            of `[sim_cell]`, ramped).
         cmd_left_m_s, cmd_right_m_s: commanded wheel speeds [m/s].
     """
 
@@ -95,6 +97,7 @@ class SimWorld:
         part_pose: tuple[float, float, float],
         robot_poses: tuple[tuple[float, float, float], tuple[float, float, float]],
         supports_body: F64 | None = None,
+        cell_errors: CellErrors | None = None,
     ) -> None:
         """Draw this world's uncertain parameters from `rng` and place the bodies.
 
@@ -105,6 +108,7 @@ class SimWorld:
             part_pose: true part pose.
             robot_poses: true robot poses (x, y, ψ).
             supports_body: `(3, 2)` support points [m; body frame]; drawn from E_s when None.
+            cell_errors: the bases' wheel scales and wheel bases (`[sim_cell]`); None: the nominal bases.
         """
         self.scenario = scenario
         self.part = part
@@ -133,6 +137,9 @@ class SimWorld:
             VelocityBias(rng, er.E_v_m_s, scenario.sampling.dwell_mean_s, scenario.sampling.boundary_fraction)
             for _ in range(2)
         ]
+        errs = cell_errors if cell_errors is not None else CellErrors.nominal(scenario)
+        # Per base: (left wheel scale, right wheel scale, wheel base): what its wheels really do with a command.
+        self._wheels = [(e.left_scale, e.right_scale, e.wheel_base_m) for e in errs.bases]
         self.t_ns = 0
         self.part_pose: tuple[float, float, float] = (float(part_pose[0]), float(part_pose[1]), float(part_pose[2]))
         self.robots = [RobotState(*map(float, p)) for p in robot_poses]
@@ -162,6 +169,13 @@ class SimWorld:
         r.cmd_left_m_s = max(-lim, min(lim, left_m_s))
         r.cmd_right_m_s = max(-lim, min(lim, right_m_s))
 
+    def encoder_speeds(self, j: int) -> tuple[float, float]:
+        """Base j's wheel speeds as its encoders report them [m/s]: counted in wheel turns and converted with the
+        nominal wheel, so a wheel whose scale is off (a worn tyre) reports its command's speed, not its own."""
+        r = self.robots[j]
+        scale_l, scale_r, _ = self._wheels[j]
+        return r.left_m_s / scale_l, r.right_m_s / scale_r
+
     def solve(self, dt: float) -> ContactState | None:
         """Ramp the wheels over `dt` and solve the contact problem for the step's average robot velocities.
 
@@ -169,16 +183,16 @@ class SimWorld:
         """
         # Scalar code on Python floats: this runs once per control tick, and numpy's per-call cost on 2-element
         # arrays was most of a step's cost outside the contact solver. The arithmetic is the same as before.
-        b = self.scenario.base.wheel_base_m
         step = self.scenario.base.wheel_accel_max_m_s2 * dt
         t = self.t_ns / NS
         motion = self._motion
         self._steps = None
         flat: list[float] = []  # centres, then velocities, then spins, as the arrays below lay them out
         for j, r in enumerate(self.robots):
+            scale_l, scale_r, b = self._wheels[j]
             left0, right0 = r.left_m_s, r.right_m_s
-            r.left_m_s = left1 = left0 + max(-step, min(step, r.cmd_left_m_s - left0))
-            r.right_m_s = right1 = right0 + max(-step, min(step, r.cmd_right_m_s - right0))
+            r.left_m_s = left1 = left0 + max(-step, min(step, r.cmd_left_m_s * scale_l - left0))
+            r.right_m_s = right1 = right0 + max(-step, min(step, r.cmd_right_m_s * scale_r - right0))
             left = 0.5 * (left0 + left1)
             right = 0.5 * (right0 + right1)
             v = 0.5 * (left + right)

@@ -31,8 +31,6 @@ import time
 from collections import Counter, deque
 from dataclasses import dataclass
 
-import numpy as np
-
 from geometry.part import PartGeometry
 from geometry.units import NS
 from messages.control import Event
@@ -41,8 +39,9 @@ from messages.runtime import ContactForces
 from messages.scenario import Scenario
 from messages.tracker import TrackerFrame
 from planner.workspace import ClearanceWatch, Footprint, WorkspaceChecker
+from sim_backend.cell_errors import CellErrors, run_generators
 from sim_backend.create2_emulator import Create2Emulator
-from sim_backend.tracker import SimTracker
+from sim_backend.tracker import cell_tracker
 from sim_backend.world import SimWorld
 from tandem.bus.session import Bus
 from tandem.cell.sim_clock import CLOCK_KIND, period_ns
@@ -142,13 +141,12 @@ class SimHost:
         self.checker = WorkspaceChecker(scenario.workspace)
         self._bare = Footprint(part.vertices, part.circumradius_m)
         self._watch = ClearanceWatch(self.checker, self._bare, scenario.robot.radius_m)
-        world_rng, tracker_rng, park_rng = (
-            np.random.default_rng(s) for s in np.random.SeedSequence([seed, run, 7]).spawn(3)
-        )
+        world_rng, tracker_rng, park_rng, errors_rng = run_generators([seed, run, 7])
+        self.cell_errors = CellErrors.draw(scenario, errors_rng)
         start = scenario.task.start
         robots = park_robots(scenario, part, start, self.checker, park_rng)
-        self.world = SimWorld(scenario, part, world_rng, start, robots)
-        self.tracker = SimTracker(scenario.tracker, scenario.errors, scenario.bodies, tracker_rng)
+        self.world = SimWorld(scenario, part, world_rng, start, robots, cell_errors=self.cell_errors)
+        self.tracker, self._delay = cell_tracker(scenario, self.cell_errors, tracker_rng, errors_rng)
         ctl = scenario.control
         self.substeps = max(1, round(scenario.tracker.rate_hz / ctl.rate_hz))
         self.dt_sub = 1.0 / (ctl.rate_hz * self.substeps)
@@ -295,7 +293,6 @@ class SimHost:
                 _log.warning("%s: no command after %.1f s of wall at t = %.2f s", rid, COMMAND_WAIT_S, self.world.t_s)
 
     def _run(self) -> None:
-        latency = round(self.scenario.tracker.latency_s * NS)
         slow: tuple[float, float] | None = None  # a slowdown under way: since (wall [s], sim time [s])
         behind_wall = 0.0  # when the world was last behind its pace [s; monotonic]
         seen = [0, 0]
@@ -317,10 +314,11 @@ class SimHost:
                 frames = []
                 for _ in range(self.substeps):
                     w.advance(self.dt_sub)
-                    for j, rb in enumerate(w.robots):
-                        self._travel[j][0] += rb.left_m_s * self.dt_sub
-                        self._travel[j][1] += rb.right_m_s * self.dt_sub
-                    self._pending.append((w.t_ns + latency, self.tracker.capture(w.t_ns, w.truth())))
+                    for j in range(len(w.robots)):
+                        left, right = w.encoder_speeds(j)
+                        self._travel[j][0] += left * self.dt_sub
+                        self._travel[j][1] += right * self.dt_sub
+                    self._pending.append((self._delay.delivery_ns(w.t_ns), self.tracker.capture(w.t_ns, w.truth())))
                     while self._pending and self._pending[0][0] <= w.t_ns:
                         frames.append(self._pending.popleft()[1])
                 if not self.touched:

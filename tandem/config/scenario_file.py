@@ -42,6 +42,7 @@ from messages.scenario import (
     RobotSpec,
     SamplingSpec,
     Scenario,
+    SimCellSpec,
     SupportSpec,
     TaskSpec,
     TrackerSpec,
@@ -471,6 +472,30 @@ def _read_tracker(chk: _Checker, raw: Mapping[str, object]) -> TrackerSpec:
     return tracker
 
 
+def _read_sim_cell(chk: _Checker, raw: Mapping[str, object]) -> SimCellSpec:
+    """`[sim_cell]`: the real cell's errors the simulated backend gives its bases and tracker (all 0 by default)."""
+    d = SimCellSpec()
+    t = _Table(chk, raw.get("sim_cell", _MISSING), "sim_cell", required=False)
+
+    spec = SimCellSpec(
+        wheel_scale_max=t.number("wheel_scale_max", default=d.wheel_scale_max, lo=0.0, hi=0.5),
+        wheel_base_error_max=t.number("wheel_base_error_max", default=d.wheel_base_error_max, lo=0.0, hi=0.5),
+        marker_offset_max_m=t.number("marker_offset_max_m", default=d.marker_offset_max_m, lo=0.0, hi=1.0, unit="m"),
+        marker_heading_max_rad=t.angle("marker_heading_max_deg", default_rad=d.marker_heading_max_rad, lo=0.0, hi=45.0),
+        part_marker_offset_max_m=t.number(
+            "part_marker_offset_max_m", default=d.part_marker_offset_max_m, lo=0.0, hi=1.0, unit="m"
+        ),
+        part_marker_heading_max_rad=t.angle(
+            "part_marker_heading_max_deg", default_rad=d.part_marker_heading_max_rad, lo=0.0, hi=45.0
+        ),
+        latency_max_s=t.number("latency_max_s", default=d.latency_max_s, lo=0.0, hi=1.0, unit="s"),
+        jitter_s=t.number("jitter_s", default=d.jitter_s, lo=0.0, hi=1.0, unit="s"),
+        clock_offset_max_s=t.number("clock_offset_max_s", default=d.clock_offset_max_s, lo=0.0, hi=60.0, unit="s"),
+    )
+    t.close()
+    return spec
+
+
 def _robot_ids(t: _Table) -> tuple[str, str]:
     """`[robot] ids`: the team's two robot names (keys, identities and tracker bodies), "r1", "r2" by default."""
     value = t.raw("ids")
@@ -723,6 +748,7 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
         "primitives",
         "base",
         "tracker",
+        "sim_cell",
         "control",
         "planning",
         "tracking",
@@ -817,6 +843,7 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
     primitives = _read_primitives(chk, raw, part)
     base = _read_base(chk, raw)
     tracker = _read_tracker(chk, raw)
+    sim_cell = _read_sim_cell(chk, raw)
     control = _read_control(chk, raw, robot)
     planning = _read_planning(chk, raw)
     tracking = _read_tracking(chk, raw)
@@ -840,6 +867,7 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
         primitives=primitives,
         base=base,
         tracker=tracker,
+        sim_cell=sim_cell,
         control=control,
         planning=planning,
         tracking=tracking,

@@ -30,7 +30,8 @@ from messages.control import Event, Schedule
 from messages.scenario import Scenario
 from planner.bounds import Box
 from planner.primitives import PrimitiveGeometry, scenario_primitive
-from sim_backend.tracker import SimTracker
+from sim_backend.cell_errors import CellErrors, run_generators
+from sim_backend.tracker import FrameDelay, SimTracker, cell_tracker
 from sim_backend.world import SimWorld
 
 
@@ -95,7 +96,11 @@ class TrialResult:
 class Lockstep:
     """The world, its tracker and the control stack, stepped together."""
 
-    def __init__(self, scenario: Scenario, world: SimWorld, tracker: SimTracker) -> None:
+    def __init__(
+        self, scenario: Scenario, world: SimWorld, tracker: SimTracker, delay: FrameDelay | None = None
+    ) -> None:
+        """Args: `delay`: when frames reach the estimator (the run's latency and jitter, `CellErrors`); None: after
+        the scenario's `tracker.latency_s`, no jitter."""
         self.scenario = scenario
         self.world = world
         self.tracker = tracker
@@ -116,6 +121,10 @@ class Lockstep:
         self._pending: deque[tuple[int, int, list[tuple[str, float, float, float]]]] = deque()
         self._schedules: Sequence[Schedule] | None = None
         self._latency_ns = round(scenario.tracker.latency_s * NS)
+        self._delay = delay
+        # The daemons control on the newest frame's capture time (the cell clock as their frames tell it), not on
+        # the world's: with a late tracker the schedule runs that much late, as it does in the runtime.
+        self._t_frame = 0
         self.ticks: list[tuple[float, float, float]] = []
 
     def tick(self, schedules: Sequence[Schedule] | None) -> None:
@@ -126,14 +135,13 @@ class Lockstep:
                 controllers new schedules.
         """
         w = self.world
-        t = w.t_ns
         if schedules is not self._schedules:
             for j, ctl in enumerate(self.controllers):
                 ctl.set_schedule(None if schedules is None else schedules[j])
             self._schedules = schedules
         for j, (rid, ctl) in enumerate(zip(self.scenario.robot_ids, self.controllers, strict=True)):
             # The controller reads the pose and its staleness only: no velocity fit, no message objects.
-            left, right, _, _, events = ctl.tick_pose(self.estimator.newest_pose(rid, t), t)
+            left, right, _, _, events = ctl.tick_pose(self.estimator.newest_pose(rid, self._t_frame), self._t_frame)
             if events:
                 self.events.extend(events)
             w.command(j, *self.quantize(left, right))
@@ -143,14 +151,16 @@ class Lockstep:
             self.events.extend(w.events)
             w.events.clear()
         latency = self._latency_ns
+        delay = self._delay
         pending = self._pending
         samples, update = self.tracker.samples, self.estimator.update_samples
         for _ in range(self.substeps):
             w.advance(dt_sub)
             now = w.t_ns
-            pending.append((now + latency, now, samples(w.truth())))
+            pending.append((now + latency if delay is None else delay.delivery_ns(now), now, samples(w.truth())))
             while pending and pending[0][0] <= now:
                 _, t_frame, bodies = pending.popleft()
+                self._t_frame = t_frame
                 raised = update(t_frame, bodies)
                 if raised:
                     self.events.extend(raised)
@@ -185,12 +195,11 @@ def run_trial(
 ) -> TrialResult:
     """One closed-loop trial of `primitive` for robot travel `distance_m` (deterministic in seed and trial)."""
     part, prim = scenario_primitive(scenario, primitive)
-    world_rng, tracker_rng, park_rng = (
-        np.random.default_rng(s) for s in np.random.SeedSequence([seed, trial]).spawn(3)
-    )
-    world = SimWorld(scenario, part, world_rng, (0.0, 0.0, 0.0), parking_poses(scenario, part, prim, park_rng))
-    tracker = SimTracker(scenario.tracker, scenario.errors, scenario.bodies, tracker_rng)
-    loop = Lockstep(scenario, world, tracker)
+    world_rng, tracker_rng, park_rng, errors_rng = run_generators([seed, trial])
+    errors = CellErrors.draw(scenario, errors_rng)
+    robots = parking_poses(scenario, part, prim, park_rng)
+    world = SimWorld(scenario, part, world_rng, (0.0, 0.0, 0.0), robots, cell_errors=errors)
+    loop = Lockstep(scenario, world, *cell_tracker(scenario, errors, tracker_rng, errors_rng))
     window = scenario.control.sense_window_s
     loop.run_for(window + 0.1)
     # Wait for the tracker to see every body (a real cell does the same), but not forever.

@@ -19,7 +19,8 @@ from geometry.linalg import F64
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.workspace import WorkspaceChecker
-from sim_backend.tracker import SimTracker
+from sim_backend.cell_errors import CellErrors, run_generators
+from sim_backend.tracker import cell_tracker
 from sim_backend.world import SimWorld
 from tandem.lockstep.cell import LockstepCell
 from tandem.lockstep.simulation import Lockstep
@@ -88,12 +89,12 @@ def run_task(scenario: Scenario, model: TaskModel, seed: int, run: int) -> RunRe
         raise PlanningError(msg)
     part = PartGeometry.from_spec(scenario.part)
     checker = WorkspaceChecker(scenario.workspace)
-    world_rng, tracker_rng, park_rng = (
-        np.random.default_rng(s) for s in np.random.SeedSequence([seed, run, 7]).spawn(3)
-    )
+    world_rng, tracker_rng, park_rng, errors_rng = run_generators([seed, run, 7])
+    errors = CellErrors.draw(scenario, errors_rng)
     start = task.start
-    world = SimWorld(scenario, part, world_rng, start, park_robots(scenario, part, start, checker, park_rng))
-    lockstep = Lockstep(scenario, world, SimTracker(scenario.tracker, scenario.errors, scenario.bodies, tracker_rng))
+    robots = park_robots(scenario, part, start, checker, park_rng)
+    world = SimWorld(scenario, part, world_rng, start, robots, cell_errors=errors)
+    lockstep = Lockstep(scenario, world, *cell_tracker(scenario, errors, tracker_rng, errors_rng))
     cell = LockstepCell(lockstep, checker, part)
     result = TaskLoop(scenario, model, cell).run()
     verdict = judge(task, result.outcome, world.part_pose, cell.touched)

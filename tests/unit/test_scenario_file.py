@@ -10,7 +10,7 @@ from typing import Any, cast
 
 import pytest
 
-from messages.scenario import MechanicsSpec, PhiSpec, field_default
+from messages.scenario import MechanicsSpec, PhiSpec, SimCellSpec, field_default
 from tandem.config import scenario_file
 from tandem.config.scenario_file import ScenarioError, load_scenario, parse_override
 from tandem.config.shipped import SHIPPED_DIR
@@ -378,3 +378,13 @@ def test_the_heading_bias_pushes_are_read_and_checked() -> None:
     assert load_scenario(SCENARIO, ("tracking.heading_bias_pushes=0",)).tracking.heading_bias_pushes == 0
     found = problems(SCENARIO, ("tracking.heading_bias_pushes=-1",))
     assert any(p.startswith("--set: tracking.heading_bias_pushes: expected an integer") for p in found), found
+
+
+def test_the_sim_cells_errors_are_read_in_their_units_and_checked() -> None:
+    assert load_scenario(SCENARIO).sim_cell == SimCellSpec()
+    sc = load_scenario(SCENARIO, ("sim_cell.wheel_scale_max=0.03", "sim_cell.marker_heading_max_deg=2"))
+    assert sc.sim_cell.wheel_scale_max == 0.03
+    assert sc.sim_cell.marker_heading_max_rad == math.radians(2.0)
+    found = problems(SCENARIO, ("sim_cell.jitter_s=-0.01", "sim_cell.wheel_base_eror_max=0.1"))
+    assert any(p.startswith("--set: sim_cell.jitter_s: expected") for p in found), found
+    assert any("sim_cell.wheel_base_eror_max" in p for p in found), found
