@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
@@ -71,7 +72,7 @@ def test_frames_arrive_late_unevenly_and_in_order() -> None:
     captured = [k * 10_000_000 for k in range(2000)]
     delivered = [delay.delivery_ns(t) for t in captured]
     late = np.array(delivered) - np.array(captured)
-    assert all(b >= a for a, b in zip(delivered, delivered[1:], strict=False)), "a frame overtook an earlier one"
+    assert all(b >= a for a, b in itertools.pairwise(delivered)), "a frame overtook an earlier one"
     assert late.min() >= 40_000_000
     assert late.max() <= 60_000_000
     assert np.ptp(late) > 15_000_000, "no jitter to speak of"
@@ -109,7 +110,8 @@ def test_each_run_draws_its_errors_within_the_bounds_and_the_default_cell_is_nom
         (latencies, 0.0, 0.06),
         (clocks, 0.0, 0.5),
     ):
-        assert values.min() >= lo and values.max() <= hi
+        assert values.min() >= lo
+        assert values.max() <= hi
         assert values.max() - values.min() > 0.8 * (hi - lo), "the draws do not spread over their bounds"
     assert len({e.bases[0].left_scale for e in runs}) == 100, "runs share their errors"
     assert all(math.hypot(*e.part_marker[:2]) <= 0.02 for e in runs)

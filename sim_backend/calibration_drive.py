@@ -1,0 +1,109 @@
+"""A calibration drive on the simulated cell: one base through the pattern, the tracker watching.
+
+The base drives open-loop (its wheel commands quantised as its driver puts them on the wire, sent at the
+control rate) in a world whose part is out of reach, with this run's `[sim_cell]` errors; the tracker reports
+its marker, each pose stamped with the time it arrives. Deterministic in the seed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.registry import DEFAULT_PROTOCOL, base_class
+from estimator.base_calibration import HOME, Recording, Segment, home_segments
+from geometry.part import PartGeometry
+from geometry.units import NS
+from messages.scenario import Scenario
+from sim_backend.cell_errors import CellErrors, run_generators
+from sim_backend.tracker import cell_tracker
+from sim_backend.world import SimWorld
+
+FAR_M = 1000.0
+"""The part and the other robot sit this far away during a calibration drive [m]."""
+
+
+@dataclass(frozen=True)
+class SimDrive:
+    """A drive and the truth it was drawn from.
+
+    Attributes:
+        recording: commands sent and poses received.
+        truth: the run's cell errors.
+        tracker_bias: the tracker's constant error of this body (δx, δy [m; world], δθ [rad]).
+        mean_delay_s: how late the poses arrived after they were taken, on average (the latency, the jitter, and
+            frames held back behind a late one) [s].
+        farthest_m: how far the axle centre got from its start [m].
+    """
+
+    recording: Recording
+    truth: CellErrors
+    tracker_bias: tuple[float, float, float]
+    mean_delay_s: float
+    farthest_m: float
+
+
+def drive_pattern(scenario: Scenario, robot: str, pattern: Sequence[Segment], seed: int) -> SimDrive:
+    """Drive `robot` through `pattern` from the origin, heading +x, and record it."""
+    j = scenario.robot_ids.index(robot)
+    part = PartGeometry.from_spec(scenario.part)
+    world_rng, tracker_rng, _, errors_rng = run_generators([seed, 0, 11])
+    errors = CellErrors.draw(scenario, errors_rng)
+    robots = [(FAR_M, FAR_M, 0.0), (-FAR_M, FAR_M, 0.0)]
+    robots[j] = (0.0, 0.0, 0.0)
+    world = SimWorld(scenario, part, world_rng, (FAR_M, -FAR_M, 0.0), (robots[0], robots[1]), cell_errors=errors)
+    tracker, delay = cell_tracker(scenario, errors, tracker_rng, errors_rng)
+    quantize = base_class(DEFAULT_PROTOCOL).quantize
+    period = 1.0 / scenario.control.rate_hz
+    substeps = max(1, round(scenario.tracker.rate_hz / scenario.control.rate_hz))
+    dt_sub = period / substeps
+    sent_t: list[float] = []
+    sent: list[tuple[float, float]] = []
+    arrived: list[float] = []
+    poses: list[tuple[float, float, float]] = []
+    late_ns = 0
+    farthest = 0.0
+    frames = 0
+
+    def hold(segment: Segment) -> None:
+        nonlocal late_ns, farthest, frames
+        left, right = quantize(segment.left_m_s, segment.right_m_s)
+        for _ in range(max(1, round(segment.duration_s / period))):
+            sent_t.append(world.t_ns / NS)
+            sent.append((left, right))
+            world.command(j, left, right)
+            world.solve(period)
+            for _ in range(substeps):
+                world.advance(dt_sub)
+                me = world.robots[j]
+                farthest = max(farthest, math.hypot(me.x_m, me.y_m))
+                at = delay.delivery_ns(world.t_ns)
+                late_ns += at - world.t_ns
+                frames += 1
+                for name, x, y, th in tracker.samples(world.truth()):
+                    if name == robot:
+                        arrived.append(at / NS)
+                        poses.append((x, y, th))
+
+    for segment in pattern:
+        if segment is not HOME:
+            hold(segment)
+            continue
+        # Home from what has arrived by now (a real drive knows no more).
+        now_s = world.t_ns / NS
+        seen = [p for t, p in zip(arrived, poses, strict=True) if t <= now_s]
+        if seen:
+            for seg in home_segments(seen[-1], seen[0], scenario.base.wheel_base_m):
+                hold(seg)
+    hold(Segment(0.0, 0.0, period, "stop"))
+    order = np.argsort(np.array(arrived), kind="stable")
+    rec = Recording(
+        command_t_s=np.array(sent_t),
+        commands=np.array(sent),
+        pose_t_s=np.array(arrived)[order],
+        poses=np.array(poses)[order],
+    )
+    return SimDrive(rec, errors, tracker.biases[robot], late_ns / frames / NS, farthest)

@@ -1,0 +1,69 @@
+"""`tandem calibrate`'s fit recovers a simulated base's errors from one drive of the pattern, for 10 seeds."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from estimator.base_calibration import calibration_pattern, fit_base
+from messages.scenario import Scenario
+from sim_backend.calibration_drive import drive_pattern
+from tandem.config.scenario_file import load_scenario
+from tandem.config.shipped import resolve_scenario
+
+ERRORS = (
+    "sim_cell.wheel_scale_max=0.03",
+    "sim_cell.wheel_base_error_max=0.05",
+    "sim_cell.marker_offset_max_m=0.04",
+    "sim_cell.marker_heading_max_deg=3",
+    "sim_cell.latency_max_s=0.06",
+    "sim_cell.jitter_s=0.01",
+)
+
+# Stated tolerances (docs/calibration.md): what the base's own velocity error (E_v = 1 cm/s) and the tracker's
+# noise leave of the 96 s drive. Over 20 seeds the worst errors were 0.53 %, 1.3 mm, 1.6 mm, 0.69° and 0.9 ms.
+TOLERANCE = {
+    "left_scale": 0.01,
+    "right_scale": 0.01,
+    "wheel_base_m": 0.003,
+    "marker_x_m": 0.005,
+    "marker_y_m": 0.005,
+    "marker_theta_rad": math.radians(1.0),
+    "latency_s": 0.004,
+}
+
+
+@pytest.fixture(scope="module")
+def scenario() -> Scenario:
+    return load_scenario(resolve_scenario("assembly"), ERRORS)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(10))
+def test_the_fit_recovers_each_error_within_its_tolerance(scenario: Scenario, seed: int) -> None:
+    robot = scenario.robot_ids[seed % 2]
+    pattern = calibration_pattern(1.0, scenario.robot.radius_m, scenario.base.wheel_base_m)
+    drive = drive_pattern(scenario, robot, pattern, seed)
+    fit = fit_base(drive.recording, scenario.base.wheel_base_m, scenario.base.wheel_accel_max_m_s2)
+    base = drive.truth.bases[seed % 2]
+    truth = {
+        "left_scale": base.left_scale,
+        "right_scale": base.right_scale,
+        "wheel_base_m": base.wheel_base_m,
+        "marker_x_m": base.marker[0],
+        "marker_y_m": base.marker[1],
+        # The tracker's constant heading error of this body is one with the marker's (module docstring).
+        "marker_theta_rad": base.marker[2] + drive.tracker_bias[2],
+        # How late the frames arrived on average: the latency, the jitter, frames held behind a late one.
+        "latency_s": drive.mean_delay_s,
+    }
+    assert fit.converged
+    off = {name: fit.value(name) - value for name, value in truth.items()}
+    bad = {name: f"{err:+.4f} (tolerance {TOLERANCE[name]})" for name, err in off.items() if abs(err) > TOLERANCE[name]}
+    assert not bad, bad
+    # The stated uncertainty covers the error.
+    assert all(abs(off[n]) <= 3.0 * fit.sigma[i] for i, n in enumerate(truth)), (off, fit.sigma)
+    assert fit.residual_m < 0.01
+    # The drive kept the base's disk inside the stated free area (1 m about its start).
+    assert drive.farthest_m + scenario.robot.radius_m <= 1.0
