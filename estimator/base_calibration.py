@@ -28,6 +28,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from geometry.linalg import F64
+from messages.scenario import CalibrationSpec
 
 PARAMETERS = ("left_scale", "right_scale", "wheel_base_m", "marker_x_m", "marker_y_m", "marker_theta_rad", "latency_s")
 """The fitted parameters, in the order of `BaseCalibration.values`."""
@@ -258,7 +259,7 @@ def _wheel_speeds(command_t: F64, commands: F64, scales: tuple[float, float], ac
 
 
 def simulate_marker(
-    params: Sequence[float], start: Sequence[float], rec: Recording, accel_m_s2: float, times: F64
+    params: Sequence[float] | F64, start: Sequence[float], rec: Recording, accel_m_s2: float, times: F64
 ) -> F64:
     """The marker pose `(len(times), 3)` the model predicts at the arrival `times`."""
     left_scale, right_scale, b, mx, my, mth, tau = params
@@ -343,4 +344,16 @@ def fit_base(
         residual_rad=res_rad,
         samples=n,
         converged=bool(sol.success),
+    )
+
+
+def calibration_spec(body: str, fit: BaseCalibration) -> CalibrationSpec:
+    """The scenario's `[calibration.<body>]` from a fit (a negative latency, within its noise of 0, as 0)."""
+    return CalibrationSpec(
+        body,
+        left_scale=fit.value("left_scale"),
+        right_scale=fit.value("right_scale"),
+        wheel_base_m=fit.value("wheel_base_m"),
+        marker=(fit.value("marker_x_m"), fit.value("marker_y_m"), fit.value("marker_theta_rad")),
+        latency_s=max(0.0, fit.value("latency_s")),
     )

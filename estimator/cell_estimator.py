@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import math
+from collections.abc import Iterable, Mapping
 
 from estimator.body_filter import BodyEstimate, BodyFilter, FilterLimits
 from messages.control import Event
@@ -23,11 +24,28 @@ def filter_limits(scenario: Scenario) -> FilterLimits:
     )
 
 
+def marker_offsets(scenario: Scenario) -> dict[str, tuple[float, float, float]]:
+    """Each calibrated body's marker pose in its own frame (`[calibration.<body>]`), the uncalibrated left out."""
+    return {c.body: c.marker for c in scenario.calibration if c.marker != (0.0, 0.0, 0.0)}
+
+
 class CellEstimator:
     """One `BodyFilter` per tracked body."""
 
-    def __init__(self, names: Iterable[str], limits: FilterLimits) -> None:
+    def __init__(
+        self,
+        names: Iterable[str],
+        limits: FilterLimits,
+        markers: Mapping[str, tuple[float, float, float]] | None = None,
+    ) -> None:
+        """Args: `markers`: a body's calibrated marker pose in its frame (`marker_offsets`): the tracker's pose of
+        the marker is taken back to the body's frame before it is filtered. Left out: the marker is the frame."""
         self.filters = {name: BodyFilter(name, limits) for name in names}
+        # Per body: the marker's inverse (x, y, θ): body = marker pose ∘ marker⁻¹.
+        self._unmark: dict[str, tuple[float, float, float]] = {}
+        for name, (mx, my, mth) in (markers or {}).items():
+            c, s = math.cos(mth), math.sin(mth)
+            self._unmark[name] = (-(c * mx + s * my), s * mx - c * my, -mth)
 
     def update(self, frame: TrackerFrame) -> list[Event]:
         """Feed one frame; returns the events it raised (outliers, re-acquisitions)."""
@@ -37,11 +55,17 @@ class CellEstimator:
         """`update` with the frame's bodies as (name, x, y, θ): the lockstep's path, which builds no frames."""
         events = []
         filters = self.filters
+        unmark = self._unmark
         for name, x, y, th in bodies:
             f = filters.get(name)
             if f is None:
                 continue
-            event = f.update(t_ns, x, y, th)
+            if unmark and name in unmark:
+                ux, uy, uth = unmark[name]
+                cth, sth = math.cos(th), math.sin(th)
+                event = f.update(t_ns, x + cth * ux - sth * uy, y + sth * ux + cth * uy, th + uth)
+            else:
+                event = f.update(t_ns, x, y, th)
             if event is not None:
                 events.append(event)
         return events

@@ -35,6 +35,9 @@ class FollowerGains:
         wheel_base_m: b [m].
         wheel_speed_max_m_s: wheel limit [m/s].
         push_speed_max_m_s: speed cap while pushing (Eq. 8) [m/s].
+        left_scale, right_scale: the calibrated wheel speed per commanded (the controller sends speed / scale).
+        latency_s: the calibrated delay of the tracker's poses: the controller follows the reference that far
+            ahead, from the pose predicted that far ahead [s].
     """
 
     gain_per_s: float
@@ -42,6 +45,9 @@ class FollowerGains:
     wheel_base_m: float
     wheel_speed_max_m_s: float
     push_speed_max_m_s: float
+    left_scale: float = 1.0
+    right_scale: float = 1.0
+    latency_s: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -29,15 +29,19 @@ from messages.scenario import Scenario
 from messages.stop_reason import StopReason
 
 
-def follower_gains(scenario: Scenario) -> FollowerGains:
-    """The follower's gains and limits from the scenario."""
+def follower_gains(scenario: Scenario, robot: str | None = None) -> FollowerGains:
+    """The follower's gains and limits from the scenario, with `robot`'s calibration (`[calibration.<robot>]`)."""
     ctl = scenario.control
+    cal = scenario.calibration_of(robot) if robot is not None else None
     return FollowerGains(
         gain_per_s=ctl.gain_per_s,
         offset_m=ctl.offset_m,
-        wheel_base_m=scenario.base.wheel_base_m,
+        wheel_base_m=scenario.base.wheel_base_m if cal is None or cal.wheel_base_m is None else cal.wheel_base_m,
         wheel_speed_max_m_s=scenario.base.wheel_speed_max_m_s,
         push_speed_max_m_s=push_speed_cap(scenario),
+        left_scale=1.0 if cal is None else cal.left_scale,
+        right_scale=1.0 if cal is None else cal.right_scale,
+        latency_s=0.0 if cal is None else cal.latency_s,
     )
 
 
@@ -78,6 +82,9 @@ class RobotController:
         # End time of the schedule it was computed for (a schedule is immutable; compared by identity).
         self._end_of: Schedule | None = None
         self._end_ns = 0
+        # The last command's unicycle speed and spin, to predict the pose over a calibrated latency.
+        self._last_v = 0.0
+        self._last_om = 0.0
 
     def set_schedule(self, schedule: Schedule | None) -> None:
         """Follow `schedule` from now on (None: hold still). A new schedule clears a team stop."""
@@ -146,6 +153,8 @@ class RobotController:
             stop, state, left, right = self._follow(pose, t_ns, events)
         else:
             left = right = 0.0
+        if state is not BaseState.FOLLOWING:
+            self._last_v = self._last_om = 0.0
         if stop and stop != self._last_reason:
             events.append(Event(t_ns, self.source, "stop", stop))
         if not stop and self._last_reason:
@@ -170,10 +179,25 @@ class RobotController:
             self._stale = True
             return StopReason.STALE_TRACKING, BaseState.STOPPED, 0.0, 0.0
         self._stale = False
-        rx, ry, rvx, rvy, facing, rate, reverse, _, push, _ = reference_values(sched, t_ns)
-        left, right, _, _, _, limited, saturated = follow_values(
-            pose[0], pose[1], pose[2], rx, ry, rvx, rvy, facing, rate, reverse, push, self.gains
+        g = self.gains
+        x, y, psi = pose[0], pose[1], pose[2]
+        t_ref = t_ns
+        if g.latency_s > 0.0:
+            # The pose is the tracker's of `latency` ago and the command acts now: follow the reference of now,
+            # from the pose the last command has moved the base to since.
+            tau = g.latency_s
+            v, om = self._last_v, self._last_om
+            mid = psi + 0.5 * om * tau
+            x, y, psi = x + v * tau * math.cos(mid), y + v * tau * math.sin(mid), psi + om * tau
+            t_ref = t_ns + round(tau * NS)
+        rx, ry, rvx, rvy, facing, rate, reverse, _, push, _ = reference_values(sched, t_ref)
+        left, right, v_cmd, om_cmd, _, limited, saturated = follow_values(
+            x, y, psi, rx, ry, rvx, rvy, facing, rate, reverse, push, g
         )
+        self._last_v, self._last_om = v_cmd, om_cmd
+        if g.left_scale != 1.0 or g.right_scale != 1.0:
+            # What the wheels should do, sent as what they must be told (a wheel at 1.02 is told 2 % less).
+            left, right = left / g.left_scale, right / g.right_scale
         # Rising edges only: a limit that bites is reported once per episode, not once per tick.
         if limited and not self._limited:
             events.append(Event(t_ns, self.source, "speed_limit", "push speed capped by Eq. 8"))

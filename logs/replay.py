@@ -28,7 +28,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Message
 
 from drivers.registry import DEFAULT_PROTOCOL, UnknownProtocolError, base_class
-from estimator.cell_estimator import CellEstimator, filter_limits
+from estimator.cell_estimator import CellEstimator, filter_limits, marker_offsets
 from executor.robot_controller import RobotController, follower_gains
 from logs.errors import ReplayError
 from logs.reader import LogScan, records
@@ -233,8 +233,8 @@ def check(run: RecordedRun, quantize: Quantizer | None = None) -> CheckResult:
         if not cmds:
             continue
         wire = quantize if quantize is not None else quantizer(run.protocol(robot))
-        ctl = RobotController(robot, follower_gains(run.scenario))
-        est = CellEstimator((robot,), filter_limits(run.scenario))
+        ctl = RobotController(robot, follower_gains(run.scenario, robot))
+        est = CellEstimator((robot,), filter_limits(run.scenario), marker_offsets(run.scenario))
         by_seq = {c.frame_seq: c for c in cmds}
         schedules = run.schedules.get(robot, {})
         # The daemon's estimator saw frames from its first tick on (it ticks on the first frame it gets).

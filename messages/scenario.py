@@ -254,6 +254,27 @@ class TrackerSpec:
 
 
 @dataclass(frozen=True)
+class CalibrationSpec:
+    """What `tandem calibrate` measured of one body (`[calibration.<body>]`); the control uses it in place of
+    the nominal values.
+
+    Attributes:
+        body: a robot id, or `part`.
+        left_scale, right_scale: actual wheel speed per commanded (robots) [1].
+        wheel_base_m: effective wheel base (robots; None: the scenario's `base.wheel_base_m`) [m].
+        marker: the tracker marker's pose in the body's frame (x [m], y [m], θ [rad]).
+        latency_s: how late the tracker's poses reach this robot's control [s].
+    """
+
+    body: str
+    left_scale: float = 1.0
+    right_scale: float = 1.0
+    wheel_base_m: float | None = None
+    marker: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    latency_s: float = 0.0
+
+
+@dataclass(frozen=True)
 class SimCellSpec:
     """The errors a real cell has that the simulated backend gives its bases and tracker (`[sim_cell]`).
 
@@ -529,6 +550,7 @@ class Scenario:
     base: BaseSpec = field(default_factory=BaseSpec)
     tracker: TrackerSpec = field(default_factory=TrackerSpec)
     sim_cell: SimCellSpec = field(default_factory=SimCellSpec)
+    calibration: tuple[CalibrationSpec, ...] = ()
     control: ControlSpec = field(default_factory=ControlSpec)
     planning: PlanningSpec = field(default_factory=PlanningSpec)
     tracking: TrackingSpec = field(default_factory=TrackingSpec)
@@ -546,6 +568,13 @@ class Scenario:
     def bodies(self) -> tuple[str, ...]:
         """Every tracked body: the part, then each robot."""
         return body_names(self.robot.ids)
+
+    def calibration_of(self, body: str) -> CalibrationSpec:
+        """What was calibrated of `body` (the nominal values where nothing was)."""
+        for c in self.calibration:
+            if c.body == body:
+                return c
+        return CalibrationSpec(body)
 
     def primitive(self, name: str) -> PrimitiveSpec:
         """The primitive called `name`.

@@ -3,8 +3,9 @@
 A real cell on its first day has wheels that run a few per cent off their commands, an effective wheel base
 that is not the data sheet's, tracker markers glued a few centimetres off the axle centre and the part's
 drawing frame, a tracker that delivers late and unevenly, and daemon hosts whose clocks disagree. The
-scenario's `[sim_cell]` table bounds each; `CellErrors.draw` takes one run's values from its own generator, so
-a run's other draws (friction, supports, tracker noise, parking) are the same with and without them.
+scenario's `[sim_cell]` table bounds each; `CellErrors.draw` takes the cell's values from their own generator
+(`cell_generator`: one cell per seed, shared by its runs and its calibration), so a run's other draws (friction,
+supports, tracker noise, parking) are the same with and without them.
 """
 
 from __future__ import annotations
@@ -124,10 +125,20 @@ def marker_pose(body: Pose, marker: Pose) -> Pose:
     return (x + c * mx - s * my, y + s * mx + c * my, th + mth)
 
 
+CELL_SALT = 11
+"""Mixed into a seed for the cell's errors (a run's own draws use other entropy)."""
+
+
+def cell_generator(seed: int) -> np.random.Generator:
+    """The generator of the simulated cell's errors under `seed`: one cell per seed, the same for every run of it
+    and for its calibration (a real cell's wheels and markers do not change from run to run)."""
+    return np.random.default_rng(np.random.SeedSequence([seed, CELL_SALT]))
+
+
 def run_generators(
     entropy: Sequence[int],
 ) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator, np.random.Generator]:
-    """A run's generators: world, tracker, parking, cell errors (in that order; the first three are the ones runs
+    """A run's generators: world, tracker, parking, frame delays (in that order; the first three are the ones runs
     drew before `[sim_cell]` existed, so its all-zero default changes no run)."""
     g = [np.random.default_rng(s) for s in np.random.SeedSequence(list(entropy)).spawn(4)]
     return g[0], g[1], g[2], g[3]

@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from estimator.cell_estimator import CellEstimator, filter_limits
+from estimator.cell_estimator import CellEstimator, filter_limits, marker_offsets
 from geometry.se2 import Pose
 from geometry.units import NS
 from messages.control import Event, Schedule
@@ -96,7 +96,7 @@ class Coordinator:
         self.keys = keys
         self.settings = settings or CoordinatorSettings()
         self.wall = wall
-        self.estimator = CellEstimator(scenario.bodies, filter_limits(scenario))
+        self.estimator = CellEstimator(scenario.bodies, filter_limits(scenario), marker_offsets(scenario))
         self._cond = threading.Condition()
         self._t_ns = -1
         # A frame wakes the waiting task loop only once the cell clock reaches what it waits for: a wake-up per

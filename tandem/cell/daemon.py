@@ -30,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from drivers.base import DifferentialBase, LinkState
-from estimator.cell_estimator import CellEstimator, filter_limits
+from estimator.cell_estimator import CellEstimator, filter_limits, marker_offsets
 from executor.robot_controller import RobotController, follower_gains
 from executor.schedule_check import schedule_problems
 from geometry.units import NS
@@ -110,8 +110,8 @@ class RobotDaemon:
         self.digest = DigestCheck(scenario, f"daemon {robot}")
         self._token_due = False  # the digest matched: the watchdog declares the liveliness token
         self._token_declared = False
-        self.controller = RobotController(robot, follower_gains(scenario))
-        self.estimator = CellEstimator((robot,), filter_limits(scenario))
+        self.controller = RobotController(robot, follower_gains(scenario, robot))
+        self.estimator = CellEstimator((robot,), filter_limits(scenario), marker_offsets(scenario))
         # Control ticks on every `decimation`-th frame, counted by the source's sequence number: frame stamps
         # jitter (a late frame, then an early one), and a time grid lost ticks to it (7 % at 100 Hz).
         self.decimation = max(1, round(scenario.tracker.rate_hz / scenario.control.rate_hz))

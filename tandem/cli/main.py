@@ -37,6 +37,7 @@ COMMANDS: dict[str, str] = {
     "replay": "replay",
     "inspect": "inspect",
     "crosscheck": "crosscheck",
+    "calibrate": "calibrate",
     "keys": "keys",
 }
 

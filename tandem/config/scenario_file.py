@@ -22,10 +22,11 @@ import numpy as np
 
 from drivers.registry import protocol_names
 from geometry.polygon import centroid, contains_point
-from messages.keys import DEFAULT_ROBOT_IDS, NOT_ROBOT_NAMES, body_names, is_key_chunk
+from messages.keys import DEFAULT_ROBOT_IDS, NOT_ROBOT_NAMES, PART_BODY, body_names, is_key_chunk
 from messages.scenario import (
     BaseSpec,
     BoundsSpec,
+    CalibrationSpec,
     ContactSpec,
     ControlSpec,
     ErrorSpec,
@@ -481,12 +482,22 @@ def _read_sim_cell(chk: _Checker, raw: Mapping[str, object]) -> SimCellSpec:
         wheel_scale_max=t.number("wheel_scale_max", default=d.wheel_scale_max, lo=0.0, hi=0.5),
         wheel_base_error_max=t.number("wheel_base_error_max", default=d.wheel_base_error_max, lo=0.0, hi=0.5),
         marker_offset_max_m=t.number("marker_offset_max_m", default=d.marker_offset_max_m, lo=0.0, hi=1.0, unit="m"),
-        marker_heading_max_rad=t.angle("marker_heading_max_deg", default_rad=d.marker_heading_max_rad, lo=0.0, hi=45.0),
+        marker_heading_max_rad=math.radians(
+            t.number(
+                "marker_heading_max_deg", default=math.degrees(d.marker_heading_max_rad), lo=0.0, hi=45.0, unit="deg"
+            )
+        ),
         part_marker_offset_max_m=t.number(
             "part_marker_offset_max_m", default=d.part_marker_offset_max_m, lo=0.0, hi=1.0, unit="m"
         ),
-        part_marker_heading_max_rad=t.angle(
-            "part_marker_heading_max_deg", default_rad=d.part_marker_heading_max_rad, lo=0.0, hi=45.0
+        part_marker_heading_max_rad=math.radians(
+            t.number(
+                "part_marker_heading_max_deg",
+                default=math.degrees(d.part_marker_heading_max_rad),
+                lo=0.0,
+                hi=45.0,
+                unit="deg",
+            )
         ),
         latency_max_s=t.number("latency_max_s", default=d.latency_max_s, lo=0.0, hi=1.0, unit="s"),
         jitter_s=t.number("jitter_s", default=d.jitter_s, lo=0.0, hi=1.0, unit="s"),
@@ -494,6 +505,46 @@ def _read_sim_cell(chk: _Checker, raw: Mapping[str, object]) -> SimCellSpec:
     )
     t.close()
     return spec
+
+
+def _read_calibration(chk: _Checker, raw: Mapping[str, object], bodies: tuple[str, ...]) -> tuple[CalibrationSpec, ...]:
+    """`[calibration.<body>]`: what `tandem calibrate` measured, per robot (and the part's marker)."""
+    table = raw.get("calibration", _MISSING)
+    if table is _MISSING:
+        return ()
+    if not isinstance(table, dict):
+        chk.add("calibration", "a table of [calibration.<body>] tables", table)
+        return ()
+    out = []
+    for body, data in table.items():
+        prefix = f"calibration.{body}"
+        if body not in bodies:
+            chk.add(prefix, "a body of the scenario (" + ", ".join(bodies) + ")", body)
+            continue
+        t = _Table(chk, data, prefix)
+        d = CalibrationSpec(body)
+        marker = (
+            t.number("marker_x_m", default=d.marker[0], lo=-1.0, hi=1.0, unit="m"),
+            t.number("marker_y_m", default=d.marker[1], lo=-1.0, hi=1.0, unit="m"),
+            math.radians(
+                t.number("marker_theta_deg", default=math.degrees(d.marker[2]), lo=-45.0, hi=45.0, unit="deg")
+            ),
+        )
+        if body != PART_BODY:
+            base = t.raw("wheel_base_m")
+            spec = CalibrationSpec(
+                body,
+                left_scale=t.number("left_scale", default=d.left_scale, lo=0.5, hi=1.5),
+                right_scale=t.number("right_scale", default=d.right_scale, lo=0.5, hi=1.5),
+                wheel_base_m=None if base is _MISSING else t.number("wheel_base_m", lo=0.0, lo_open=True, unit="m"),
+                marker=marker,
+                latency_s=t.number("latency_s", default=d.latency_s, lo=0.0, hi=1.0, unit="s"),
+            )
+        else:
+            spec = CalibrationSpec(body, marker=marker)
+        t.close()
+        out.append(spec)
+    return tuple(out)
 
 
 def _robot_ids(t: _Table) -> tuple[str, str]:
@@ -749,6 +800,7 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
         "base",
         "tracker",
         "sim_cell",
+        "calibration",
         "control",
         "planning",
         "tracking",
@@ -844,6 +896,7 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
     base = _read_base(chk, raw)
     tracker = _read_tracker(chk, raw)
     sim_cell = _read_sim_cell(chk, raw)
+    calibration = _read_calibration(chk, raw, body_names(robot.ids))
     control = _read_control(chk, raw, robot)
     planning = _read_planning(chk, raw)
     tracking = _read_tracking(chk, raw)
@@ -868,6 +921,7 @@ def parse_scenario(raw: Mapping[str, object], chk: _Checker) -> Scenario | None:
         base=base,
         tracker=tracker,
         sim_cell=sim_cell,
+        calibration=calibration,
         control=control,
         planning=planning,
         tracking=tracking,

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from drivers.registry import DEFAULT_PROTOCOL, base_class
-from estimator.cell_estimator import CellEstimator, filter_limits
+from estimator.cell_estimator import CellEstimator, filter_limits, marker_offsets
 from executor.limits import transition_radius_m
 from executor.robot_controller import RobotController, follower_gains
 from executor.sequencer import plan_primitive
@@ -30,7 +30,7 @@ from messages.control import Event, Schedule
 from messages.scenario import Scenario
 from planner.bounds import Box
 from planner.primitives import PrimitiveGeometry, scenario_primitive
-from sim_backend.cell_errors import CellErrors, run_generators
+from sim_backend.cell_errors import CellErrors, cell_generator, run_generators
 from sim_backend.tracker import FrameDelay, SimTracker, cell_tracker
 from sim_backend.world import SimWorld
 
@@ -104,13 +104,12 @@ class Lockstep:
         self.scenario = scenario
         self.world = world
         self.tracker = tracker
-        self.estimator = CellEstimator(scenario.bodies, filter_limits(scenario))
+        self.estimator = CellEstimator(scenario.bodies, filter_limits(scenario), marker_offsets(scenario))
         ctl = scenario.control
         self.substeps = max(1, round(scenario.tracker.rate_hz / ctl.rate_hz))
         self.dt_sub = 1.0 / (ctl.rate_hz * self.substeps)
-        self.gains = follower_gains(scenario)
         # The daemon's controller, one per robot: lockstep drives the bases exactly as the runtime does.
-        self.controllers = [RobotController(rid, self.gains) for rid in scenario.robot_ids]
+        self.controllers = [RobotController(rid, follower_gains(scenario, rid)) for rid in scenario.robot_ids]
         # The wheel speeds the simulated bases get are the ones their driver puts on the wire (the runtime's sim
         # cell drives Create 2 emulators through the Create 2 driver: Drive Direct's whole mm/s).
         self.quantize = base_class(DEFAULT_PROTOCOL).quantize
@@ -195,11 +194,11 @@ def run_trial(
 ) -> TrialResult:
     """One closed-loop trial of `primitive` for robot travel `distance_m` (deterministic in seed and trial)."""
     part, prim = scenario_primitive(scenario, primitive)
-    world_rng, tracker_rng, park_rng, errors_rng = run_generators([seed, trial])
-    errors = CellErrors.draw(scenario, errors_rng)
-    robots = parking_poses(scenario, part, prim, park_rng)
-    world = SimWorld(scenario, part, world_rng, (0.0, 0.0, 0.0), robots, cell_errors=errors)
-    loop = Lockstep(scenario, world, *cell_tracker(scenario, errors, tracker_rng, errors_rng))
+    world_rng, tracker_rng, park_rng, delay_rng = run_generators([seed, trial])
+    errors = CellErrors.draw(scenario, cell_generator(seed))
+    parked = parking_poses(scenario, part, prim, park_rng)
+    world = SimWorld(scenario, part, world_rng, (0.0, 0.0, 0.0), parked, cell_errors=errors)
+    loop = Lockstep(scenario, world, *cell_tracker(scenario, errors, tracker_rng, delay_rng))
     window = scenario.control.sense_window_s
     loop.run_for(window + 0.1)
     # Wait for the tracker to see every body (a real cell does the same), but not forever.

@@ -19,7 +19,7 @@ from geometry.linalg import F64
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.workspace import WorkspaceChecker
-from sim_backend.cell_errors import CellErrors, run_generators
+from sim_backend.cell_errors import CellErrors, cell_generator, run_generators
 from sim_backend.tracker import cell_tracker
 from sim_backend.world import SimWorld
 from tandem.lockstep.cell import LockstepCell
@@ -89,12 +89,12 @@ def run_task(scenario: Scenario, model: TaskModel, seed: int, run: int) -> RunRe
         raise PlanningError(msg)
     part = PartGeometry.from_spec(scenario.part)
     checker = WorkspaceChecker(scenario.workspace)
-    world_rng, tracker_rng, park_rng, errors_rng = run_generators([seed, run, 7])
-    errors = CellErrors.draw(scenario, errors_rng)
+    world_rng, tracker_rng, park_rng, delay_rng = run_generators([seed, run, 7])
+    errors = CellErrors.draw(scenario, cell_generator(seed))
     start = task.start
     robots = park_robots(scenario, part, start, checker, park_rng)
     world = SimWorld(scenario, part, world_rng, start, robots, cell_errors=errors)
-    lockstep = Lockstep(scenario, world, *cell_tracker(scenario, errors, tracker_rng, errors_rng))
+    lockstep = Lockstep(scenario, world, *cell_tracker(scenario, errors, tracker_rng, delay_rng))
     cell = LockstepCell(lockstep, checker, part)
     result = TaskLoop(scenario, model, cell).run()
     verdict = judge(task, result.outcome, world.part_pose, cell.touched)

@@ -1,16 +1,19 @@
-"""`tandem calibrate`'s fit recovers a simulated base's errors from one drive of the pattern, for 10 seeds."""
+"""`tandem calibrate`'s fit recovers a simulated base's errors from one drive of the pattern (10 seeds), and the
+control, given the fit, follows its schedules closer than without it."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
 
-from estimator.base_calibration import calibration_pattern, fit_base
+from estimator.base_calibration import calibration_pattern, calibration_spec, fit_base
 from messages.scenario import Scenario
-from sim_backend.calibration_drive import drive_pattern
 from tandem.config.scenario_file import load_scenario
 from tandem.config.shipped import resolve_scenario
+from tandem.lockstep.calibration_drive import drive_pattern
+from tandem.lockstep.tracking_check import tracking_error
 
 ERRORS = (
     "sim_cell.wheel_scale_max=0.03",
@@ -67,3 +70,23 @@ def test_the_fit_recovers_each_error_within_its_tolerance(scenario: Scenario, se
     assert fit.residual_m < 0.01
     # The drive kept the base's disk inside the stated free area (1 m about its start).
     assert drive.farthest_m + scenario.robot.radius_m <= 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_calibrated_cell_follows_its_schedules_closer(scenario: Scenario, seed: int) -> None:
+    pattern = calibration_pattern(1.0, scenario.robot.radius_m, scenario.base.wheel_base_m)
+    calibrated = []
+    for robot in scenario.robot_ids:
+        fit = fit_base(
+            drive_pattern(scenario, robot, pattern, seed).recording,
+            scenario.base.wheel_base_m,
+            scenario.base.wheel_accel_max_m_s2,
+        )
+        calibrated.append(calibration_spec(robot, fit))
+    after = dataclasses.replace(scenario, calibration=tuple(calibrated))
+    for primitive in ("x+", "theta+"):
+        before_rms = tracking_error(scenario, seed, primitive).rms_m
+        after_rms = tracking_error(after, seed, primitive).rms_m
+        # The markers sit up to 4 cm off the axles: uncalibrated, the robots follow with the offset.
+        assert sum(after_rms) < 0.8 * sum(before_rms), (primitive, before_rms, after_rms)

@@ -388,3 +388,17 @@ def test_the_sim_cells_errors_are_read_in_their_units_and_checked() -> None:
     found = problems(SCENARIO, ("sim_cell.jitter_s=-0.01", "sim_cell.wheel_base_eror_max=0.1"))
     assert any(p.startswith("--set: sim_cell.jitter_s: expected") for p in found), found
     assert any("sim_cell.wheel_base_eror_max" in p for p in found), found
+
+
+def test_a_calibration_is_read_per_body_and_checked() -> None:
+    sc = load_scenario(SCENARIO, ("calibration.r2.left_scale=1.02", "calibration.r2.marker_theta_deg=-2"))
+    assert sc.calibration_of("r2").left_scale == 1.02
+    assert sc.calibration_of("r2").marker[2] == math.radians(-2.0)
+    assert sc.calibration_of("r2").wheel_base_m is None
+    assert sc.calibration_of("r1").left_scale == 1.0
+    found = problems(
+        SCENARIO, ("calibration.r9.left_scale=1.0", "calibration.r1.left_scale=3", "calibration.part.left_scale=1")
+    )
+    assert any("calibration.r9: expected a body of the scenario (part, r1, r2)" in p for p in found), found
+    assert any(p.startswith("--set: calibration.r1.left_scale: expected") for p in found), found
+    assert any("calibration.part.left_scale" in p for p in found), found

@@ -11,7 +11,7 @@ import pytest
 
 from geometry.part import PartGeometry
 from messages.keys import PART_BODY
-from sim_backend.cell_errors import BaseErrors, CellErrors, marker_pose, run_generators
+from sim_backend.cell_errors import BaseErrors, CellErrors, cell_generator, marker_pose
 from sim_backend.tracker import FrameDelay, SimTracker
 from sim_backend.world import SimWorld
 from tandem.config.scenario_file import load_scenario
@@ -95,7 +95,7 @@ def test_each_run_draws_its_errors_within_the_bounds_and_the_default_cell_is_nom
             "sim_cell.clock_offset_max_s=0.5",
         ),
     )
-    runs = [CellErrors.draw(sc, run_generators([0, run, 7])[3]) for run in range(100)]
+    runs = [CellErrors.draw(sc, cell_generator(seed)) for seed in range(100)]
     scales = np.array([[b.left_scale, b.right_scale] for e in runs for b in e.bases])
     bases = np.array([b.wheel_base_m for e in runs for b in e.bases]) / sc.base.wheel_base_m
     offsets = np.array([math.hypot(*b.marker[:2]) for e in runs for b in e.bases])
@@ -113,5 +113,5 @@ def test_each_run_draws_its_errors_within_the_bounds_and_the_default_cell_is_nom
         assert values.min() >= lo
         assert values.max() <= hi
         assert values.max() - values.min() > 0.8 * (hi - lo), "the draws do not spread over their bounds"
-    assert len({e.bases[0].left_scale for e in runs}) == 100, "runs share their errors"
+    assert len({e.bases[0].left_scale for e in runs}) == 100, "cells share their errors"
     assert all(math.hypot(*e.part_marker[:2]) <= 0.02 for e in runs)

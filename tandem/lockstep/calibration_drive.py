@@ -18,7 +18,7 @@ from estimator.base_calibration import HOME, Recording, Segment, home_segments
 from geometry.part import PartGeometry
 from geometry.units import NS
 from messages.scenario import Scenario
-from sim_backend.cell_errors import CellErrors, run_generators
+from sim_backend.cell_errors import CellErrors, cell_generator, run_generators
 from sim_backend.tracker import cell_tracker
 from sim_backend.world import SimWorld
 
@@ -50,12 +50,12 @@ def drive_pattern(scenario: Scenario, robot: str, pattern: Sequence[Segment], se
     """Drive `robot` through `pattern` from the origin, heading +x, and record it."""
     j = scenario.robot_ids.index(robot)
     part = PartGeometry.from_spec(scenario.part)
-    world_rng, tracker_rng, _, errors_rng = run_generators([seed, 0, 11])
-    errors = CellErrors.draw(scenario, errors_rng)
+    world_rng, tracker_rng, _, delay_rng = run_generators([seed, 0, 13])
+    errors = CellErrors.draw(scenario, cell_generator(seed))
     robots = [(FAR_M, FAR_M, 0.0), (-FAR_M, FAR_M, 0.0)]
     robots[j] = (0.0, 0.0, 0.0)
     world = SimWorld(scenario, part, world_rng, (FAR_M, -FAR_M, 0.0), (robots[0], robots[1]), cell_errors=errors)
-    tracker, delay = cell_tracker(scenario, errors, tracker_rng, errors_rng)
+    tracker, delay = cell_tracker(scenario, errors, tracker_rng, delay_rng)
     quantize = base_class(DEFAULT_PROTOCOL).quantize
     period = 1.0 / scenario.control.rate_hz
     substeps = max(1, round(scenario.tracker.rate_hz / scenario.control.rate_hz))

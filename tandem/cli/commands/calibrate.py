@@ -1,0 +1,198 @@
+"""`tandem calibrate SCENARIO --robot R --out FILE.toml`: fit one base's wheels, wheel base, marker and latency.
+
+The base drives the calibration pattern (docs/calibration.md) inside a free disk about where it stands while
+the tracker watches; `estimator.base_calibration.fit_base` fits the parameters with their uncertainties, and
+`FILE.toml` is a scenario that `extends` the input with `[calibration.R]`: the daemon's commands, the follower
+and the estimator then use the measured values. `--backend sim` drives the simulated cell of `--seed` (its
+`[sim_cell]` errors) and prints the truth beside the fit; the hardware drive is not implemented yet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from estimator.base_calibration import PARAMETERS, BaseCalibration, calibration_pattern, fit_base
+from messages.scenario import Scenario
+from tandem.cli.options import (
+    add_json_option,
+    add_scenario_options,
+    emit_json,
+    non_negative_int,
+    positive_number,
+    scenario_from_args,
+    scenario_path,
+)
+from tandem.config.shipped import is_shipped
+from tandem.config.synthesis_file import carried_overrides
+from tandem.errors import UsageError
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register `tandem calibrate`."""
+    p = sub.add_parser("calibrate", help="fit a base's wheel scales, wheel base, marker offset and latency")
+    p.add_argument("--robot", required=True, metavar="R", help="the robot to calibrate (a robot id of the scenario)")
+    p.add_argument(
+        "--backend",
+        choices=("sim", "hardware"),
+        default="sim",
+        help="sim: the simulated cell of --seed, with its [sim_cell] errors (default); hardware: not yet",
+    )
+    p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="simulated cell (default: 0)")
+    p.add_argument(
+        "--free-radius-m",
+        type=positive_number,
+        default=1.0,
+        metavar="M",
+        help="the base's disk stays within this distance of where it starts [m] (default: 1)",
+    )
+    p.add_argument("--out", type=Path, required=True, metavar="FILE", help="the calibrated scenario to write")
+    add_scenario_options(p, positional=True)
+    add_json_option(p)
+    p.set_defaults(run=run)
+
+
+def fragment_text(
+    scenario: Scenario,
+    source: Path,
+    out: Path,
+    robot: str,
+    fit: BaseCalibration,
+    how: str,
+    overrides: list[tuple[str, str]],
+) -> str:
+    """The TOML of a scenario that extends `source` with `[calibration.<robot>]` from `fit` (and the `--set`
+    values the drive ran with, as dotted keys: on the simulated cell they are the cell that was measured)."""
+    base = os.path.relpath(source.resolve(), out.resolve().parent)
+    if is_shipped(source) and not is_shipped(out):
+        base = source.stem
+    v = {name: fit.value(name) for name in PARAMETERS}
+    s = dict(zip(PARAMETERS, fit.sigma, strict=True))
+    lines = [
+        f"# {robot} of {scenario.name}, calibrated by `tandem calibrate` ({how}): {fit.samples} tracker poses,",
+        f"# residuals {1e3 * fit.residual_m:.1f} mm, {math.degrees(fit.residual_rad):.2f}° RMS; 1σ after each value.",
+        "schema_version = 1",
+        f"extends = {json.dumps(base)}",
+        *(["# The drive ran with these --set values; they hold here too."] if overrides else []),
+        *(f"{k} = {val}" for k, val in overrides),
+        "",
+        f"[calibration.{robot}]",
+        f"left_scale = {v['left_scale']!r}  # ± {s['left_scale']:.4f}",
+        f"right_scale = {v['right_scale']!r}  # ± {s['right_scale']:.4f}",
+        f"wheel_base_m = {v['wheel_base_m']!r}  # ± {s['wheel_base_m']:.4f}",
+        f"marker_x_m = {v['marker_x_m']!r}  # ± {s['marker_x_m']:.4f}",
+        f"marker_y_m = {v['marker_y_m']!r}  # ± {s['marker_y_m']:.4f}",
+        f"marker_theta_deg = {math.degrees(v['marker_theta_rad'])!r}  # ± {math.degrees(s['marker_theta_rad']):.3f}",
+        f"latency_s = {max(0.0, v['latency_s'])!r}  # ± {s['latency_s']:.4f}",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _truth(scenario: Scenario, robot: str, drive: Any) -> dict[str, float]:
+    j = scenario.robot_ids.index(robot)
+    b = drive.truth.bases[j]
+    return {
+        "left_scale": b.left_scale,
+        "right_scale": b.right_scale,
+        "wheel_base_m": b.wheel_base_m,
+        "marker_x_m": b.marker[0],
+        "marker_y_m": b.marker[1],
+        "marker_theta_rad": b.marker[2] + drive.tracker_bias[2],
+        "latency_s": drive.mean_delay_s,
+    }
+
+
+def _shown(name: str, value: float) -> str:
+    if name == "marker_theta_rad":
+        return f"{math.degrees(value):+9.3f}°"
+    if name == "latency_s":
+        return f"{1e3 * value:8.1f} ms"
+    if name.endswith("_m"):
+        return f"{1e3 * value:8.1f} mm"
+    return f"{value:9.4f}"
+
+
+def run(args: argparse.Namespace) -> int:
+    """Drive, fit, write the calibrated scenario, print the table (or the JSON object)."""
+    scenario = scenario_from_args(args)
+    source = scenario_path(args)
+    if args.robot not in scenario.robot_ids:
+        msg = f"--robot {args.robot}: not a robot of {scenario.name} (its robots: {', '.join(scenario.robot_ids)})"
+        raise UsageError(msg)
+    out: Path = args.out
+    if out.exists() and out.resolve() == source.resolve():
+        msg = f"--out {out}: is the input scenario; write the calibrated one beside it"
+        raise UsageError(msg)
+    if out.is_dir() or not out.parent.resolve().is_dir():
+        msg = f"--out {out}: expected a file in an existing directory"
+        raise UsageError(msg)
+    try:
+        carried = carried_overrides(args.overrides)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+    if args.backend == "hardware":
+        msg = (
+            "--backend hardware: the calibration drive on a real base is not implemented yet; calibrate on the "
+            "simulated cell (--backend sim) to try the fit"
+        )
+        raise UsageError(msg)
+    try:
+        pattern = calibration_pattern(args.free_radius_m, scenario.robot.radius_m, scenario.base.wheel_base_m)
+    except ValueError as err:
+        raise UsageError(f"--free-radius-m {args.free_radius_m:g}: {err}") from err
+    from tandem.lockstep.calibration_drive import drive_pattern
+
+    started = time.perf_counter()
+    drive = drive_pattern(scenario, args.robot, pattern, args.seed)
+    fit = fit_base(drive.recording, scenario.base.wheel_base_m, scenario.base.wheel_accel_max_m_s2)
+    wall = time.perf_counter() - started
+    how = f"simulated cell, seed {args.seed}"
+    text = fragment_text(scenario, source, out, args.robot, fit, how, carried)
+    tmp = out.with_name(f".{out.name}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(out)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        msg = f"--out {out}: cannot write it ({err.strerror})"
+        raise UsageError(msg) from err
+    truth = _truth(scenario, args.robot, drive)
+    record = fit.to_json()
+    if args.json:
+        emit_json(
+            {
+                "scenario": scenario.name,
+                "robot": args.robot,
+                "backend": args.backend,
+                "seed": args.seed,
+                "out": str(out),
+                "drive_s": float(drive.recording.command_t_s[-1]),
+                "farthest_m": drive.farthest_m,
+                "wall_s": wall,
+                "fit": record,
+                "truth": {n: (math.degrees(v) if n.endswith("_rad") else v) for n, v in truth.items()},
+            }
+        )
+        return 0
+    print(
+        f"Calibration: {args.robot} of {scenario.name} ({how}), {drive.recording.command_t_s[-1]:.0f} s drive, "
+        f"{fit.samples} tracker poses, {wall:.1f} s → {out}"
+    )
+    print(f"{'parameter':>18} {'fitted':>11} {'± 1σ':>11} {'truth':>11} {'error':>11}")
+    for i, name in enumerate(PARAMETERS):
+        miss = fit.values[i] - truth[name]
+        print(
+            f"{name:>18} {_shown(name, fit.values[i]):>11} {_shown(name, fit.sigma[i]):>11} "
+            f"{_shown(name, truth[name]):>11} {_shown(name, miss):>11}"
+        )
+    print(
+        f"residuals {1e3 * fit.residual_m:.1f} mm, {math.degrees(fit.residual_rad):.2f}° RMS; the base stayed within "
+        f"{drive.farthest_m:.2f} m of its start; converged: {'yes' if fit.converged else 'NO'}"
+    )
+    return 0
