@@ -356,4 +356,7 @@ def calibration_spec(body: str, fit: BaseCalibration) -> CalibrationSpec:
         wheel_base_m=fit.value("wheel_base_m"),
         marker=(fit.value("marker_x_m"), fit.value("marker_y_m"), fit.value("marker_theta_rad")),
         latency_s=max(0.0, fit.value("latency_s")),
+        residual_m=fit.residual_m,
+        residual_rad=fit.residual_rad,
+        scale_sigma=max(fit.sigma[0], fit.sigma[1]),
     )

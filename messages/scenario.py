@@ -264,6 +264,8 @@ class CalibrationSpec:
         wheel_base_m: effective wheel base (robots; None: the scenario's `base.wheel_base_m`) [m].
         marker: the tracker marker's pose in the body's frame (x [m], y [m], θ [rad]).
         latency_s: how late the tracker's poses reach this robot's control [s].
+        residual_m, residual_rad: the fit's RMS residuals, what the model still misses of the cell [m, rad].
+        scale_sigma: the larger 1σ of the two wheel scales [1].
     """
 
     body: str
@@ -272,6 +274,9 @@ class CalibrationSpec:
     wheel_base_m: float | None = None
     marker: tuple[float, float, float] = (0.0, 0.0, 0.0)
     latency_s: float = 0.0
+    residual_m: float = 0.0
+    residual_rad: float = 0.0
+    scale_sigma: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from geometry.linalg import F64
 from geometry.part import PartGeometry
-from messages.scenario import Scenario
+from messages.scenario import ErrorSpec, Scenario
 from sim_backend.mechanics.supports import random_support_sets, vertex_support_sets
 
 
@@ -137,3 +137,61 @@ def nominal_uncertainty(scenario: Scenario, part: PartGeometry) -> UncertaintySa
 def primitive_rng(seed: int, primitive: str) -> np.random.Generator:
     """The generator of one primitive's samples: fixed by (seed, name), whatever else is verified with it."""
     return np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(primitive.encode("ascii"))]))
+
+
+MEASURED_SIGMAS = 3.0
+"""A calibration's RMS residual (or 1σ) times this is what the uncertainty set must cover of it."""
+
+
+def measured_errors(scenario: Scenario) -> tuple[ErrorSpec, list[str]]:
+    """The scenario's E_t, E_θ, E_v, each widened where a calibration measured more, and why, per widening.
+
+    A calibrated cell still misses what its fit's residuals say (the tracker's noise, the base's drift) and what
+    its scales are uncertain by: 3× the RMS position residual must lie within E_t, 3× the heading residual within
+    E_θ, and 3σ of a wheel's scale at the wheel limit within E_v. A robustness proof on narrower bounds would be
+    for a cell better than the one measured.
+    """
+    e = scenario.errors
+    e_t, e_th, e_v = e.E_t_m, e.E_theta_rad, e.E_v_m_s
+    notes: list[str] = []
+    wheel = scenario.base.wheel_speed_max_m_s
+    for c in scenario.calibration:
+        for key, now, need, unit, scale, what in (
+            (
+                "E_t_m",
+                e_t,
+                MEASURED_SIGMAS * c.residual_m,
+                "mm",
+                1e3,
+                f"{1e3 * c.residual_m:.1f} mm RMS position residual",
+            ),
+            (
+                "E_theta_deg",
+                e_th,
+                MEASURED_SIGMAS * c.residual_rad,
+                "°",
+                math.degrees(1.0),
+                f"{math.degrees(c.residual_rad):.2f}° RMS heading residual",
+            ),
+            (
+                "E_v_m_s",
+                e_v,
+                MEASURED_SIGMAS * c.scale_sigma * wheel,
+                "mm/s",
+                1e3,
+                f"{100 * c.scale_sigma:.2f} % 1σ wheel scale at {wheel:g} m/s",
+            ),
+        ):
+            if need <= now:
+                continue
+            notes.append(
+                f"errors.{key}: widened from {scale * now:.1f} to {scale * need:.1f} {unit} by the calibration of "
+                f"{c.body} ({MEASURED_SIGMAS:g} x its {what}); widen it in the scenario for the cell as measured"
+            )
+            if key == "E_t_m":
+                e_t = need
+            elif key == "E_theta_deg":
+                e_th = need
+            else:
+                e_v = need
+    return ErrorSpec(E_t_m=e_t, E_theta_rad=e_th, E_d_m=e.E_d_m, E_v_m_s=e_v), notes

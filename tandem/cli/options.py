@@ -438,6 +438,20 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
     return load_scenario(scenario_path(args), args.overrides)
 
 
+def scenario_as_measured(args: argparse.Namespace) -> Scenario:
+    """`scenario_from_args`, its E_t, E_θ, E_v widened to what its `[calibration]` measured (each widening
+    warned on stderr, naming the bound a lab must widen): what a robustness proof must hold for."""
+    import dataclasses
+
+    from planner.uncertainty import measured_errors
+
+    scenario = scenario_from_args(args)
+    errors, notes = measured_errors(scenario)
+    for note in notes:
+        print(f"tandem: warning: {note}", file=sys.stderr)
+    return dataclasses.replace(scenario, errors=errors) if notes else scenario
+
+
 def _finite(value: Any) -> Any:
     """JSON has no inf or NaN: write them as null."""
     if isinstance(value, float) and not math.isfinite(value):

@@ -539,6 +539,11 @@ def _read_calibration(chk: _Checker, raw: Mapping[str, object], bodies: tuple[st
                 wheel_base_m=None if base is _MISSING else t.number("wheel_base_m", lo=0.0, lo_open=True, unit="m"),
                 marker=marker,
                 latency_s=t.number("latency_s", default=d.latency_s, lo=0.0, hi=1.0, unit="s"),
+                residual_m=t.number("residual_m", default=d.residual_m, lo=0.0, hi=1.0, unit="m"),
+                residual_rad=math.radians(
+                    t.number("residual_deg", default=math.degrees(d.residual_rad), lo=0.0, hi=45.0, unit="deg")
+                ),
+                scale_sigma=t.number("scale_sigma", default=d.scale_sigma, lo=0.0, hi=0.5),
             )
         else:
             spec = CalibrationSpec(body, marker=marker)

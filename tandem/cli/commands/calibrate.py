@@ -89,6 +89,10 @@ def fragment_text(
         f"marker_y_m = {v['marker_y_m']!r}  # ± {s['marker_y_m']:.4f}",
         f"marker_theta_deg = {math.degrees(v['marker_theta_rad'])!r}  # ± {math.degrees(s['marker_theta_rad']):.3f}",
         f"latency_s = {max(0.0, v['latency_s'])!r}  # ± {s['latency_s']:.4f}",
+        "# What the model still misses of this base: verify and synthesize widen E_t, E_θ, E_v to cover it.",
+        f"residual_m = {fit.residual_m!r}",
+        f"residual_deg = {math.degrees(fit.residual_rad)!r}",
+        f"scale_sigma = {max(s['left_scale'], s['right_scale'])!r}",
         "",
     ]
     return "\n".join(lines)

@@ -38,7 +38,7 @@ from tandem.cli.options import (
     int_at_least,
     non_negative_int,
     positive_number_at_most,
-    scenario_from_args,
+    scenario_as_measured,
     scenario_path,
 )
 from tandem.compute.work_pool import map_items
@@ -135,7 +135,7 @@ def _print(result: dict[str, Any]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Search every wanted motion, write the scenario, print the table (or the JSON object)."""
-    scenario = scenario_from_args(args)
+    scenario = scenario_as_measured(args)
     source = scenario_path(args)
     out: Path = args.out
     if out.resolve() == source.resolve():

@@ -25,7 +25,7 @@ from tandem.cli.options import (
     emit_json,
     non_negative_int,
     sample_count,
-    scenario_from_args,
+    scenario_as_measured,
 )
 from tandem.compute.work_pool import map_items
 
@@ -130,7 +130,7 @@ def print_table(results: list[dict[str, Any]]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Check each primitive and print the table (or the JSON object)."""
-    scenario = scenario_from_args(args)
+    scenario = scenario_as_measured(args)
     names = chosen_primitives(scenario, args.primitives, "verify")
     started = time.perf_counter()
     results = _run_all(scenario, names, args, show=not args.json)
