@@ -438,6 +438,20 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
     return load_scenario(scenario_path(args), args.overrides)
 
 
+def derived_scenario_out(out: Path, source: Path, what: str) -> None:
+    """Check the `--out` of a command that writes a scenario extending `source` (`what`: "synthesised" …).
+
+    Raises:
+        UsageError: `out` is the input, a directory, or in no existing directory.
+    """
+    if out.exists() and out.resolve() == source.resolve():
+        msg = f"--out {out}: is the input scenario; write the {what} one beside it"
+        raise UsageError(msg)
+    if out.is_dir() or not out.parent.resolve().is_dir():
+        msg = f"--out {out}: expected a file in an existing directory"
+        raise UsageError(msg)
+
+
 def scenario_as_measured(args: argparse.Namespace) -> Scenario:
     """`scenario_from_args`, its E_t, E_θ, E_v widened to what its `[calibration]` measured (each widening
     warned on stderr, naming the bound a lab must widen): what a robustness proof must hold for."""

@@ -45,6 +45,20 @@ class SimDrive:
     mean_delay_s: float
     farthest_m: float
 
+    def truth_parameters(self, j: int) -> dict[str, float]:
+        """What a perfect fit of robot j would find, by `PARAMETERS` name: its errors, the tracker's constant
+        heading error of it inside the marker's heading (they are one to the fit), and the frames' mean delay."""
+        b = self.truth.bases[j]
+        return {
+            "left_scale": b.left_scale,
+            "right_scale": b.right_scale,
+            "wheel_base_m": b.wheel_base_m,
+            "marker_x_m": b.marker[0],
+            "marker_y_m": b.marker[1],
+            "marker_theta_rad": b.marker[2] + self.tracker_bias[2],
+            "latency_s": self.mean_delay_s,
+        }
+
 
 def drive_pattern(scenario: Scenario, robot: str, pattern: Sequence[Segment], seed: int) -> SimDrive:
     """Drive `robot` through `pattern` from the origin, heading +x, and record it."""

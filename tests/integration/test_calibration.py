@@ -49,18 +49,7 @@ def test_the_fit_recovers_each_error_within_its_tolerance(scenario: Scenario, se
     pattern = calibration_pattern(1.0, scenario.robot.radius_m, scenario.base.wheel_base_m)
     drive = drive_pattern(scenario, robot, pattern, seed)
     fit = fit_base(drive.recording, scenario.base.wheel_base_m, scenario.base.wheel_accel_max_m_s2)
-    base = drive.truth.bases[seed % 2]
-    truth = {
-        "left_scale": base.left_scale,
-        "right_scale": base.right_scale,
-        "wheel_base_m": base.wheel_base_m,
-        "marker_x_m": base.marker[0],
-        "marker_y_m": base.marker[1],
-        # The tracker's constant heading error of this body is one with the marker's (module docstring).
-        "marker_theta_rad": base.marker[2] + drive.tracker_bias[2],
-        # How late the frames arrived on average: the latency, the jitter, frames held behind a late one.
-        "latency_s": drive.mean_delay_s,
-    }
+    truth = drive.truth_parameters(seed % 2)
     assert fit.converged
     off = {name: fit.value(name) - value for name, value in truth.items()}
     bad = {name: f"{err:+.4f} (tolerance {TOLERANCE[name]})" for name, err in off.items() if abs(err) > TOLERANCE[name]}

@@ -15,13 +15,13 @@ import math
 import os
 import time
 from pathlib import Path
-from typing import Any
 
 from estimator.base_calibration import PARAMETERS, BaseCalibration, calibration_pattern, fit_base
 from messages.scenario import Scenario
 from tandem.cli.options import (
     add_json_option,
     add_scenario_options,
+    derived_scenario_out,
     emit_json,
     non_negative_int,
     positive_number,
@@ -98,20 +98,6 @@ def fragment_text(
     return "\n".join(lines)
 
 
-def _truth(scenario: Scenario, robot: str, drive: Any) -> dict[str, float]:
-    j = scenario.robot_ids.index(robot)
-    b = drive.truth.bases[j]
-    return {
-        "left_scale": b.left_scale,
-        "right_scale": b.right_scale,
-        "wheel_base_m": b.wheel_base_m,
-        "marker_x_m": b.marker[0],
-        "marker_y_m": b.marker[1],
-        "marker_theta_rad": b.marker[2] + drive.tracker_bias[2],
-        "latency_s": drive.mean_delay_s,
-    }
-
-
 def _shown(name: str, value: float) -> str:
     if name == "marker_theta_rad":
         return f"{math.degrees(value):+9.3f}°"
@@ -130,12 +116,7 @@ def run(args: argparse.Namespace) -> int:
         msg = f"--robot {args.robot}: not a robot of {scenario.name} (its robots: {', '.join(scenario.robot_ids)})"
         raise UsageError(msg)
     out: Path = args.out
-    if out.exists() and out.resolve() == source.resolve():
-        msg = f"--out {out}: is the input scenario; write the calibrated one beside it"
-        raise UsageError(msg)
-    if out.is_dir() or not out.parent.resolve().is_dir():
-        msg = f"--out {out}: expected a file in an existing directory"
-        raise UsageError(msg)
+    derived_scenario_out(out, source, "calibrated")
     try:
         carried = carried_overrides(args.overrides)
     except ValueError as err:
@@ -166,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
         tmp.unlink(missing_ok=True)
         msg = f"--out {out}: cannot write it ({err.strerror})"
         raise UsageError(msg) from err
-    truth = _truth(scenario, args.robot, drive)
+    truth = drive.truth_parameters(scenario.robot_ids.index(args.robot))
     record = fit.to_json()
     if args.json:
         emit_json(

@@ -34,6 +34,7 @@ from tandem.cli.options import (
     add_json_option,
     add_scenario_options,
     add_work_options,
+    derived_scenario_out,
     emit_json,
     int_at_least,
     non_negative_int,
@@ -138,12 +139,7 @@ def run(args: argparse.Namespace) -> int:
     scenario = scenario_as_measured(args)
     source = scenario_path(args)
     out: Path = args.out
-    if out.resolve() == source.resolve():
-        msg = f"--out {out}: is the input scenario; write the synthesised one beside it"
-        raise UsageError(msg)
-    if out.is_dir() or not out.parent.resolve().is_dir():
-        msg = f"--out {out}: expected a file in an existing directory"
-        raise UsageError(msg)
+    derived_scenario_out(out, source, "synthesised")
     try:
         carried_overrides(args.overrides)
     except ValueError as err:
