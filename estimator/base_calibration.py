@@ -28,6 +28,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from geometry.linalg import F64
+from geometry.se2 import relative
 from messages.scenario import CalibrationSpec
 
 PARAMETERS = ("left_scale", "right_scale", "wheel_base_m", "marker_x_m", "marker_y_m", "marker_theta_rad", "latency_s")
@@ -360,3 +361,10 @@ def calibration_spec(body: str, fit: BaseCalibration) -> CalibrationSpec:
         residual_rad=fit.residual_rad,
         scale_sigma=max(fit.sigma[0], fit.sigma[1]),
     )
+
+
+def part_marker(known: Sequence[float], sensed: Sequence[float]) -> tuple[float, float, float]:
+    """The part's marker pose in its drawing frame, from the part placed at a `known` pose (world: against a
+    fixture's corner, say) and the tracker's mean pose of it there, `sensed`: known⁻¹ ∘ sensed."""
+    x, y, th = relative((known[0], known[1], known[2]), (sensed[0], sensed[1], sensed[2]))
+    return (x, y, th)

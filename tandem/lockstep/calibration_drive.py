@@ -17,6 +17,7 @@ from drivers.registry import DEFAULT_PROTOCOL, base_class
 from estimator.base_calibration import HOME, Recording, Segment, home_segments
 from geometry.part import PartGeometry
 from geometry.units import NS
+from messages.keys import PART_BODY
 from messages.scenario import Scenario
 from sim_backend.cell_errors import CellErrors, cell_generator, run_generators
 from sim_backend.tracker import cell_tracker
@@ -121,3 +122,49 @@ def drive_pattern(scenario: Scenario, robot: str, pattern: Sequence[Segment], se
         poses=np.array(poses)[order],
     )
     return SimDrive(rec, errors, tracker.biases[robot], late_ns / frames / NS, farthest)
+
+
+@dataclass(frozen=True)
+class PartSighting:
+    """The part held at a known pose on the simulated cell, as the tracker saw it.
+
+    Attributes:
+        sensed: the mean of the tracker's poses of the part's marker (x, y [m], θ [rad; circular mean]).
+        frames: poses averaged.
+        truth: the marker pose a perfect measurement finds in the drawing frame: the cell's part marker with the
+            tracker's constant error of the part added (the two are one to any measurement from poses).
+    """
+
+    sensed: tuple[float, float, float]
+    frames: int
+    truth: tuple[float, float, float]
+
+
+def sight_part(scenario: Scenario, at: Sequence[float], seed: int, seconds: float = 2.0) -> PartSighting:
+    """Hold the part at `at` (world) for `seconds` on the simulated cell of `seed`, robots away, and average."""
+    part = PartGeometry.from_spec(scenario.part)
+    world_rng, tracker_rng, _, delay_rng = run_generators([seed, 0, 19])
+    errors = CellErrors.draw(scenario, cell_generator(seed))
+    pose = (float(at[0]), float(at[1]), float(at[2]))
+    robots = ((FAR_M, FAR_M, 0.0), (-FAR_M, FAR_M, 0.0))
+    world = SimWorld(scenario, part, world_rng, pose, robots, cell_errors=errors)
+    tracker, _ = cell_tracker(scenario, errors, tracker_rng, delay_rng)
+    xs, ys, cs, ss = [], [], [], []
+    for _ in range(max(1, round(seconds * scenario.tracker.rate_hz))):
+        for name, x, y, th in tracker.samples(world.truth()):
+            if name == PART_BODY:
+                xs.append(x)
+                ys.append(y)
+                cs.append(math.cos(th))
+                ss.append(math.sin(th))
+    if not xs:
+        msg = "the tracker reported no pose of the part"
+        raise RuntimeError(msg)
+    n = len(xs)
+    sensed = (sum(xs) / n, sum(ys) / n, math.atan2(sum(ss), sum(cs)))
+    bx, by, bth = tracker.biases[PART_BODY]
+    # The tracker's world-frame position error, seen from the part's frame at `at`, joins the marker's offset.
+    cp, sp = math.cos(pose[2]), math.sin(pose[2])
+    mx, my, mth = errors.part_marker
+    truth = (mx + cp * bx + sp * by, my - sp * bx + cp * by, mth + bth)
+    return PartSighting(sensed, n, truth)

@@ -50,3 +50,26 @@ def test_calibrate_refuses_what_it_cannot_do_before_any_work(tmp_path: Path, arg
     assert proc.returncode == 2, proc.stderr
     assert says in proc.stderr
     assert not out.exists()
+
+
+def test_the_parts_marker_is_calibrated_from_the_part_at_a_known_pose_and_kept_beside_the_robots(
+    tmp_path: Path,
+) -> None:
+    robots = tmp_path / "robots.toml"
+    robots.write_text('schema_version = 1\nextends = "assembly"\n\n[calibration.r1]\nleft_scale = 1.01\n', "utf-8")
+    out = tmp_path / "cell.toml"
+    part_cell = ("--set", "sim_cell.part_marker_offset_max_m=0.03", "--set", "sim_cell.part_marker_heading_max_deg=3")
+    args = ("calibrate", str(robots), "--part", "--at", "2", "3.5", "40", "--seed", "4", *part_cell, "--out", str(out))
+    report = last_json(tandem(*args, "--json"))
+    marker, truth = report["marker"], report["truth"]
+    # The tracker's noise averaged over 2 s: within a millimetre and a tenth of a degree of the truth.
+    assert abs(marker[0] - truth[0]) < 0.001
+    assert abs(marker[1] - truth[1]) < 0.001
+    assert abs(marker[2] - truth[2]) < 0.1
+    assert math.hypot(truth[0], truth[1]) > 0.005, "a cell without a marker offset to find"
+    sc = load_scenario(out)
+    assert sc.calibration_of("part").marker == pytest.approx((marker[0], marker[1], math.radians(marker[2])))
+    assert sc.calibration_of("r1").left_scale == 1.01
+    proc = tandem("calibrate", "assembly", "--part", "--out", str(tmp_path / "y.toml"), check=False)
+    assert proc.returncode == 2
+    assert "--part: give where the part lies, --at X Y DEG" in proc.stderr

@@ -36,7 +36,20 @@ from tandem.errors import UsageError
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register `tandem calibrate`."""
     p = sub.add_parser("calibrate", help="fit a base's wheel scales, wheel base, marker offset and latency")
-    p.add_argument("--robot", required=True, metavar="R", help="the robot to calibrate (a robot id of the scenario)")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--robot", metavar="R", help="the robot to calibrate (a robot id of the scenario)")
+    which.add_argument(
+        "--part",
+        action="store_true",
+        help="calibrate the part's marker: the part lies at the pose --at gives (against a fixture, say)",
+    )
+    p.add_argument(
+        "--at",
+        nargs=3,
+        type=float,
+        metavar=("X", "Y", "DEG"),
+        help="--part: where the part's drawing frame lies [m, m, deg; world]",
+    )
     p.add_argument(
         "--backend",
         choices=("sim", "hardware"),
@@ -112,6 +125,10 @@ def run(args: argparse.Namespace) -> int:
     """Drive, fit, write the calibrated scenario, print the table (or the JSON object)."""
     scenario = scenario_from_args(args)
     source = scenario_path(args)
+    if args.part:
+        return _part(args, scenario, source)
+    if args.at is not None:
+        raise UsageError("--at: only with --part (a robot calibrates from where it stands)")
     if args.robot not in scenario.robot_ids:
         msg = f"--robot {args.robot}: not a robot of {scenario.name} (its robots: {', '.join(scenario.robot_ids)})"
         raise UsageError(msg)
@@ -139,14 +156,7 @@ def run(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - started
     how = f"simulated cell, seed {args.seed}"
     text = fragment_text(scenario, source, out, args.robot, fit, how, carried)
-    tmp = out.with_name(f".{out.name}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(out)
-    except OSError as err:
-        tmp.unlink(missing_ok=True)
-        msg = f"--out {out}: cannot write it ({err.strerror})"
-        raise UsageError(msg) from err
+    _write(out, text)
     truth = drive.truth_parameters(scenario.robot_ids.index(args.robot))
     record = fit.to_json()
     if args.json:
@@ -181,3 +191,73 @@ def run(args: argparse.Namespace) -> int:
         f"{drive.farthest_m:.2f} m of its start; converged: {'yes' if fit.converged else 'NO'}"
     )
     return 0
+
+
+def _part(args: argparse.Namespace, scenario: Scenario, source: Path) -> int:
+    """`--part`: the part's marker from the part held at a known pose (docs/calibration.md)."""
+    if args.at is None or not all(math.isfinite(v) for v in args.at):
+        raise UsageError("--part: give where the part lies, --at X Y DEG (finite numbers)")
+    out: Path = args.out
+    derived_scenario_out(out, source, "calibrated")
+    try:
+        carried = carried_overrides(args.overrides)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+    if args.backend == "hardware":
+        msg = "--backend hardware: sighting the part on a real cell is not implemented yet (use --backend sim)"
+        raise UsageError(msg)
+    from estimator.base_calibration import part_marker
+    from tandem.lockstep.calibration_drive import sight_part
+
+    at = (args.at[0], args.at[1], math.radians(args.at[2]))
+    seen = sight_part(scenario, at, args.seed)
+    mx, my, mth = part_marker(at, seen.sensed)
+    base = os.path.relpath(source.resolve(), out.resolve().parent)
+    if is_shipped(source) and not is_shipped(out):
+        base = source.stem
+    lines = [
+        f"# The part's marker of {scenario.name}, calibrated by `tandem calibrate --part` (simulated cell, seed "
+        f"{args.seed}): {seen.frames} tracker poses of the part at {args.at[0]:g}, {args.at[1]:g}, {args.at[2]:g}°.",
+        "schema_version = 1",
+        f"extends = {json.dumps(base)}",
+        *(["# The sighting ran with these --set values; they hold here too."] if carried else []),
+        *(f"{k} = {val}" for k, val in carried),
+        "",
+        "[calibration.part]",
+        f"marker_x_m = {mx!r}",
+        f"marker_y_m = {my!r}",
+        f"marker_theta_deg = {math.degrees(mth)!r}",
+        "",
+    ]
+    _write(out, "\n".join(lines))
+    truth = seen.truth
+    if args.json:
+        emit_json(
+            {
+                "scenario": scenario.name,
+                "body": "part",
+                "backend": args.backend,
+                "seed": args.seed,
+                "out": str(out),
+                "frames": seen.frames,
+                "marker": [mx, my, math.degrees(mth)],
+                "truth": [truth[0], truth[1], math.degrees(truth[2])],
+            }
+        )
+        return 0
+    print(f"Calibration: the part's marker of {scenario.name} ({seen.frames} tracker poses) → {out}")
+    print(f"  fitted x {1e3 * mx:+.1f} mm, y {1e3 * my:+.1f} mm, θ {math.degrees(mth):+.2f}°")
+    print(f"  truth  x {1e3 * truth[0]:+.1f} mm, y {1e3 * truth[1]:+.1f} mm, θ {math.degrees(truth[2]):+.2f}°")
+    return 0
+
+
+def _write(out: Path, text: str) -> None:
+    """Write through a temporary file and rename: a failed write leaves no half file at `out`."""
+    tmp = out.with_name(f".{out.name}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(out)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        msg = f"--out {out}: cannot write it ({err.strerror})"
+        raise UsageError(msg) from err
