@@ -7,6 +7,7 @@ import math
 import pytest
 
 from estimator.body_filter import BodyFilter, FilterLimits
+from estimator.cell_estimator import CellEstimator
 from geometry.units import NS
 
 LIMITS = FilterLimits(
@@ -74,3 +75,17 @@ def test_sense_averages_the_window_and_velocity_is_fitted() -> None:
     assert sensed.vx_m_s == pytest.approx(0.02, abs=0.02)
     assert f.sense(99 * NS // 100, 0.001) is not None
     assert f.sense(-NS, 0.5) is None
+
+
+def test_a_calibrated_marker_is_taken_back_to_the_bodys_frame() -> None:
+    marker = (0.03, -0.02, math.radians(4.0))
+    body = (1.0, 2.0, 0.5)
+    c, s = math.cos(body[2]), math.sin(body[2])
+    seen = (body[0] + c * 0.03 + s * 0.02, body[1] + s * 0.03 - c * 0.02, body[2] + marker[2])
+    est = CellEstimator(("r1", "part"), LIMITS, {"r1": marker})
+    est.update_samples(0, [("r1", *seen), ("part", *seen)])
+    r1, part = est.newest_pose("r1", 0), est.newest_pose("part", 0)
+    assert r1 is not None
+    assert part is not None
+    assert r1[:3] == pytest.approx(body, abs=1e-12)
+    assert part[:3] == pytest.approx(seen, abs=1e-12)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from estimator.body_filter import BodyEstimate
@@ -109,3 +111,36 @@ def test_an_imposed_team_stop_holds_exactly_while_imposed(ctl: RobotController) 
     assert (held.command.left_m_s, held.command.right_m_s) == (0.0, 0.0)
     ctl.impose_team_stop(False)
     assert ctl.tick(at(0.0, 3 * NS), 3 * NS).command == moving.command
+
+
+def test_a_calibrated_wheel_is_told_its_speed_over_its_scale() -> None:
+    plain = RobotController("r1", GAINS)
+    scaled = RobotController("r1", dataclasses.replace(GAINS, left_scale=1.04, right_scale=0.97))
+    for c in (plain, scaled):
+        c.set_schedule(LINE)
+    a = plain.tick(at(0.1, 3 * NS), 3 * NS).command
+    b = scaled.tick(at(0.1, 3 * NS), 3 * NS).command
+    assert a.left_m_s > 0.05
+    assert b.left_m_s == pytest.approx(a.left_m_s / 1.04, rel=1e-12)
+    assert b.right_m_s == pytest.approx(a.right_m_s / 0.97, rel=1e-12)
+
+
+def test_a_calibrated_latency_follows_the_reference_of_now_from_the_pose_moved_on() -> None:
+    tau = 0.05
+    late = RobotController("r1", dataclasses.replace(GAINS, latency_s=tau))
+    late.set_schedule(LINE)
+    first = late.tick(at(0.1, 3 * NS), 3 * NS).command  # no command before: nothing to move the pose on by
+    now = RobotController("r1", GAINS)
+    now.set_schedule(LINE)
+    assert first.left_m_s == pytest.approx(
+        now.tick(at(0.1, round((3 + tau) * NS)), round((3 + tau) * NS)).command.left_m_s
+    )
+    # The second tick predicts the pose over τ with the first command's motion (straight ahead here).
+    t2 = round(3.04 * NS)
+    second = late.tick(at(0.1, t2), t2).command
+    v = 0.5 * (first.left_m_s + first.right_m_s)
+    ref = RobotController("r1", GAINS)
+    ref.set_schedule(LINE)
+    expect = ref.tick(at(0.1 + v * tau, t2 + round(tau * NS)), t2 + round(tau * NS)).command
+    assert second.left_m_s == pytest.approx(expect.left_m_s, abs=1e-6)
+    assert second.right_m_s == pytest.approx(expect.right_m_s, abs=1e-6)
