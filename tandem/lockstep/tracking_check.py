@@ -16,7 +16,10 @@ import numpy as np
 
 from executor.sequencer import plan_primitive
 from executor.trajectory import reference_values
+from geometry.linalg import F64
+from geometry.part import PartGeometry
 from geometry.units import NS
+from messages.control import Schedule, Segment, SegmentKind
 from messages.scenario import Scenario
 from planner.primitives import scenario_primitive
 from sim_backend.cell_errors import CellErrors, cell_generator, run_generators
@@ -69,3 +72,89 @@ def tracking_error(scenario: Scenario, seed: int, primitive: str = "x+", distanc
     rms = tuple(float(math.sqrt(np.mean(e))) for e in sq)
     peak = tuple(float(math.sqrt(max(e))) for e in sq)
     return TrackingError((rms[0], rms[1]), (peak[0], peak[1]))
+
+
+@dataclass(frozen=True)
+class StartSkew:
+    """How far apart the two robots start a common motion, as the tracker sees it.
+
+    Attributes:
+        onsets_s: per robot, when its motion began, fitted to the tracker's poses [s after the common start].
+        skew_s: |onset of r2 − onset of r1| [s].
+        speed_m_s: the common motion's cruise speed [m/s].
+        lead_m: the distance one robot is ahead of the other at cruise: skew × speed [m], what E_d bounds.
+    """
+
+    onsets_s: tuple[float, float]
+    skew_s: float
+    speed_m_s: float
+    lead_m: float
+
+
+def _onset(times: F64, along: F64, accel: float, speed: float) -> float:
+    """The start time of a trapezoid from rest (accel, then cruise) fitted to positions along its line: the
+    least-squares offset for each candidate on a 1 ms grid, the best candidate kept."""
+    best_t, best_err = 0.0, math.inf
+    ramp = speed / accel
+    for t_on in np.arange(float(times[0]) - 0.3, float(times[-1]), 0.001):
+        dt = np.clip(times - t_on, 0.0, None)
+        s = np.where(dt < ramp, 0.5 * accel * dt * dt, 0.5 * accel * ramp * ramp + speed * (dt - ramp))
+        offset = float(np.mean(along - s))
+        err = float(np.sum((along - s - offset) ** 2))
+        if err < best_err:
+            best_t, best_err = float(t_on), err
+    return best_t
+
+
+def start_skew(scenario: Scenario, seed: int, speed_m_s: float = 0.1, hold_s: float = 1.0) -> StartSkew:
+    """Both robots, side by side and 1 m apart, drive 0.4 m straight ahead on one schedule start (the part away)
+    in the simulated cell of `seed`; each one's onset is fitted to the tracker's poses of it."""
+    part = PartGeometry.from_spec(scenario.part)
+    world_rng, tracker_rng, _, delay_rng = run_generators([seed, 0, 23])
+    errors = CellErrors.draw(scenario, cell_generator(seed))
+    starts = ((0.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+    world = SimWorld(scenario, part, world_rng, (AWAY_M, AWAY_M, 0.0), starts, cell_errors=errors)
+    loop = Lockstep(scenario, world, *cell_tracker(scenario, errors, tracker_rng, delay_rng))
+    loop.run_for(0.5)
+    accel = scenario.control.accel_m_s2
+    length = 0.4
+    move_s = length / speed_m_s + speed_m_s / accel
+    t0 = world.t_ns
+    schedules = tuple(
+        Schedule(
+            rid,
+            "skew",
+            length,
+            t0,
+            (
+                Segment(SegmentKind.HOLD, 0.0, hold_s, x, y, heading_rad=0.0),
+                Segment(
+                    SegmentKind.LINE,
+                    hold_s,
+                    move_s,
+                    x,
+                    y,
+                    heading_rad=0.0,
+                    length_m=length,
+                    speed_m_s=speed_m_s,
+                    accel_m_s2=accel,
+                ),
+            ),
+        )
+        for rid, (x, y, _) in zip(scenario.robot_ids, starts, strict=True)
+    )
+    seen: list[list[tuple[float, float]]] = [[], []]
+    end = t0 + round((hold_s + 0.5 * move_s) * NS)
+    while world.t_ns < end:
+        loop.tick(schedules)
+        t = world.t_ns
+        for j, rid in enumerate(scenario.robot_ids):
+            est = loop.estimator.newest_pose(rid, t)
+            if est is not None:
+                seen[j].append(((t - t0) / NS, est[0]))
+    onsets = []
+    for j in range(2):
+        arr = np.array([p for p in seen[j] if p[0] >= hold_s - 0.5])
+        onsets.append(_onset(arr[:, 0], arr[:, 1], accel, speed_m_s) - hold_s)
+    skew = abs(onsets[1] - onsets[0])
+    return StartSkew((onsets[0], onsets[1]), skew, speed_m_s, skew * speed_m_s)

@@ -73,3 +73,20 @@ def test_the_parts_marker_is_calibrated_from_the_part_at_a_known_pose_and_kept_b
     proc = tandem("calibrate", "assembly", "--part", "--out", str(tmp_path / "y.toml"), check=False)
     assert proc.returncode == 2
     assert "--part: give where the part lies, --at X Y DEG" in proc.stderr
+
+
+def test_the_start_skew_is_measured_against_e_d() -> None:
+    nominal = last_json(tandem("calibrate", "assembly", "--skew", "--json"))
+    assert nominal["within_E_d"]
+    # The nominal cell: both bases alike, one frame stream: the onsets agree within a few milliseconds.
+    assert nominal["skew_ms"] < 10.0
+    # Bases whose wheels differ by up to 6 % from each other reach speed at different times: the fitted onsets
+    # part by tens of milliseconds, a lead of a few millimetres, still inside E_d (4 cm).
+    odd_cell = ("--seed", "1", "--set", "sim_cell.wheel_scale_max=0.03")
+    odd = last_json(tandem("calibrate", "assembly", "--skew", *odd_cell, "--json"))
+    assert odd["skew_ms"] > 2.0 * nominal["skew_ms"]
+    assert odd["lead_m"] == pytest.approx(odd["skew_ms"] * 1e-3 * odd["speed_m_s"])
+    assert odd["within_E_d"]
+    proc = tandem("calibrate", "assembly", "--skew", "--set", "errors.E_d_m=0.0001", check=False)
+    assert proc.returncode == 1
+    assert "BEYOND the model's E_d = 0.1 mm" in proc.stdout

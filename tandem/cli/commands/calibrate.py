@@ -39,6 +39,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     which = p.add_mutually_exclusive_group(required=True)
     which.add_argument("--robot", metavar="R", help="the robot to calibrate (a robot id of the scenario)")
     which.add_argument(
+        "--skew",
+        action="store_true",
+        help="measure the cell's start skew: both robots start one straight motion, the tracker times each",
+    )
+    which.add_argument(
         "--part",
         action="store_true",
         help="calibrate the part's marker: the part lies at the pose --at gives (against a fixture, say)",
@@ -64,7 +69,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         metavar="M",
         help="the base's disk stays within this distance of where it starts [m] (default: 1)",
     )
-    p.add_argument("--out", type=Path, required=True, metavar="FILE", help="the calibrated scenario to write")
+    p.add_argument("--out", type=Path, metavar="FILE", help="the calibrated scenario to write (not with --skew)")
     add_scenario_options(p, positional=True)
     add_json_option(p)
     p.set_defaults(run=run)
@@ -125,6 +130,10 @@ def run(args: argparse.Namespace) -> int:
     """Drive, fit, write the calibrated scenario, print the table (or the JSON object)."""
     scenario = scenario_from_args(args)
     source = scenario_path(args)
+    if args.skew:
+        return _skew(args, scenario)
+    if args.out is None:
+        raise UsageError("--out FILE: where to write the calibrated scenario (needed but with --skew)")
     if args.part:
         return _part(args, scenario, source)
     if args.at is not None:
@@ -261,3 +270,40 @@ def _write(out: Path, text: str) -> None:
         tmp.unlink(missing_ok=True)
         msg = f"--out {out}: cannot write it ({err.strerror})"
         raise UsageError(msg) from err
+
+
+def _skew(args: argparse.Namespace, scenario: Scenario) -> int:
+    """`--skew`: how far apart the robots start a common motion, against the E_d the model allows for it."""
+    if args.backend == "hardware":
+        raise UsageError("--backend hardware: the skew drive on real bases is not implemented yet (use --backend sim)")
+    if args.out is not None or args.at is not None:
+        raise UsageError("--skew measures and reports; it writes no scenario and takes no --out or --at")
+    from tandem.lockstep.tracking_check import start_skew
+
+    skew = start_skew(scenario, args.seed)
+    e_d = scenario.errors.E_d_m
+    ok = skew.lead_m <= e_d
+    if args.json:
+        emit_json(
+            {
+                "scenario": scenario.name,
+                "backend": args.backend,
+                "seed": args.seed,
+                "onsets_ms": [1e3 * t for t in skew.onsets_s],
+                "skew_ms": 1e3 * skew.skew_s,
+                "speed_m_s": skew.speed_m_s,
+                "lead_m": skew.lead_m,
+                "E_d_m": e_d,
+                "within_E_d": ok,
+            }
+        )
+    else:
+        r1, r2 = scenario.robot_ids
+        print(
+            f"Start skew of {scenario.name} (simulated cell, seed {args.seed}): {r1} began "
+            f"{1e3 * skew.onsets_s[0]:.0f} ms, {r2} {1e3 * skew.onsets_s[1]:.0f} ms after the common start: skew "
+            f"{1e3 * skew.skew_s:.0f} ms, a lead of {1e3 * skew.lead_m:.1f} mm at {skew.speed_m_s:g} m/s, "
+            + ("within" if ok else "BEYOND")
+            + f" the model's E_d = {1e3 * e_d:g} mm"
+        )
+    return 0 if ok else 1
