@@ -1,10 +1,12 @@
-"""`tandem calibrate SCENARIO --robot R --out FILE.toml`: fit one base's wheels, wheel base, marker and latency.
+"""`tandem calibrate SCENARIO (--robot R | --part --at X Y DEG | --skew)`: measure what a cell takes on trust.
 
-The base drives the calibration pattern (docs/calibration.md) inside a free disk about where it stands while
-the tracker watches; `estimator.base_calibration.fit_base` fits the parameters with their uncertainties, and
-`FILE.toml` is a scenario that `extends` the input with `[calibration.R]`: the daemon's commands, the follower
-and the estimator then use the measured values. `--backend sim` drives the simulated cell of `--seed` (its
-`[sim_cell]` errors) and prints the truth beside the fit; the hardware drive is not implemented yet.
+`--robot R --out FILE.toml`: the base drives the calibration pattern (docs/calibration.md) inside a free disk
+about where it stands while the tracker watches; `estimator.base_calibration.fit_base` fits its wheel scales,
+wheel base, marker offset and latency with their uncertainties, and `FILE.toml` is a scenario that `extends` the
+input with `[calibration.R]`: the daemon's commands, the follower and the estimators then use the measured
+values. `--part --at X Y DEG --out FILE.toml`: the part's marker, from the part laid at a known pose. `--skew`:
+the robots' start skew against E_d (writes nothing). `--backend sim` works on the simulated cell of `--seed` (its
+`[sim_cell]` errors) and prints the truth beside the result; the hardware drives are not implemented yet.
 """
 
 from __future__ import annotations
