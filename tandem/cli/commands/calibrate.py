@@ -144,17 +144,7 @@ def run(args: argparse.Namespace) -> int:
         msg = f"--robot {args.robot}: not a robot of {scenario.name} (its robots: {', '.join(scenario.robot_ids)})"
         raise UsageError(msg)
     out: Path = args.out
-    derived_scenario_out(out, source, "calibrated")
-    try:
-        carried = carried_overrides(args.overrides)
-    except ValueError as err:
-        raise UsageError(str(err)) from err
-    if args.backend == "hardware":
-        msg = (
-            "--backend hardware: the calibration drive on a real base is not implemented yet; calibrate on the "
-            "simulated cell (--backend sim) to try the fit"
-        )
-        raise UsageError(msg)
+    carried = _writable(args, source, "the calibration drive on a real base")
     try:
         pattern = calibration_pattern(args.free_radius_m, scenario.robot.radius_m, scenario.base.wheel_base_m)
     except ValueError as err:
@@ -209,14 +199,7 @@ def _part(args: argparse.Namespace, scenario: Scenario, source: Path) -> int:
     if args.at is None or not all(math.isfinite(v) for v in args.at):
         raise UsageError("--part: give where the part lies, --at X Y DEG (finite numbers)")
     out: Path = args.out
-    derived_scenario_out(out, source, "calibrated")
-    try:
-        carried = carried_overrides(args.overrides)
-    except ValueError as err:
-        raise UsageError(str(err)) from err
-    if args.backend == "hardware":
-        msg = "--backend hardware: sighting the part on a real cell is not implemented yet (use --backend sim)"
-        raise UsageError(msg)
+    carried = _writable(args, source, "sighting the part on a real cell")
     from estimator.base_calibration import part_marker
     from tandem.lockstep.calibration_drive import sight_part
 
@@ -260,6 +243,20 @@ def _part(args: argparse.Namespace, scenario: Scenario, source: Path) -> int:
     print(f"  fitted x {1e3 * mx:+.1f} mm, y {1e3 * my:+.1f} mm, θ {math.degrees(mth):+.2f}°")
     print(f"  truth  x {1e3 * truth[0]:+.1f} mm, y {1e3 * truth[1]:+.1f} mm, θ {math.degrees(truth[2]):+.2f}°")
     return 0
+
+
+def _writable(args: argparse.Namespace, source: Path, hardware_part: str) -> list[tuple[str, str]]:
+    """The checks before a calibration that writes a scenario: `--out`, the `--set` values it will carry (as
+    dotted keys), and the backend (`hardware_part`: what of it is not implemented)."""
+    derived_scenario_out(args.out, source, "calibrated")
+    try:
+        carried = carried_overrides(args.overrides)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+    if args.backend == "hardware":
+        msg = f"--backend hardware: {hardware_part} is not implemented yet; use the simulated cell (--backend sim)"
+        raise UsageError(msg)
+    return carried
 
 
 def _write(out: Path, text: str) -> None:
