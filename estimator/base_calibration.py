@@ -7,15 +7,15 @@ through `calibration_pattern`: straight runs both ways, turns in place both ways
 The model (docs/calibration.md): the wheels run at `scale × command`, ramped at the base's acceleration limit;
 the axle centre moves as a unicycle, v = (v_l + v_r)/2, ω = (v_r − v_l)/b; the tracker reports the marker's
 pose, the axle pose composed with (m_x, m_y, m_θ), and a pose that arrives at time t shows the base as it was
-at t − τ. Fitted by nonlinear least squares over the base's 7 parameters and its start pose (scipy's
-`least_squares`, residuals weighted by the tracker's noise), with 1σ uncertainties from the Jacobian at the
-solution scaled by the residuals.
+at t − τ. Fitted by nonlinear least squares over the base's 7 parameters and its start heading (scipy's
+`least_squares`, residuals weighted by the tracker's noise; positions as displacements within short windows, so
+the start position cancels), with 1σ uncertainties from the Jacobian at the solution scaled by the residuals.
 
 Identifiability: the straight runs give the mean scale and the marker heading against the direction of travel;
 the turns give the scales over the wheel base and the marker's offset (it circles the axle); the arcs separate
 left from right; the starts and stops give τ. A constant heading error of the tracker for this body is
 indistinguishable from the marker's heading offset and is fitted as part of it (what control needs is the sum);
-a constant position error in the world frame goes into the start pose.
+a constant position error in the world frame cancels from the displacements.
 """
 
 from __future__ import annotations
@@ -213,25 +213,6 @@ def home_segments(
     return out
 
 
-def pattern_commands(pattern: Sequence[Segment], period_s: float) -> tuple[F64, F64]:
-    """The pattern as commands sent every `period_s` from t = 0: their times `(K,)` and speeds `(K, 2)` (the
-    `HOME` places left out: they depend on what the tracker sees)."""
-    times: list[float] = []
-    speeds: list[tuple[float, float]] = []
-    t = 0.0
-    for seg in pattern:
-        if seg is HOME:
-            continue
-        n = max(1, round(seg.duration_s / period_s))
-        for k in range(n):
-            times.append(t + k * period_s)
-            speeds.append((seg.left_m_s, seg.right_m_s))
-        t += n * period_s
-    times.append(t)
-    speeds.append((0.0, 0.0))
-    return np.array(times), np.array(speeds)
-
-
 def _wheel_speeds(command_t: F64, commands: F64, scales: tuple[float, float], accel: float, grid: F64) -> F64:
     """`(len(grid), 2)` actual wheel speeds on `grid`: each command × its scale, reached at `accel`.
 
@@ -287,7 +268,7 @@ def fit_base(
     heading_noise_rad: float = 0.005,
     window_s: float = 1.0,
 ) -> BaseCalibration:
-    """Fit the base's parameters and start pose to one recording (least squares, nominal start values).
+    """Fit the base's parameters and start heading to one recording (least squares, nominal start values).
 
     Raises:
         ValueError: fewer tracker poses than 3 per parameter, or none after the first command.

@@ -12,6 +12,7 @@ worst case rather than a sample of it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import zlib
 from dataclasses import dataclass
@@ -152,22 +153,24 @@ def measured_errors(scenario: Scenario) -> tuple[ErrorSpec, list[str]]:
     for a cell better than the one measured.
     """
     e = scenario.errors
-    e_t, e_th, e_v = e.E_t_m, e.E_theta_rad, e.E_v_m_s
+    # Per ErrorSpec field: its value as widened so far.
+    bound = {"E_t_m": e.E_t_m, "E_theta_rad": e.E_theta_rad, "E_v_m_s": e.E_v_m_s}
     notes: list[str] = []
     wheel = scenario.base.wheel_speed_max_m_s
     for c in scenario.calibration:
-        for key, now, need, unit, scale, what in (
+        # (field, the scenario key a lab edits, the bound the calibration needs, unit and scale shown, why)
+        for field, key, need, unit, scale, what in (
             (
                 "E_t_m",
-                e_t,
+                "E_t_m",
                 MEASURED_SIGMAS * c.residual_m,
                 "mm",
                 1e3,
                 f"{1e3 * c.residual_m:.1f} mm RMS position residual",
             ),
             (
+                "E_theta_rad",
                 "E_theta_deg",
-                e_th,
                 MEASURED_SIGMAS * c.residual_rad,
                 "°",
                 math.degrees(1.0),
@@ -175,23 +178,19 @@ def measured_errors(scenario: Scenario) -> tuple[ErrorSpec, list[str]]:
             ),
             (
                 "E_v_m_s",
-                e_v,
+                "E_v_m_s",
                 MEASURED_SIGMAS * c.scale_sigma * wheel,
                 "mm/s",
                 1e3,
                 f"{100 * c.scale_sigma:.2f} % 1σ wheel scale at {wheel:g} m/s",
             ),
         ):
-            if need <= now:
+            if need <= bound[field]:
                 continue
             notes.append(
-                f"errors.{key}: widened from {scale * now:.1f} to {scale * need:.1f} {unit} by the calibration of "
-                f"{c.body} ({MEASURED_SIGMAS:g} x its {what}); widen it in the scenario for the cell as measured"
+                f"errors.{key}: widened from {scale * bound[field]:.1f} to {scale * need:.1f} {unit} by the "
+                f"calibration of {c.body} ({MEASURED_SIGMAS:g} x its {what}); widen it in the scenario for the cell "
+                "as measured"
             )
-            if key == "E_t_m":
-                e_t = need
-            elif key == "E_theta_deg":
-                e_th = need
-            else:
-                e_v = need
-    return ErrorSpec(E_t_m=e_t, E_theta_rad=e_th, E_d_m=e.E_d_m, E_v_m_s=e_v), notes
+            bound[field] = need
+    return dataclasses.replace(e, **bound), notes

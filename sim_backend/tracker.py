@@ -14,9 +14,9 @@ from typing import cast
 
 import numpy as np
 
-from messages.scenario import ErrorSpec, Scenario, TrackerSpec
+from messages.scenario import ErrorSpec, TrackerSpec
 from messages.tracker import BodyPose, TrackerFrame
-from sim_backend.cell_errors import CellErrors, Pose, marker_pose
+from sim_backend.cell_errors import Pose, marker_pose
 
 _TWO_PI = 2.0 * math.pi  # the value `2.0 * math.pi * u` multiplies by first
 
@@ -130,11 +130,3 @@ class FrameDelay:
             at += round(self._jitter_ns * float(self._rng.random()))
         self._last_ns = max(self._last_ns, at)
         return self._last_ns
-
-
-def cell_tracker(
-    scenario: Scenario, errors: CellErrors, tracker_rng: np.random.Generator, errors_rng: np.random.Generator
-) -> tuple[SimTracker, FrameDelay]:
-    """The run's tracker (its noise from `tracker_rng`, the markers of `errors`) and when its frames arrive."""
-    tracker = SimTracker(scenario.tracker, scenario.errors, scenario.bodies, tracker_rng, errors.markers(scenario))
-    return tracker, FrameDelay(errors.latency_s, errors.jitter_s, errors_rng)

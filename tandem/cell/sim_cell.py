@@ -39,10 +39,9 @@ from messages.runtime import ContactForces
 from messages.scenario import Scenario
 from messages.tracker import TrackerFrame
 from planner.workspace import ClearanceWatch, Footprint, WorkspaceChecker
-from sim_backend.cell_errors import CellErrors, cell_generator, run_generators
+from sim_backend.cell import simulated_cell
+from sim_backend.cell_errors import run_generators
 from sim_backend.create2_emulator import Create2Emulator
-from sim_backend.tracker import cell_tracker
-from sim_backend.world import SimWorld
 from tandem.bus.session import Bus
 from tandem.cell.sim_clock import CLOCK_KIND, period_ns
 from tandem.compute.warm_cache import load_world_kernels
@@ -141,12 +140,11 @@ class SimHost:
         self.checker = WorkspaceChecker(scenario.workspace)
         self._bare = Footprint(part.vertices, part.circumradius_m)
         self._watch = ClearanceWatch(self.checker, self._bare, scenario.robot.radius_m)
-        world_rng, tracker_rng, park_rng, delay_rng = run_generators([seed, run, 7])
-        self.cell_errors = CellErrors.draw(scenario, cell_generator(seed))
+        generators = run_generators([seed, run, 7])
         start = scenario.task.start
-        robots = park_robots(scenario, part, start, self.checker, park_rng)
-        self.world = SimWorld(scenario, part, world_rng, start, robots, cell_errors=self.cell_errors)
-        self.tracker, self._delay = cell_tracker(scenario, self.cell_errors, tracker_rng, delay_rng)
+        robots = park_robots(scenario, part, start, self.checker, generators[2])
+        sim = simulated_cell(scenario, part, seed, generators, start, robots)
+        self.world, self.tracker, self._delay = sim.world, sim.tracker, sim.delay
         ctl = scenario.control
         self.substeps = max(1, round(scenario.tracker.rate_hz / ctl.rate_hz))
         self.dt_sub = 1.0 / (ctl.rate_hz * self.substeps)

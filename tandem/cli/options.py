@@ -13,6 +13,7 @@ import re
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -455,15 +456,13 @@ def derived_scenario_out(out: Path, source: Path, what: str) -> None:
 def scenario_as_measured(args: argparse.Namespace) -> Scenario:
     """`scenario_from_args`, its E_t, E_θ, E_v widened to what its `[calibration]` measured (each widening
     warned on stderr, naming the bound a lab must widen): what a robustness proof must hold for."""
-    import dataclasses
-
-    from planner.uncertainty import measured_errors
+    from planner.uncertainty import measured_errors  # imported here: most commands never need the planner
 
     scenario = scenario_from_args(args)
     errors, notes = measured_errors(scenario)
     for note in notes:
         print(f"tandem: warning: {note}", file=sys.stderr)
-    return dataclasses.replace(scenario, errors=errors) if notes else scenario
+    return replace(scenario, errors=errors) if notes else scenario
 
 
 def _finite(value: Any) -> Any:

@@ -84,6 +84,15 @@ def _summary(result: MotionResult) -> str:
     )
 
 
+def extends_reference(source: Path, out: Path) -> str:
+    """What a scenario written to `out` says in `extends` to build on `source`: its path relative to `out`'s
+    directory, or a shipped scenario's name when `out` lies outside the package (so the file keeps working when
+    Tandem is reinstalled elsewhere)."""
+    if is_shipped(source) and not is_shipped(out):
+        return source.stem
+    return os.path.relpath(source.resolve(), out.resolve().parent)
+
+
 def synthesized_scenario_text(
     scenario: Scenario,
     source: Path,
@@ -106,10 +115,7 @@ def synthesized_scenario_text(
         samples: samples of the search's last round.
     """
     chosen = {r.motion: r.chosen.spec for r in results if r.chosen is not None}
-    base = os.path.relpath(source.resolve(), out.resolve().parent)
-    if is_shipped(source) and not is_shipped(out):
-        # Written outside the package: by name, so the file keeps working when Tandem is reinstalled elsewhere.
-        base = source.stem
+    base = extends_reference(source, out)
     lines = [
         f"# Robust primitives for {scenario.name}, synthesised by `tandem synthesize` (seed {seed}, {samples} samples",
         "# per candidate in the last round). Check them with a seed the search did not use:",

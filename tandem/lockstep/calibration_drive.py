@@ -19,12 +19,8 @@ from geometry.part import PartGeometry
 from geometry.units import NS
 from messages.keys import PART_BODY
 from messages.scenario import Scenario
-from sim_backend.cell_errors import CellErrors, cell_generator, run_generators
-from sim_backend.tracker import cell_tracker
-from sim_backend.world import SimWorld
-
-FAR_M = 1000.0
-"""The part and the other robot sit this far away during a calibration drive [m]."""
+from sim_backend.cell import AWAY_M, simulated_cell
+from sim_backend.cell_errors import CellErrors, run_generators
 
 
 @dataclass(frozen=True)
@@ -65,12 +61,12 @@ def drive_pattern(scenario: Scenario, robot: str, pattern: Sequence[Segment], se
     """Drive `robot` through `pattern` from the origin, heading +x, and record it."""
     j = scenario.robot_ids.index(robot)
     part = PartGeometry.from_spec(scenario.part)
-    world_rng, tracker_rng, _, delay_rng = run_generators([seed, 0, 13])
-    errors = CellErrors.draw(scenario, cell_generator(seed))
-    robots = [(FAR_M, FAR_M, 0.0), (-FAR_M, FAR_M, 0.0)]
+    robots = [(AWAY_M, AWAY_M, 0.0), (-AWAY_M, AWAY_M, 0.0)]
     robots[j] = (0.0, 0.0, 0.0)
-    world = SimWorld(scenario, part, world_rng, (FAR_M, -FAR_M, 0.0), (robots[0], robots[1]), cell_errors=errors)
-    tracker, delay = cell_tracker(scenario, errors, tracker_rng, delay_rng)
+    sim = simulated_cell(
+        scenario, part, seed, run_generators([seed, 0, 13]), (AWAY_M, -AWAY_M, 0.0), (robots[0], robots[1])
+    )
+    world, tracker, delay, errors = sim.world, sim.tracker, sim.delay, sim.errors
     quantize = base_class(DEFAULT_PROTOCOL).quantize
     period = 1.0 / scenario.control.rate_hz
     substeps = max(1, round(scenario.tracker.rate_hz / scenario.control.rate_hz))
@@ -143,12 +139,10 @@ class PartSighting:
 def sight_part(scenario: Scenario, at: Sequence[float], seed: int, seconds: float = 2.0) -> PartSighting:
     """Hold the part at `at` (world) for `seconds` on the simulated cell of `seed`, robots away, and average."""
     part = PartGeometry.from_spec(scenario.part)
-    world_rng, tracker_rng, _, delay_rng = run_generators([seed, 0, 19])
-    errors = CellErrors.draw(scenario, cell_generator(seed))
     pose = (float(at[0]), float(at[1]), float(at[2]))
-    robots = ((FAR_M, FAR_M, 0.0), (-FAR_M, FAR_M, 0.0))
-    world = SimWorld(scenario, part, world_rng, pose, robots, cell_errors=errors)
-    tracker, _ = cell_tracker(scenario, errors, tracker_rng, delay_rng)
+    robots = ((AWAY_M, AWAY_M, 0.0), (-AWAY_M, AWAY_M, 0.0))
+    sim = simulated_cell(scenario, part, seed, run_generators([seed, 0, 19]), pose, robots)
+    world, tracker, errors = sim.world, sim.tracker, sim.errors
     xs, ys, cs, ss = [], [], [], []
     for _ in range(max(1, round(seconds * scenario.tracker.rate_hz))):
         for name, x, y, th in tracker.samples(world.truth()):

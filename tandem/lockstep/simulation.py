@@ -30,8 +30,9 @@ from messages.control import Event, Schedule
 from messages.scenario import Scenario
 from planner.bounds import Box
 from planner.primitives import PrimitiveGeometry, scenario_primitive
-from sim_backend.cell_errors import CellErrors, cell_generator, run_generators
-from sim_backend.tracker import FrameDelay, SimTracker, cell_tracker
+from sim_backend.cell import simulated_cell
+from sim_backend.cell_errors import run_generators
+from sim_backend.tracker import FrameDelay, SimTracker
 from sim_backend.world import SimWorld
 
 
@@ -100,7 +101,7 @@ class Lockstep:
         self, scenario: Scenario, world: SimWorld, tracker: SimTracker, delay: FrameDelay | None = None
     ) -> None:
         """Args: `delay`: when frames reach the estimator (the run's latency and jitter, `CellErrors`); None: after
-        the scenario's `tracker.latency_s`, no jitter."""
+        the scenario's `tracker.latency_s`, no jitter (which draws nothing)."""
         self.scenario = scenario
         self.world = world
         self.tracker = tracker
@@ -119,8 +120,9 @@ class Lockstep:
         # objects was a tenth of a tick.
         self._pending: deque[tuple[int, int, list[tuple[str, float, float, float]]]] = deque()
         self._schedules: Sequence[Schedule] | None = None
-        self._latency_ns = round(scenario.tracker.latency_s * NS)
-        self._delay = delay
+        self._delay = (
+            delay if delay is not None else FrameDelay(scenario.tracker.latency_s, 0.0, np.random.default_rng(0))
+        )
         # The daemons control on the newest frame's capture time (the cell clock as their frames tell it), not on
         # the world's: with a late tracker the schedule runs that much late, as it does in the runtime.
         self._t_frame = 0
@@ -149,14 +151,13 @@ class Lockstep:
         if w.events:
             self.events.extend(w.events)
             w.events.clear()
-        latency = self._latency_ns
-        delay = self._delay
+        delivery = self._delay.delivery_ns
         pending = self._pending
         samples, update = self.tracker.samples, self.estimator.update_samples
         for _ in range(self.substeps):
             w.advance(dt_sub)
             now = w.t_ns
-            pending.append((now + latency if delay is None else delay.delivery_ns(now), now, samples(w.truth())))
+            pending.append((delivery(now), now, samples(w.truth())))
             while pending and pending[0][0] <= now:
                 _, t_frame, bodies = pending.popleft()
                 self._t_frame = t_frame
@@ -194,11 +195,11 @@ def run_trial(
 ) -> TrialResult:
     """One closed-loop trial of `primitive` for robot travel `distance_m` (deterministic in seed and trial)."""
     part, prim = scenario_primitive(scenario, primitive)
-    world_rng, tracker_rng, park_rng, delay_rng = run_generators([seed, trial])
-    errors = CellErrors.draw(scenario, cell_generator(seed))
-    parked = parking_poses(scenario, part, prim, park_rng)
-    world = SimWorld(scenario, part, world_rng, (0.0, 0.0, 0.0), parked, cell_errors=errors)
-    loop = Lockstep(scenario, world, *cell_tracker(scenario, errors, tracker_rng, delay_rng))
+    generators = run_generators([seed, trial])
+    parked = parking_poses(scenario, part, prim, generators[2])
+    sim = simulated_cell(scenario, part, seed, generators, (0.0, 0.0, 0.0), parked)
+    world = sim.world
+    loop = Lockstep(scenario, world, sim.tracker, sim.delay)
     window = scenario.control.sense_window_s
     loop.run_for(window + 0.1)
     # Wait for the tracker to see every body (a real cell does the same), but not forever.

@@ -22,13 +22,9 @@ from geometry.units import NS
 from messages.control import Schedule, Segment, SegmentKind
 from messages.scenario import Scenario
 from planner.primitives import scenario_primitive
-from sim_backend.cell_errors import CellErrors, cell_generator, run_generators
-from sim_backend.tracker import cell_tracker
-from sim_backend.world import SimWorld
+from sim_backend.cell import AWAY_M, simulated_cell
+from sim_backend.cell_errors import run_generators
 from tandem.lockstep.simulation import Lockstep, parking_poses
-
-AWAY_M = 1000.0
-"""Where the part waits while the robots run (it would otherwise be pushed) [m]."""
 
 
 @dataclass(frozen=True)
@@ -47,11 +43,11 @@ class TrackingError:
 def tracking_error(scenario: Scenario, seed: int, primitive: str = "x+", distance_m: float = 0.5) -> TrackingError:
     """Run `primitive`'s schedules on the simulated cell of `seed` and measure how closely they are followed."""
     part, prim = scenario_primitive(scenario, primitive)
-    world_rng, tracker_rng, park_rng, delay_rng = run_generators([seed, 0, 17])
-    errors = CellErrors.draw(scenario, cell_generator(seed))
-    robots = parking_poses(scenario, part, prim, park_rng)
-    world = SimWorld(scenario, part, world_rng, (AWAY_M, AWAY_M, 0.0), robots, cell_errors=errors)
-    loop = Lockstep(scenario, world, *cell_tracker(scenario, errors, tracker_rng, delay_rng))
+    generators = run_generators([seed, 0, 17])
+    robots = parking_poses(scenario, part, prim, generators[2])
+    sim = simulated_cell(scenario, part, seed, generators, (AWAY_M, AWAY_M, 0.0), robots)
+    world = sim.world
+    loop = Lockstep(scenario, world, sim.tracker, sim.delay)
     loop.run_for(scenario.control.sense_window_s + 0.2)
     t = world.t_ns
     seen = [loop.estimator.estimate(r, t) for r in scenario.robot_ids]
@@ -110,11 +106,10 @@ def start_skew(scenario: Scenario, seed: int, speed_m_s: float = 0.1, hold_s: fl
     """Both robots, side by side and 1 m apart, drive 0.4 m straight ahead on one schedule start (the part away)
     in the simulated cell of `seed`; each one's onset is fitted to the tracker's poses of it."""
     part = PartGeometry.from_spec(scenario.part)
-    world_rng, tracker_rng, _, delay_rng = run_generators([seed, 0, 23])
-    errors = CellErrors.draw(scenario, cell_generator(seed))
     starts = ((0.0, 0.0, 0.0), (0.0, 1.0, 0.0))
-    world = SimWorld(scenario, part, world_rng, (AWAY_M, AWAY_M, 0.0), starts, cell_errors=errors)
-    loop = Lockstep(scenario, world, *cell_tracker(scenario, errors, tracker_rng, delay_rng))
+    sim = simulated_cell(scenario, part, seed, run_generators([seed, 0, 23]), (AWAY_M, AWAY_M, 0.0), starts)
+    world = sim.world
+    loop = Lockstep(scenario, world, sim.tracker, sim.delay)
     loop.run_for(0.5)
     accel = scenario.control.accel_m_s2
     length = 0.4

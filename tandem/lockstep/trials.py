@@ -19,9 +19,8 @@ from geometry.linalg import F64
 from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from planner.workspace import WorkspaceChecker
-from sim_backend.cell_errors import CellErrors, cell_generator, run_generators
-from sim_backend.tracker import cell_tracker
-from sim_backend.world import SimWorld
+from sim_backend.cell import simulated_cell
+from sim_backend.cell_errors import run_generators
 from tandem.lockstep.cell import LockstepCell
 from tandem.lockstep.simulation import Lockstep
 from tandem.task.loop import Decision, PrimitiveRecord, TaskLoop, judge
@@ -89,12 +88,12 @@ def run_task(scenario: Scenario, model: TaskModel, seed: int, run: int) -> RunRe
         raise PlanningError(msg)
     part = PartGeometry.from_spec(scenario.part)
     checker = WorkspaceChecker(scenario.workspace)
-    world_rng, tracker_rng, park_rng, delay_rng = run_generators([seed, run, 7])
-    errors = CellErrors.draw(scenario, cell_generator(seed))
+    generators = run_generators([seed, run, 7])
     start = task.start
-    robots = park_robots(scenario, part, start, checker, park_rng)
-    world = SimWorld(scenario, part, world_rng, start, robots, cell_errors=errors)
-    lockstep = Lockstep(scenario, world, *cell_tracker(scenario, errors, tracker_rng, delay_rng))
+    robots = park_robots(scenario, part, start, checker, generators[2])
+    sim = simulated_cell(scenario, part, seed, generators, start, robots)
+    world = sim.world
+    lockstep = Lockstep(scenario, world, sim.tracker, sim.delay)
     cell = LockstepCell(lockstep, checker, part)
     result = TaskLoop(scenario, model, cell).run()
     verdict = judge(task, result.outcome, world.part_pose, cell.touched)

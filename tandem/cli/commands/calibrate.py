@@ -14,11 +14,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import time
 from pathlib import Path
 
-from estimator.base_calibration import PARAMETERS, BaseCalibration, calibration_pattern, fit_base
+from estimator.base_calibration import PARAMETERS, BaseCalibration, calibration_pattern, calibration_spec, fit_base
+from messages.keys import PART_BODY
 from messages.scenario import Scenario
 from tandem.cli.options import (
     add_json_option,
@@ -30,8 +30,7 @@ from tandem.cli.options import (
     scenario_from_args,
     scenario_path,
 )
-from tandem.config.shipped import is_shipped
-from tandem.config.synthesis_file import carried_overrides
+from tandem.config.synthesis_file import carried_overrides, extends_reference
 from tandem.errors import UsageError
 
 
@@ -77,6 +76,25 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.set_defaults(run=run)
 
 
+def _scenario_text(
+    comments: list[str], source: Path, out: Path, carried: list[tuple[str, str]], body: str, rows: list[str]
+) -> str:
+    """A scenario that extends `source` with `[calibration.<body>]` (`rows`), and the `--set` values the
+    measurement ran with, as dotted keys: on the simulated cell they are the cell that was measured."""
+    lines = [
+        *(f"# {c}" for c in comments),
+        "schema_version = 1",
+        f"extends = {json.dumps(extends_reference(source, out))}",
+        *(["# The measurement ran with these --set values; they hold here too."] if carried else []),
+        *(f"{k} = {val}" for k, val in carried),
+        "",
+        f"[calibration.{body}]",
+        *rows,
+        "",
+    ]
+    return "\n".join(lines)
+
+
 def fragment_text(
     scenario: Scenario,
     source: Path,
@@ -86,36 +104,27 @@ def fragment_text(
     how: str,
     overrides: list[tuple[str, str]],
 ) -> str:
-    """The TOML of a scenario that extends `source` with `[calibration.<robot>]` from `fit` (and the `--set`
-    values the drive ran with, as dotted keys: on the simulated cell they are the cell that was measured)."""
-    base = os.path.relpath(source.resolve(), out.resolve().parent)
-    if is_shipped(source) and not is_shipped(out):
-        base = source.stem
-    v = {name: fit.value(name) for name in PARAMETERS}
+    """The TOML of a scenario that extends `source` with `[calibration.<robot>]` from `fit`."""
+    c = calibration_spec(robot, fit)
     s = dict(zip(PARAMETERS, fit.sigma, strict=True))
-    lines = [
-        f"# {robot} of {scenario.name}, calibrated by `tandem calibrate` ({how}): {fit.samples} tracker poses,",
-        f"# residuals {1e3 * fit.residual_m:.1f} mm, {math.degrees(fit.residual_rad):.2f}° RMS; 1σ after each value.",
-        "schema_version = 1",
-        f"extends = {json.dumps(base)}",
-        *(["# The drive ran with these --set values; they hold here too."] if overrides else []),
-        *(f"{k} = {val}" for k, val in overrides),
-        "",
-        f"[calibration.{robot}]",
-        f"left_scale = {v['left_scale']!r}  # ± {s['left_scale']:.4f}",
-        f"right_scale = {v['right_scale']!r}  # ± {s['right_scale']:.4f}",
-        f"wheel_base_m = {v['wheel_base_m']!r}  # ± {s['wheel_base_m']:.4f}",
-        f"marker_x_m = {v['marker_x_m']!r}  # ± {s['marker_x_m']:.4f}",
-        f"marker_y_m = {v['marker_y_m']!r}  # ± {s['marker_y_m']:.4f}",
-        f"marker_theta_deg = {math.degrees(v['marker_theta_rad'])!r}  # ± {math.degrees(s['marker_theta_rad']):.3f}",
-        f"latency_s = {max(0.0, v['latency_s'])!r}  # ± {s['latency_s']:.4f}",
+    rows = [
+        f"left_scale = {c.left_scale!r}  # ± {s['left_scale']:.4f}",
+        f"right_scale = {c.right_scale!r}  # ± {s['right_scale']:.4f}",
+        f"wheel_base_m = {c.wheel_base_m!r}  # ± {s['wheel_base_m']:.4f}",
+        f"marker_x_m = {c.marker[0]!r}  # ± {s['marker_x_m']:.4f}",
+        f"marker_y_m = {c.marker[1]!r}  # ± {s['marker_y_m']:.4f}",
+        f"marker_theta_deg = {math.degrees(c.marker[2])!r}  # ± {math.degrees(s['marker_theta_rad']):.3f}",
+        f"latency_s = {c.latency_s!r}  # ± {s['latency_s']:.4f}",
         "# What the model still misses of this base: verify and synthesize widen E_t, E_θ, E_v to cover it.",
-        f"residual_m = {fit.residual_m!r}",
-        f"residual_deg = {math.degrees(fit.residual_rad)!r}",
-        f"scale_sigma = {max(s['left_scale'], s['right_scale'])!r}",
-        "",
+        f"residual_m = {c.residual_m!r}",
+        f"residual_deg = {math.degrees(c.residual_rad)!r}",
+        f"scale_sigma = {c.scale_sigma!r}",
     ]
-    return "\n".join(lines)
+    comments = [
+        f"{robot} of {scenario.name}, calibrated by `tandem calibrate` ({how}): {fit.samples} tracker poses,",
+        f"residuals {1e3 * fit.residual_m:.1f} mm, {math.degrees(fit.residual_rad):.2f}° RMS; 1σ after each value.",
+    ]
+    return _scenario_text(comments, source, out, overrides, robot, rows)
 
 
 def _shown(name: str, value: float) -> str:
@@ -206,24 +215,12 @@ def _part(args: argparse.Namespace, scenario: Scenario, source: Path) -> int:
     at = (args.at[0], args.at[1], math.radians(args.at[2]))
     seen = sight_part(scenario, at, args.seed)
     mx, my, mth = part_marker(at, seen.sensed)
-    base = os.path.relpath(source.resolve(), out.resolve().parent)
-    if is_shipped(source) and not is_shipped(out):
-        base = source.stem
-    lines = [
-        f"# The part's marker of {scenario.name}, calibrated by `tandem calibrate --part` (simulated cell, seed "
-        f"{args.seed}): {seen.frames} tracker poses of the part at {args.at[0]:g}, {args.at[1]:g}, {args.at[2]:g}°.",
-        "schema_version = 1",
-        f"extends = {json.dumps(base)}",
-        *(["# The sighting ran with these --set values; they hold here too."] if carried else []),
-        *(f"{k} = {val}" for k, val in carried),
-        "",
-        "[calibration.part]",
-        f"marker_x_m = {mx!r}",
-        f"marker_y_m = {my!r}",
-        f"marker_theta_deg = {math.degrees(mth)!r}",
-        "",
+    comments = [
+        f"The part's marker of {scenario.name}, calibrated by `tandem calibrate --part` (simulated cell, seed "
+        f"{args.seed}): {seen.frames} tracker poses of the part at {args.at[0]:g}, {args.at[1]:g}, {args.at[2]:g}°."
     ]
-    _write(out, "\n".join(lines))
+    rows = [f"marker_x_m = {mx!r}", f"marker_y_m = {my!r}", f"marker_theta_deg = {math.degrees(mth)!r}"]
+    _write(out, _scenario_text(comments, source, out, carried, PART_BODY, rows))
     truth = seen.truth
     if args.json:
         emit_json(
