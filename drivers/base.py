@@ -69,6 +69,26 @@ class WheelLimits:
 
 
 @dataclass(frozen=True)
+class Battery:
+    """The base's battery, as the base reports it.
+
+    Attributes:
+        charge_mah: charge now [mAh].
+        capacity_mah: estimated capacity [mAh] (0 when the base does not know it).
+        charging: the base's charging state in words (`not charging`, `trickle charging` …).
+    """
+
+    charge_mah: int
+    capacity_mah: int
+    charging: str
+
+    @property
+    def fraction(self) -> float:
+        """Charge over capacity, 0…1 (NaN when the capacity is unknown)."""
+        return min(1.0, self.charge_mah / self.capacity_mah) if self.capacity_mah > 0 else float("nan")
+
+
+@dataclass(frozen=True)
 class BaseCounters:
     """A driver's counters since construction (what the daemon's `BaseStatus` and `tandem drive` report).
 
@@ -276,6 +296,11 @@ class DifferentialBase(abc.ABC):
     def frames(self) -> int:
         """Valid sensor frames received since construction."""
         return self.counters.frames
+
+    @property
+    def battery(self) -> Battery | None:
+        """The battery as of the newest sensor frame; None when the protocol reports none or none came yet."""
+        return None
 
     @property
     def checksum_errors(self) -> int:

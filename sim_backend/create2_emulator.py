@@ -11,10 +11,12 @@ What it models:
     * Drive Direct (145) `[right hi][right lo][left hi][left lo]`, signed 16-bit big-endian mm/s, clamped to
       ±500; acted on in Safe and Full only.
     * Stream (148) `[n][ids…]` for packets 43 and 44 (encoder counts, 2 bytes, high byte first, rolling over
-      at 2**16): a frame `[19][N][id][data]…[checksum]` every 15 ms whose bytes sum to 0 mod 256; Pause/Resume
-      Stream (150) `[0|1]`. Other packet ids are left out of the frames (logged).
-What it does not: sensors other than the encoders, Safe mode's cliff/wheel-drop reflexes, the boot text after
-Reset, baud-rate changes, songs, LEDs.
+      at 2**16) and 21, 25, 26 (charging state, 1 byte; battery charge and capacity, 2 bytes unsigned [mAh],
+      a battery that does not drain): a frame `[19][N][id][data]…[checksum]` every 15 ms whose bytes sum to
+      0 mod 256; Pause/Resume Stream (150) `[0|1]`. Other packet ids are left out of the frames (logged).
+    * a base switched off (`switch_off`): it answers nothing, not even Start.
+What it does not: sensors other than the encoders and the battery, Safe mode's cliff/wheel-drop reflexes, the boot
+text after Reset, baud-rate changes, songs, LEDs.
 
 The world is bound through two callables: `on_wheels(left_m_s, right_m_s)` when the commanded speeds change,
 and `wheel_travel() -> (left_m, right_m)` read for every frame. Both are called from the emulator's thread.
@@ -52,6 +54,10 @@ _PAUSE_RESUME_STREAM = 150
 _DATA_BYTES = {_START: 0, _RESET: 0, _STOP: 0, _SAFE: 0, _FULL: 0, _DRIVE_DIRECT: 4, _PAUSE_RESUME_STREAM: 1}
 _FRAME_HEADER = 19
 _ENCODER_PACKETS = {43: "left", 44: "right"}  # packet id → wheel; 2 data bytes each
+_CHARGING_STATE, _BATTERY_CHARGE, _BATTERY_CAPACITY = 21, 25, 26
+_EMULATED_PACKETS = {*_ENCODER_PACKETS, _CHARGING_STATE, _BATTERY_CHARGE, _BATTERY_CAPACITY}
+BATTERY_CAPACITY_MAH = 2696
+"""The emulated battery's capacity [mAh] (an emulator choice: a new Create 2 pack's rating is about that)."""
 _SPEED_LIMIT_MM_S = 500
 _COUNTS_PER_TURN = 508.8
 _WHEEL_DIAMETER_MM = 72.0
@@ -136,6 +142,8 @@ class Create2Emulator:
         self._pending_garbage = bytearray()
         self._corrupt_next = False
         self._frames_sent = 0
+        self._switched_off = False
+        self.battery_mah = round(0.9 * BATTERY_CAPACITY_MAH)  # what packet 25 reports (settable)
         self.unknown_bytes = 0
         self.dropped_bytes = 0
         self._thread = threading.Thread(target=self._serve, name=f"create2-emulator {self.port}", daemon=True)
@@ -250,6 +258,17 @@ class Create2Emulator:
             self._mode = OIMode.OFF
             self._speeds_mm_s = (0, 0)
 
+    def switch_off(self) -> None:
+        """Switch the base off for good: it sends nothing and ignores every byte, Start included (a base whose
+        power switch is off, or whose battery is flat, on a live serial adapter)."""
+        with self._cond:
+            self._integrate(self._clock())
+            self._switched_off = True
+            self._mode = OIMode.OFF
+            self._speeds_mm_s = (0, 0)
+            self._stream_ids = ()
+            self._next_frame_s = None
+
     def corrupt_next_checksum(self) -> None:
         """Send the next frame with its checksum off by one."""
         with self._cond:
@@ -313,6 +332,9 @@ class Create2Emulator:
 
     def _receive(self, data: bytes) -> None:
         """Split received bytes into commands and execute the complete ones."""
+        with self._cond:
+            if self._switched_off:
+                return
         self._rx.extend(data)
         rx = self._rx
         while rx:
@@ -365,10 +387,10 @@ class Create2Emulator:
                     self._speeds_mm_s = (_clamp(left), _clamp(right))
             elif op == _STREAM:
                 requested = tuple(data[1:])
-                unsupported = [i for i in requested if i not in _ENCODER_PACKETS]
+                unsupported = [i for i in requested if i not in _EMULATED_PACKETS]
                 if unsupported:
                     logger.warning("emulator: packets %s are not emulated and are left out of frames", unsupported)
-                self._stream_ids = tuple(i for i in requested if i in _ENCODER_PACKETS)
+                self._stream_ids = tuple(i for i in requested if i in _EMULATED_PACKETS)
                 self._stream_paused = False
                 self._next_frame_s = now + self._period_s
             elif op == _PAUSE_RESUME_STREAM:
@@ -414,14 +436,20 @@ class Create2Emulator:
                 self._cond.notify_all()
 
     def _frame(self, ids: tuple[int, ...]) -> bytes:
-        """`[19][N][id][hi][lo]…[checksum]` with the encoder counts of the current travel."""
+        """`[19][N][id][data]…[checksum]` with the encoder counts of the current travel and the battery."""
         left_m, right_m = self.travel_m()
         counts_per_m = 1000.0 * _COUNTS_PER_TURN / (math.pi * _WHEEL_DIAMETER_MM)
         body = bytearray()
         for pid in ids:
-            travel_m = left_m if _ENCODER_PACKETS[pid] == "left" else right_m
-            counts = round(travel_m * counts_per_m) % 65536
-            body += bytes([pid, counts >> 8, counts & 0xFF])
+            if pid == _CHARGING_STATE:
+                body += bytes([pid, 0])  # not charging
+                continue
+            if pid in _ENCODER_PACKETS:
+                travel_m = left_m if _ENCODER_PACKETS[pid] == "left" else right_m
+                value = round(travel_m * counts_per_m) % 65536
+            else:
+                value = max(0, min(65535, self.battery_mah if pid == _BATTERY_CHARGE else BATTERY_CAPACITY_MAH))
+            body += bytes([pid, value >> 8, value & 0xFF])
         frame = bytearray([_FRAME_HEADER, len(body)]) + body
         check = (256 - sum(frame) % 256) % 256
         with self._cond:

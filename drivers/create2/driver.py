@@ -21,6 +21,7 @@ from drivers.base import (
     BACKOFF_MAX_S,
     BaseCounters,
     BaseMode,
+    Battery,
     DifferentialBase,
     LinkState,
     OdometrySample,
@@ -30,6 +31,7 @@ from drivers.base import (
 )
 from drivers.create2.oi import (
     BAUD_RATE,
+    CHARGING_STATES,
     MAX_WHEEL_SPEED_MM_S,
     EncoderOdometry,
     Opcode,
@@ -59,7 +61,13 @@ loaded sim run; 1 s did not.
 _READ_CHUNK = 4096
 # One poll drains at most this many chunks, so a babbling port cannot hold the control loop.
 _MAX_READS_PER_POLL = 16
-_STREAM_IDS = (PacketId.LEFT_ENCODER_COUNTS, PacketId.RIGHT_ENCODER_COUNTS)
+_STREAM_IDS = (
+    PacketId.LEFT_ENCODER_COUNTS,
+    PacketId.RIGHT_ENCODER_COUNTS,
+    PacketId.CHARGING_STATE,
+    PacketId.BATTERY_CHARGE,
+    PacketId.BATTERY_CAPACITY,
+)
 
 
 class SerialPort(Protocol):
@@ -182,6 +190,7 @@ class Create2Driver(DifferentialBase):
         self._left = EncoderOdometry()
         self._right = EncoderOdometry()
         self._last_drive_ns: int | None = None
+        self._battery: Battery | None = None
         self._moving = False  # the last command on the wire was non-zero: the dead-man is armed
         self._backoff = ReconnectBackoff(BACKOFF_INITIAL_S, BACKOFF_MAX_S)
         self.deadman_stops = 0
@@ -269,6 +278,11 @@ class Create2Driver(DifferentialBase):
         )
 
     @property
+    def battery(self) -> Battery | None:
+        """Packets 21, 25 and 26 of the newest stream frame (None before the first)."""
+        return self._battery
+
+    @property
     def left_mm(self) -> float:
         """Left wheel travel reported by the base since the first frame after `wake()` [mm]."""
         return self._left.travel_mm
@@ -284,7 +298,8 @@ class Create2Driver(DifferentialBase):
         return self._backoff.next_attempt_ns
 
     def wake(self) -> None:
-        """Open the port if needed, then send Start, Safe (or Full), a stream request for packets 43 and 44,
+        """Open the port if needed, then send Start, Safe (or Full), a stream request for packets 43 and 44
+        (encoders) and 21, 25, 26 (battery),
         and a zero Drive Direct (a base left driving by a crashed process stops here).
 
         Raises:
@@ -374,6 +389,9 @@ class Create2Driver(DifferentialBase):
             for frame in self._parser.feed(data):
                 left = self._left.update(frame.left_counts)
                 right = self._right.update(frame.right_counts)
+                if frame.charge_mah is not None and frame.capacity_mah is not None:
+                    state = CHARGING_STATES.get(frame.charging_state or 0, f"state {frame.charging_state}")
+                    self._battery = Battery(frame.charge_mah, frame.capacity_mah, state)
                 samples.append(OdometrySample(t_ns=t_ns, left_mm=left, right_mm=right))
         return samples
 

@@ -39,6 +39,9 @@ class Opcode(IntEnum):
 class PacketId(IntEnum):
     """Sensor packet ids used by Tandem (spec: "Roomba Open Interface Sensor Packets")."""
 
+    CHARGING_STATE = 21
+    BATTERY_CHARGE = 25
+    BATTERY_CAPACITY = 26
     LEFT_ENCODER_COUNTS = 43
     RIGHT_ENCODER_COUNTS = 44
 
@@ -50,9 +53,26 @@ PACKET_SIZES: Mapping[PacketId, int] = MappingProxyType(
         # pattern is the same, so they are decoded unsigned (0…65535) and differenced modulo 2**16.
         PacketId.LEFT_ENCODER_COUNTS: 2,
         PacketId.RIGHT_ENCODER_COUNTS: 2,
+        # Packet 21: charging state, 1 byte (`CHARGING_STATES`); 25/26: battery charge and capacity, 2 bytes
+        # unsigned, high byte first [mAh].
+        PacketId.CHARGING_STATE: 1,
+        PacketId.BATTERY_CHARGE: 2,
+        PacketId.BATTERY_CAPACITY: 2,
     }
 )
 """Data bytes per sensor packet."""
+
+CHARGING_STATES: Mapping[int, str] = MappingProxyType(
+    {
+        0: "not charging",
+        1: "reconditioning charging",
+        2: "full charging",
+        3: "trickle charging",
+        4: "waiting",
+        5: "charging fault",
+    }
+)
+"""Packet 21's values (spec: "Charging State")."""
 
 STREAM_HEADER = 19
 """First byte of every stream frame (spec: Stream, opcode 148)."""
@@ -161,15 +181,21 @@ def checksum(frame_without_checksum: bytes) -> int:
 
 @dataclass(frozen=True)
 class StreamFrame:
-    """One validated stream frame of packets 43 and 44.
+    """One validated stream frame of packets 43 and 44 (and 21, 25, 26 when requested).
 
     Attributes:
         left_counts: left encoder counts, 0…65535, rolling over [counts].
         right_counts: right encoder counts, 0…65535, rolling over [counts].
+        charging_state: packet 21 (`CHARGING_STATES`), None when not requested.
+        charge_mah: packet 25, the battery's charge [mAh], None when not requested.
+        capacity_mah: packet 26, its estimated capacity [mAh], None when not requested.
     """
 
     left_counts: int
     right_counts: int
+    charging_state: int | None = None
+    charge_mah: int | None = None
+    capacity_mah: int | None = None
 
 
 class StreamParser:
@@ -201,7 +227,8 @@ class StreamParser:
         """
         unknown = [i for i in packet_ids if i not in PACKET_SIZES]
         if unknown or {PacketId.LEFT_ENCODER_COUNTS, PacketId.RIGHT_ENCODER_COUNTS} - set(packet_ids):
-            msg = f"StreamParser decodes packets 43 and 44 only, got {[int(i) for i in packet_ids]!r}"
+            known = sorted(int(i) for i in PACKET_SIZES)
+            msg = f"StreamParser needs packets 43 and 44 and decodes {known} only, got {[int(i) for i in packet_ids]!r}"
             raise ValueError(msg)
         self._ids = packet_ids
         # The fixed bytes of a frame, by offset: the header, N, and each packet id.
@@ -272,7 +299,11 @@ class StreamParser:
             values[pid] = int.from_bytes(frame[offset + 1 : offset + 1 + size], "big", signed=False)
             offset += 1 + size
         return StreamFrame(
-            left_counts=values[PacketId.LEFT_ENCODER_COUNTS], right_counts=values[PacketId.RIGHT_ENCODER_COUNTS]
+            left_counts=values[PacketId.LEFT_ENCODER_COUNTS],
+            right_counts=values[PacketId.RIGHT_ENCODER_COUNTS],
+            charging_state=values.get(PacketId.CHARGING_STATE),
+            charge_mah=values.get(PacketId.BATTERY_CHARGE),
+            capacity_mah=values.get(PacketId.BATTERY_CAPACITY),
         )
 
 

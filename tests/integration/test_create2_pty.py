@@ -106,18 +106,41 @@ def driver(emulator: Create2Emulator, clock: FakeClock) -> Iterator[Create2Drive
         yield drv
 
 
+def test_the_battery_comes_from_packets_21_25_26(emulator: Create2Emulator, driver: Create2Driver) -> None:
+    emulator.battery_mah = 1234
+    assert emulator.wait_for_frames(emulator.frames_sent + 3)
+    deadline = time.monotonic() + 2.0
+    while (driver.battery is None or driver.battery.charge_mah != 1234) and time.monotonic() < deadline:
+        driver.poll()
+        time.sleep(0.01)
+    battery = driver.battery
+    assert battery is not None
+    assert (battery.charge_mah, battery.capacity_mah, battery.charging) == (1234, 2696, "not charging")
+    assert battery.fraction == pytest.approx(1234 / 2696)
+
+
+def test_a_switched_off_base_answers_nothing(emulator: Create2Emulator, clock: FakeClock) -> None:
+    emulator.switch_off()
+    with Create2Driver(emulator.port, clock_ns=clock) as drv:
+        drv.wake()
+        time.sleep(0.2)
+        assert drv.poll() == []
+        assert (drv.frames, drv.battery) == (0, None)
+    assert emulator.frames_sent == 0
+
+
 def test_the_driver_implements_the_base_interface(driver: Create2Driver) -> None:
     assert isinstance(driver, DifferentialBase)
     assert driver.connected
 
 
-def test_wake_sends_start_then_safe_then_asks_for_the_encoder_stream(
+def test_wake_sends_start_then_safe_then_asks_for_the_encoder_and_battery_stream(
     emulator: Create2Emulator, driver: Create2Driver
 ) -> None:
     assert emulator.received == [
         (128, b""),  # Start: Off → Passive
         (131, b""),  # Safe
-        (148, bytes([2, 43, 44])),  # Stream packets 43 and 44
+        (148, bytes([5, 43, 44, 21, 25, 26])),  # Stream: encoders, charging state, battery charge and capacity
         (145, bytes([0, 0, 0, 0])),  # Drive Direct 0, 0: whatever ran before stops
     ]
     assert emulator.mode is OIMode.SAFE
@@ -186,7 +209,7 @@ def test_garbage_and_a_bad_checksum_mid_stream_are_survived_and_counted(
     assert emulator.wait_for_frames(sent, WAIT_S)
     poll_until(driver, lambda: driver.frames >= sent - 1, "the frames after the faults")
     assert driver.checksum_errors == 1
-    assert driver.garbage_bytes == 4 + 8  # the injected bytes, then the bad frame's body rescanned
+    assert driver.garbage_bytes == 4 + 16  # the injected bytes, then the bad frame's 16 bytes after its header
     assert driver.connected
     assert (driver.left_mm, driver.right_mm) == (0.0, 0.0)
 
