@@ -240,7 +240,7 @@ def from_dict(cls: type[M], raw: Any) -> M:
         raise _fail(cls, "", f"expected a JSON object, got {type(raw).__name__}")
     if raw.get("type") != cls.__name__:
         raise _fail(cls, "type", f"expected {cls.__name__!r}, got {raw.get('type')!r}")
-    if raw.get("version") != cls.VERSION:
+    if raw.get("version") != cls.VERSION and raw.get("version") not in getattr(cls, "READS", ()):
         raise _fail(cls, "version", f"expected {cls.VERSION}, got {raw.get('version')!r}")
     fast = _fast_build(cls, raw, _ENVELOPE)
     if fast is not _SLOW:

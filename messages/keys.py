@@ -11,6 +11,8 @@
 | `tandem/<cell>/robot/<id>/cmd` | `WheelCommand` | robot daemon (what it sent to its base) |
 | `tandem/<cell>/robot/<id>/status` | `BaseStatus` | robot daemon |
 | `tandem/<cell>/robot/<id>/serial` | `SerialTraffic` | robot daemon (raw bytes to and from the base) |
+| `tandem/<cell>/robot/<id>/clock` | `ClockEcho` | robot daemon (its host's clock, answering a probe) |
+| `tandem/<cell>/clock/probe` | `ClockProbe` | coordinator (`tandem check`: every daemon's host clock) |
 | `tandem/<cell>/robot/<id>/alive` | liveliness token | robot daemon |
 | `tandem/<cell>/coordinator/alive` | liveliness token | coordinator |
 | `tandem/<cell>/tracker/alive` | liveliness token | tracker source |
@@ -148,12 +150,17 @@ class CellKeys:
         return f"{self.root}/scenario"
 
     @property
+    def clock_probe(self) -> str:
+        """Questions for every daemon's host clock (`tandem check`)."""
+        return f"{self.root}/clock/probe"
+
+    @property
     def coordinator_alive(self) -> str:
         """The coordinator's liveliness token."""
         return f"{self.root}/coordinator/alive"
 
     def robot(self, robot: str, leaf: str) -> str:
-        """`tandem/<cell>/robot/<robot>/<leaf>` (leaf: schedule, cmd, status, serial, alive)."""
+        """`tandem/<cell>/robot/<robot>/<leaf>` (leaf: schedule, cmd, status, serial, clock, alive)."""
         if not _NAME.match(robot):
             msg = f"robot id {robot!r} must be one key chunk of letters, digits, '_' or '-'"
             raise ValueError(msg)

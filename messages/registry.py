@@ -5,7 +5,17 @@ from __future__ import annotations
 from typing import Any
 
 from messages.control import Event, Schedule, WheelCommand
-from messages.runtime import BaseStatus, ContactForces, Estimate, EStop, Liveliness, Plan, SerialTraffic
+from messages.runtime import (
+    BaseStatus,
+    ClockEcho,
+    ClockProbe,
+    ContactForces,
+    Estimate,
+    EStop,
+    Liveliness,
+    Plan,
+    SerialTraffic,
+)
 from messages.scenario_digest import ScenarioDigest
 from messages.tracker import TrackerFrame
 
@@ -22,5 +32,7 @@ _ALL = (
     SerialTraffic,
     ContactForces,
     ScenarioDigest,
+    ClockProbe,
+    ClockEcho,
 )
 MESSAGE_TYPES: dict[str, type[Any]] = {cls.__name__: cls for cls in _ALL}

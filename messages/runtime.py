@@ -67,7 +67,7 @@ class BaseStatus:
     """A robot daemon's report, published at a few hertz and on every state change.
 
     Version 3 added `protocol`, so that replay quantises through the base that drove the robot; version 4
-    `rejected`.
+    `rejected`; version 5 the battery (`battery`, `charging`).
 
     Attributes:
         robot: robot id.
@@ -87,9 +87,12 @@ class BaseStatus:
         protocol: the base protocol the daemon drives (`drivers.registry`, e.g. `create2`).
         rejected: what the daemon refused since it started: bus messages it could not decode (malformed,
             oversized, wrong type or version) and schedules that failed their check.
+        battery: the base's charge over its capacity, 0…1, as of its newest sensor frame; −1 when its protocol
+            reports none or no frame came yet.
+        charging: the base's charging state in words ("" when it reports none).
     """
 
-    VERSION: ClassVar[int] = 4
+    VERSION: ClassVar[int] = 5
 
     robot: str
     t_ns: int
@@ -109,6 +112,8 @@ class BaseStatus:
     loop_late: int
     protocol: str = ""
     rejected: int = 0
+    battery: float = -1.0
+    charging: str = ""
 
 
 LOOP_FIELDS = ("loop_ticks", "loop_p50_ms", "loop_p99_ms", "loop_max_ms", "loop_late")
@@ -137,6 +142,43 @@ class EStop:
     t_ns: int
     source: str
     reason: str
+
+
+@dataclass(frozen=True)
+class ClockProbe:
+    """A question to every robot daemon for its host's clock (`tandem check`; answered with a `ClockEcho`).
+
+    Attributes:
+        seq: the asker's probe counter.
+        sent_ns: the asker's wall clock when it sent the probe [ns since the Unix epoch].
+    """
+
+    VERSION: ClassVar[int] = 1
+
+    seq: int
+    sent_ns: int
+
+
+@dataclass(frozen=True)
+class ClockEcho:
+    """A robot daemon's answer to a `ClockProbe`: its host's wall clock, read when the probe came.
+
+    The asker takes the offset as `host_ns` less the middle of its send and receive times, within half the
+    round trip (the NTP estimate, with the probe of the shortest round trip).
+
+    Attributes:
+        robot: the daemon's robot.
+        seq: the probe's counter.
+        sent_ns: the probe's `sent_ns`, echoed.
+        host_ns: the daemon host's wall clock when the probe arrived [ns since the Unix epoch].
+    """
+
+    VERSION: ClassVar[int] = 1
+
+    robot: str
+    seq: int
+    sent_ns: int
+    host_ns: int
 
 
 @dataclass(frozen=True)

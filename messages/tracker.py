@@ -32,17 +32,24 @@ class BodyPose:
 class TrackerFrame:
     """All bodies seen at one instant; a body missing from `bodies` was not seen.
 
+    Version 2 added `latency_ns`; a version-1 frame (an older log) reads with it 0.
+
     Attributes:
         t_ns: capture time [ns; tracker or sim clock].
         seq: frame counter of the source.
         bodies: the bodies seen.
+        latency_ns: how long after its capture the source published the frame, as the source measured it on
+            its own clock [ns]; 0 when it cannot tell (a bridge that stamps frames on arrival: the time from the
+            cameras to the bridge is then only found by `tandem calibrate`).
     """
 
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
+    READS: ClassVar[tuple[int, ...]] = (1,)
 
     t_ns: int
     seq: int
     bodies: tuple[BodyPose, ...]
+    latency_ns: int = 0
 
     def get(self, name: str) -> BodyPose | None:
         """The pose of body `name`, or None when it was not seen in this frame."""

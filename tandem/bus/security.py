@@ -8,7 +8,7 @@ filters every message by identity (`cell_access_control`):
 
 - everyone may read the cell, and report events and e-stop it on its own identity's keys;
 - only the coordinator sends schedules, plans and estimates (it is the router: nothing remote may publish them);
-- only daemon rX publishes its reports under `robot/rX/` (commands sent, status, serial traffic);
+- only daemon rX publishes its reports under `robot/rX/` (commands sent, status, serial traffic, its clock);
 - only the tracker source publishes frames.
 
 An e-stop goes out on `estop/<identity>` and an event on `events/<identity>`, keys only that identity may publish
@@ -46,7 +46,7 @@ def cell_identities(robot_ids: tuple[str, ...] = DEFAULT_ROBOT_IDS) -> tuple[str
 
 IDENTITIES = cell_identities()
 """Every identity of a cell with the default robots (`tandem keys` makes their certificates)."""
-ROBOT_LEAVES = ("cmd", "status", "serial")
+ROBOT_LEAVES = ("cmd", "status", "serial", "clock")
 """What daemon rX publishes under `robot/rX/` (besides its liveliness token)."""
 
 

@@ -37,7 +37,7 @@ from geometry.units import NS
 from messages.codec import Versioned
 from messages.control import Event, Schedule, WheelCommand
 from messages.keys import CellKeys
-from messages.runtime import BaseState, BaseStatus, EStop, SerialTraffic
+from messages.runtime import BaseState, BaseStatus, ClockEcho, ClockProbe, EStop, SerialTraffic
 from messages.scenario import Scenario
 from messages.scenario_digest import SHORT, ScenarioDigest
 from messages.stop_reason import StopReason, estop_reason
@@ -82,6 +82,7 @@ class RobotDaemon:
         settings: DaemonSettings | None = None,
         clock: Callable[[], int] = time.monotonic_ns,
         on_fatal: Callable[[str], None] | None = None,
+        wall_clock: Callable[[], int] = time.time_ns,
     ) -> None:
         """A daemon for `robot` driving `driver`; nothing happens before `start()`.
 
@@ -95,6 +96,8 @@ class RobotDaemon:
             settings: watchdog limits.
             clock: the monotonic clock [ns].
             on_fatal: called (from a Zenoh thread) with the error when the daemon must end: a scenario mismatch.
+            wall_clock: the host's wall clock [ns since the Unix epoch], what a `ClockProbe` is answered with
+                (nothing of the control reads it: the loop runs on the tracker frames' cell clock).
         """
         self.robot = robot
         self.partner = partner
@@ -103,6 +106,7 @@ class RobotDaemon:
         self.keys = keys
         self.settings = settings or DaemonSettings()
         self.clock = clock
+        self.wall_clock = wall_clock
         self.scenario = scenario
         self.on_fatal = on_fatal
         self.tick_faults = 0  # control ticks that raised (each stopped the base)
@@ -171,6 +175,7 @@ class RobotDaemon:
         self.bus.subscribe(k.tracker_frame, TrackerFrame, lambda _k, f: self.on_frame(f))
         self.bus.subscribe(k.robot(self.robot, "schedule"), Schedule, lambda _k, s: self.on_schedule(s))
         self.bus.subscribe(k.estop, EStop, lambda key, e: self.on_estop(e, CellKeys.estop_identity(key)))
+        self.bus.subscribe(k.clock_probe, ClockProbe, lambda _k, p: self.on_clock_probe(p))
         self.bus.watch_liveliness(k.coordinator_alive, lambda _k, alive: self.on_coordinator(alive))
         self.bus.subscribe(clock_key(k), Event, lambda _k, e: self.on_clock(e))
         self.bus.watch_liveliness(k.robot(self.partner, "alive"), lambda _k, alive: self.on_partner(alive))
@@ -244,6 +249,11 @@ class RobotDaemon:
                 self._granted_ns = event.t_ns
                 if self._last_frame_wall is not None:
                     self._last_frame_wall = max(self._last_frame_wall, self.clock())  # silence counts from here
+
+    def on_clock_probe(self, probe: ClockProbe) -> None:
+        """Answer a clock probe with this host's wall clock, read now (not under the lock: it must not wait)."""
+        now = self.wall_clock()
+        self.bus.publish(self.keys.robot(self.robot, "clock"), ClockEcho(self.robot, probe.seq, probe.sent_ns, now))
 
     def on_serial(self, direction: str, data: bytes) -> None:
         """The driver's tap: raw serial traffic goes to the log (called from inside driver calls, under the lock)."""
@@ -461,6 +471,7 @@ class RobotDaemon:
         sched = self.controller.schedule
         counters = self.driver.counters
         left_mm, right_mm = self.odometry_mm
+        battery = self.driver.battery
         self._outbox.append(
             (
                 self.keys.robot(self.robot, "status"),
@@ -483,6 +494,8 @@ class RobotDaemon:
                     loop_late=self.loop.late,
                     protocol=self.driver.PROTOCOL,
                     rejected=self.rejected(),
+                    battery=-1.0 if battery is None or not battery.fraction >= 0.0 else battery.fraction,
+                    charging="" if battery is None else battery.charging,
                 ),
             )
         )

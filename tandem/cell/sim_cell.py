@@ -29,7 +29,7 @@ import sys
 import threading
 import time
 from collections import Counter, deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from geometry.part import PartGeometry
 from geometry.units import NS
@@ -113,6 +113,8 @@ class SimHost:
         *,
         held: bool = False,
         run: int = 0,
+        hidden: frozenset[str] = frozenset(),
+        switched_off: frozenset[str] = frozenset(),
     ) -> None:
         """A cell for `scenario`'s task (world seeded by `seed`), not stepping before `start()`.
 
@@ -125,6 +127,8 @@ class SimHost:
             held: the world steps only within the cell time granted on `clock_key` (a `tandem run`, whose
                 coordinator grants it); False: it runs on by itself (a cell without a coordinator).
             run: run index under `seed`: run `i` is seeded as run `i` of the lockstep trials (`tandem trials`).
+            hidden: bodies the tracker leaves out of every frame (a broken cell for `tandem check`'s tests).
+            switched_off: robots whose emulated base is switched off: it answers nothing.
         """
         if scenario.task is None or scenario.workspace is None:
             msg = f"scenario {scenario.name!r} has no task or workspace to simulate"
@@ -145,6 +149,12 @@ class SimHost:
         robots = park_robots(scenario, part, start, self.checker, generators[2])
         sim = simulated_cell(scenario, part, seed, generators, start, robots)
         self.world, self.tracker, self._delay = sim.world, sim.tracker, sim.delay
+        # Each daemon host's clock offset, for the daemons to apply to their wall clocks (`tandem daemon
+        # --clock-offset`): nothing of the control reads it, `tandem check` measures it.
+        self.clock_offsets_s = {
+            rid: b.clock_offset_s for rid, b in zip(scenario.robot_ids, sim.errors.bases, strict=True)
+        }
+        self.hidden = hidden
         ctl = scenario.control
         self.substeps = max(1, round(scenario.tracker.rate_hz / ctl.rate_hz))
         self.dt_sub = 1.0 / (ctl.rate_hz * self.substeps)
@@ -156,6 +166,9 @@ class SimHost:
             Create2Emulator(on_wheels=functools.partial(self._command, j), wheel_travel=functools.partial(self._odo, j))
             for j in range(2)
         ]
+        for rid, emu in zip(scenario.robot_ids, self.emulators, strict=True):
+            if rid in switched_off:
+                emu.switch_off()
         # Load the contact kernels now, not at the first contact: numba's cached code took 0.3-0.8 s of wall to
         # load on its first call, the world fell that far behind its clock in the first push (always at the
         # same sim time, t = 38.84 s of the assembly task) and caught up in a burst of periods the daemons could
@@ -318,7 +331,11 @@ class SimHost:
                         self._travel[j][1] += right * self.dt_sub
                     self._pending.append((self._delay.delivery_ns(w.t_ns), self.tracker.capture(w.t_ns, w.truth())))
                     while self._pending and self._pending[0][0] <= w.t_ns:
-                        frames.append(self._pending.popleft()[1])
+                        frame = self._pending.popleft()[1]
+                        # The frame says how late it leaves, on the sim clock, as a tracker that knows its capture
+                        # time can; a hidden body is left out, as one the cameras lost.
+                        bodies = tuple(b for b in frame.bodies if b.name not in self.hidden)
+                        frames.append(replace(frame, bodies=bodies, latency_ns=w.t_ns - frame.t_ns))
                 if not self.touched:
                     centres = [(rb.x_m, rb.y_m) for rb in w.robots]
                     part_ok, robots_ok = self._watch.check(w.part_pose, centres)

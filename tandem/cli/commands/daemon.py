@@ -8,6 +8,7 @@ import logging
 import signal
 import sys
 import threading
+import time
 from types import FrameType
 
 from drivers.base import DifferentialBase, SerialTap
@@ -82,6 +83,14 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         default=None,
         metavar="PRIO",
         help="run under SCHED_FIFO at PRIO (1-99; 50 is a usual choice) with memory locked; fails if not permitted",
+    )
+    p.add_argument(
+        "--clock-offset",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="simulation only: this host's wall clock reads S seconds off (what the simulated cell drew for it; "
+        "nothing of the control reads the wall clock, `tandem check` measures it)",
     )
     p.add_argument(
         "--log-level",
@@ -160,8 +169,17 @@ def run(args: argparse.Namespace) -> int:
         ) as bus,
     ):
         settings = DaemonSettings(tracking_timeout_s=args.tracking_timeout, sensor_timeout_s=args.sensor_timeout)
+        offset_ns = round(args.clock_offset * 1e9)
         daemon = RobotDaemon(
-            scenario, args.robot, partner, driver, bus, CellKeys(args.cell), settings, on_fatal=on_fatal
+            scenario,
+            args.robot,
+            partner,
+            driver,
+            bus,
+            CellKeys(args.cell),
+            settings,
+            on_fatal=on_fatal,
+            wall_clock=(lambda: time.time_ns() + offset_ns) if offset_ns else time.time_ns,
         )
         holder.append(daemon)
         try:

@@ -5,7 +5,8 @@ or Ctrl-C, then prints one JSON line with what only the simulation knows (the tr
 With `--held` (what `tandem run` starts) the world steps only within the cell time the coordinator grants on
 `tandem/<cell>/sim/clock` (`tandem.cell.sim_clock`). SIGUSR1 silences the tracker (the world goes on), SIGUSR2
 brings it back: how tests make the tracker fail; SIGHUP unplugs r1's serial cable (its emulator closes; the
-simulated base keeps its last command, as a real Create 2 does).
+simulated base keeps its last command, as a real Create 2 does). `--hide BODY` and `--switch-off ROBOT` break the
+cell from the start (a body the tracker never sees, a base that answers nothing), for `tandem check`'s tests.
 
 The world runs only on the cell's scenario: before printing the ports the cell waits for the coordinator's
 scenario digest (`tandem.bus.config_digest`) and compares it with its own; on a mismatch it publishes an event
@@ -22,7 +23,7 @@ import time
 from types import FrameType
 
 from messages.control import Event
-from messages.keys import SIM, CellKeys
+from messages.keys import SIM, CellKeys, body_names
 from messages.scenario_digest import ScenarioDigest
 from tandem.bus.config_digest import DigestCheck, DigestState, watch_scenario_digest
 from tandem.bus.session import Bus, BusConfig, client_security
@@ -64,11 +65,38 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help="step only within the cell time the coordinator grants (what `tandem run` starts; "
         "without it the world runs on by itself)",
     )
+    p.add_argument(
+        "--hide",
+        action="append",
+        default=[],
+        metavar="BODY",
+        help="leave BODY out of every tracker frame (a broken cell, to see `tandem check` fail; repeatable)",
+    )
+    p.add_argument(
+        "--switch-off",
+        action="append",
+        default=[],
+        metavar="ROBOT",
+        help="switch ROBOT's emulated base off: it answers nothing (a broken cell; repeatable)",
+    )
     add_cell_option(p)
     p.add_argument(
         "--connect", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="Zenoh router endpoint"
     )
     p.set_defaults(run=run)
+
+
+def check_fault_names(robot_ids: tuple[str, ...], hide: list[str], switch_off: list[str]) -> None:
+    """`--hide` names bodies of the cell and `--switch-off` its robots.
+
+    Raises:
+        UsageError: a name the cell does not have.
+    """
+    for flag, names, known in (("--hide", hide, body_names(robot_ids)), ("--switch-off", switch_off, robot_ids)):
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            msg = f"{flag} {unknown[0]!r}: the cell has {', '.join(known)}"
+            raise UsageError(msg)
 
 
 def _wait_for_digest(check: DigestCheck, done: threading.Event, key: str) -> DigestState:
@@ -95,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.connect:
         msg = "give --connect ENDPOINT (the coordinator's router)"
         raise UsageError(msg)
+    check_fault_names(scenario.robot_ids, args.hide, args.switch_off)
     done = threading.Event()
     keys = CellKeys(args.cell)
     # Blocking publishers: under congestion a frame waits instead of being dropped (a dropped frame is a control
@@ -102,7 +131,17 @@ def run(args: argparse.Namespace) -> int:
     config = BusConfig(mode="client", connect=tuple(args.connect), security=client_security("sim"), block=True)
     with Bus(config) as bus:
         try:
-            host = SimHost(scenario, args.seed, bus, keys, args.speed, held=args.held, run=args.run_index)
+            host = SimHost(
+                scenario,
+                args.seed,
+                bus,
+                keys,
+                args.speed,
+                held=args.held,
+                run=args.run_index,
+                hidden=frozenset(args.hide),
+                switched_off=frozenset(args.switch_off),
+            )
         except ValueError as err:
             raise UsageError(str(err)) from err
         if args.held:
@@ -133,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
             bus.publish(keys.events_from(SIM), Event(0, "sim_cell", "scenario_mismatch", check.mismatch))
             time.sleep(0.1)  # the event leaves before the session closes
             raise UsageError(check.mismatch)
-        emit_json({"ports": host.ports})
+        emit_json({"ports": host.ports, "clock_offsets_s": host.clock_offsets_s})
         bus.declare_token(CellKeys(args.cell).tracker_alive)
         host.start()
         try:
