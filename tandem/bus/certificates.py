@@ -146,3 +146,45 @@ def make_cell_keys(
         write(directory / f"{identity}.key", key_bytes(key), private=True)
         write(directory / f"{identity}.pem", cert.public_bytes(serialization.Encoding.PEM), private=False)
     return MadeKeys(directory, tuple(identities), tuple(hosts), not_after)
+
+
+@dataclass(frozen=True)
+class CertificateValidity:
+    """When one certificate of a `tandem keys` directory may be used.
+
+    Attributes:
+        path: the PEM file.
+        subject: its subject's common name (`tandem cell CA` for the authority, else the identity).
+        not_before, not_after: its validity (UTC).
+    """
+
+    path: Path
+    subject: str
+    not_before: datetime.datetime
+    not_after: datetime.datetime
+
+
+def certificate_validity(directory: Path) -> list[CertificateValidity]:
+    """The validity of every certificate (`*.pem`) in `directory`, the authority's first.
+
+    Raises:
+        SecurityError: no `ca.pem`, or a file that is not a PEM certificate.
+    """
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    ca = directory / "ca.pem"
+    if not ca.is_file():
+        msg = f"{ca}: no such certificate file (make the cell's keys with `tandem keys {directory}`)"
+        raise SecurityError(msg)
+    out = []
+    for path in [ca, *sorted(p for p in directory.glob("*.pem") if p.name != "ca.pem")]:
+        try:
+            cert = x509.load_pem_x509_certificate(path.read_bytes())
+        except (OSError, ValueError) as err:
+            msg = f"{path}: not a PEM certificate ({err})"
+            raise SecurityError(msg) from err
+        names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+        subject = str(names[0].value) if names else ""
+        out.append(CertificateValidity(path, subject, cert.not_valid_before_utc, cert.not_valid_after_utc))
+    return out

@@ -38,6 +38,7 @@ COMMANDS: dict[str, str] = {
     "inspect": "inspect",
     "crosscheck": "crosscheck",
     "calibrate": "calibrate",
+    "check": "check",
     "keys": "keys",
 }
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,8 @@ from tandem.bus.security import (
 )
 from tandem.cell.lifetime import child_environment
 from tandem.run.host import BusPlan, Children, RunningCell, RunSummary, Truth, daemon_command, host_run
+from tandem.run.preflight import PreflightSettings, check_cell
+from tandem.run.preflight_checks import CheckResult
 from tandem.task.loop import LoopResult, Progress
 from tandem.task.model import TaskModel
 
@@ -139,6 +142,35 @@ class HardwareBackend:
         """No ground truth on hardware: the last sensed pose (NaN if the part was never sensed)."""
         nan = float("nan")
         return Truth(result.sensed_final if result.sensed_final is not None else (nan, nan, nan))
+
+
+def check_hardware(
+    scenario: Scenario,
+    scenario_path: Path,
+    overrides: Sequence[str],
+    settings: PreflightSettings,
+    keys_dir: Path | None = None,
+    insecure: bool = False,
+    daemon_log_level: str = "warning",
+) -> list[CheckResult]:
+    """`tandem check --backend hardware`: the daemons of `[hardware].ports` and the tracker bridge started as
+    for a run, watched, e-stopped (unless a daemon runs on its robot) and judged.
+
+    Raises:
+        ValueError: the scenario has no `[hardware]` section.
+        SecurityError: the bus cannot be secured as asked (`bus_plan`).
+    """
+    hw = scenario.hardware
+    if hw is None:
+        msg = f"scenario {scenario.name!r} has no [hardware] section (cell, ports, listen, tracker)"
+        raise ValueError(msg)
+    keys = CellKeys(hw.cell)
+    plan = bus_plan(hw.listen, keys, keys_dir, insecure, cell_identities(scenario.robot_ids))
+    backend = HardwareBackend(scenario, scenario_path, overrides, daemon_log_level)
+    started = {rid for rid, _port in hw.ports}
+    on_board = [rid for rid in scenario.robot_ids if rid not in started]
+    limits = replace(settings.limits, tracking_timeout_s=HARDWARE_TRACKING_TIMEOUT_S)
+    return check_cell(scenario, keys, plan, backend, replace(settings, limits=limits), keys_dir, on_board)
 
 
 def run_hardware(

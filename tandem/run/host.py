@@ -73,6 +73,7 @@ class RunSummary:
         events: every event of the cell by kind (filled in by `tandem run`'s tally; empty without one).
         rejected: per process (coordinator, each robot), the messages it refused (malformed, oversized,
             implausible, schedules failing their check); a robot's from its last status.
+        preflight: `tandem check`'s verdict before a hardware run (`ok`, `failed`), or that it was skipped.
         records: the executed primitives (not in the JSON object: `tandem trials --cell runtime` tabulates them).
     """
 
@@ -97,6 +98,7 @@ class RunSummary:
     control_loop: dict[str, dict[str, float]] = field(default_factory=dict)
     events: dict[str, int] = field(default_factory=dict)
     rejected: dict[str, int] = field(default_factory=dict)
+    preflight: dict[str, Any] = field(default_factory=dict)
     records: tuple[PrimitiveRecord, ...] = field(default=(), repr=False)
 
     def to_json(self) -> dict[str, Any]:
@@ -122,6 +124,7 @@ class RunSummary:
             "control_loop": self.control_loop,
             "events": self.events,
             "rejected": self.rejected,
+            "preflight": self.preflight or None,
         }
 
 

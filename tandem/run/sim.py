@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,8 @@ from tandem.run.host import (
     daemon_command,
     host_run,
 )
+from tandem.run.preflight import PreflightSettings, check_cell
+from tandem.run.preflight_checks import CheckResult
 from tandem.task.loop import LoopResult, Progress
 from tandem.task.model import TaskModel
 
@@ -47,11 +50,18 @@ def sim_cell_command(
     connect: Sequence[str],
     cell: str,
     run: int = 0,
+    *,
+    held: bool = True,
+    faults: Sequence[str] = (),
 ) -> list[str]:
-    """The command line of the simulated cell (`run`: its world seeded as that run of the lockstep trials)."""
+    """The command line of the simulated cell (`run`: its world seeded as that run of the lockstep trials).
+
+    `held`: the run's coordinator grants the cell its time, so deciding costs none (tandem.cell.sim_cell); a cell
+    nobody decides in (`tandem check`) runs on by itself. `faults`: `tandem sim-cell`'s `--hide`/`--switch-off`.
+    """
     cmd = [sys.executable, "-m", "tandem.cli", "sim-cell", *child_arguments(scenario_path, overrides, connect, cell)]
-    # Held: the run's coordinator grants the cell its time, so deciding costs none (tandem.cell.sim_cell).
-    return [*cmd, "--seed", str(seed), "--run-index", str(run), "--speed", repr(speed), "--held"]
+    cmd += ["--seed", str(seed), "--run-index", str(run), "--speed", repr(speed), *faults]
+    return [*cmd, "--held"] if held else cmd
 
 
 def _last_json(text: str) -> dict[str, Any]:
@@ -66,10 +76,9 @@ def _last_json(text: str) -> dict[str, Any]:
 class SimBackend:
     """The simulated cell: `tandem sim-cell` and one `tandem daemon` per robot, on this machine.
 
-    Its clock is held by the coordinator (`holds_clock`): the cell steps only within the time granted.
+    Its clock is held by the coordinator (`holds_clock`) in a run: the cell steps only within the time granted.
+    For `tandem check` (`held=False`) it runs on by itself, broken as `faults` say (`tandem sim-cell`'s flags).
     """
-
-    holds_clock = True
 
     def __init__(
         self,
@@ -81,7 +90,12 @@ class SimBackend:
         cell: str,
         daemon_log_level: str,
         run: int = 0,
+        *,
+        held: bool = True,
+        faults: Sequence[str] = (),
     ) -> None:
+        self.holds_clock = held
+        self.faults = tuple(faults)
         self.run = run
         self.scenario = scenario
         self.scenario_path = scenario_path
@@ -93,14 +107,26 @@ class SimBackend:
 
     def start(self, children: Children, connect: Sequence[str]) -> None:
         """The simulated cell first (it makes the bases' ports), then a daemon per robot on its base's port."""
-        cmd = sim_cell_command(self.scenario_path, self.overrides, self.seed, self.speed, connect, self.cell, self.run)
+        cmd = sim_cell_command(
+            self.scenario_path,
+            self.overrides,
+            self.seed,
+            self.speed,
+            connect,
+            self.cell,
+            self.run,
+            held=self.holds_clock,
+            faults=self.faults,
+        )
         sim = children.start("sim", cmd, SIM, infrastructure=True, pipe_stdout=True)
         assert sim.stdout is not None
         first = sim.stdout.readline()
         if not first.startswith("{"):
             msg = f"the simulated cell did not start (exit {sim.wait(timeout=10)})"
             raise RuntimeError(msg)
-        ports: dict[str, str] = json.loads(first)["ports"]
+        started = json.loads(first)
+        ports: dict[str, str] = started["ports"]
+        offsets: dict[str, float] = started.get("clock_offsets_s", {})
         robots = self.scenario.robot_ids
         for rid in robots:
             cmd = daemon_command(
@@ -114,7 +140,8 @@ class SimBackend:
                 SIM_TRACKING_TIMEOUT_S,
                 log_level=self.daemon_log_level,
             )
-            children.start(rid, cmd, rid)
+            # The host clock the cell drew for this robot's daemon (only `tandem check` reads it).
+            children.start(rid, [*cmd, "--clock-offset", repr(float(offsets.get(rid, 0.0)))], rid)
 
     def truth(self, children: Children, result: LoopResult) -> Truth:
         """The simulated cell's last line: the part's true final pose, obstacle contact, overruns."""
@@ -134,6 +161,38 @@ class SimBackend:
                 float(out.get("held_s", 0.0)),
             ),
         )
+
+
+def sim_bus_plan(scenario: Scenario, keys: CellKeys) -> BusPlan:
+    """A simulated cell's bus: on loopback, with fresh passwords for this run's processes only; the router admits
+    nobody else, and each identity may publish only its own keys (tandem.bus.security)."""
+    credentials = RunCredentials.create(cell_identities(scenario.robot_ids))
+    return BusPlan(
+        (LOOPBACK_ANY_PORT,),
+        credentials.router_security(keys),
+        credentials,
+        lambda identity: credentials.child_environment(identity, child_environment()),
+    )
+
+
+def check_sim(
+    scenario: Scenario,
+    scenario_path: Path,
+    overrides: Sequence[str],
+    seed: int,
+    settings: PreflightSettings,
+    cell: str = "sim",
+    faults: Sequence[str] = (),
+    daemon_log_level: str = "warning",
+) -> list[CheckResult]:
+    """`tandem check` on the simulated cell (world seeded by `seed`; `faults`: `tandem sim-cell`'s
+    `--hide`/`--switch-off`), running on by itself at real-time speed."""
+    keys = CellKeys(cell)
+    backend = SimBackend(
+        scenario, scenario_path, overrides, seed, 1.0, cell, daemon_log_level, held=False, faults=faults
+    )
+    limits = replace(settings.limits, tracking_timeout_s=SIM_TRACKING_TIMEOUT_S)
+    return check_cell(scenario, keys, sim_bus_plan(scenario, keys), backend, replace(settings, limits=limits))
 
 
 def run_sim(
@@ -168,15 +227,7 @@ def run_sim(
     """
     assert scenario.task is not None
     keys = CellKeys(cell)
-    # Fresh passwords for this run's processes only; the router admits nobody else, and each identity may
-    # publish only its own keys (tandem.bus.security).
-    credentials = RunCredentials.create(cell_identities(scenario.robot_ids))
-    plan = BusPlan(
-        (LOOPBACK_ANY_PORT,),
-        credentials.router_security(keys),
-        credentials,
-        lambda identity: credentials.child_environment(identity, child_environment()),
-    )
+    plan = sim_bus_plan(scenario, keys)
     backend = SimBackend(scenario, scenario_path, overrides, seed, speed, cell, daemon_log_level, run)
     return host_run(
         scenario,

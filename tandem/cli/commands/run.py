@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from messages.scenario import Scenario
 from tandem.cell.loop_stats import loop_line
 from tandem.cli.options import (
     TASK_SCENARIO,
@@ -25,7 +26,10 @@ from tandem.cli.task_progress import envelope_progress
 from tandem.config.scenario_file import load_scenario
 from tandem.errors import UsageError
 from tandem.run.log import default_log_path, open_recorder
+from tandem.run.preflight_checks import summary_json
 from tandem.task.model import prepare_task
+
+_log = logging.getLogger(__name__)
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -55,6 +59,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         action="store_true",
         help="hardware: allow an unauthenticated bus on a non-loopback endpoint (an isolated network only)",
     )
+    p.add_argument(
+        "--skip-check",
+        action="store_true",
+        help="hardware: do not run the preflight (`tandem check`) first (logged, and noted in the run's summary)",
+    )
     p.add_argument("--no-log", action="store_true", help="do not record the run")
     p.add_argument("--rerun", type=Path, default=None, metavar="OUT.rrd", help="stream the run into a Rerun recording")
     p.add_argument(
@@ -66,6 +75,27 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     add_json_option(p)
     p.set_defaults(run=run)
+
+
+def hardware_preflight(args: argparse.Namespace, scenario: Scenario, path: Path) -> dict[str, Any]:
+    """`tandem check` on the hardware cell before anything moves: its verdict (`{"ok": …, "failed": […]}`), or
+    `{"ok": True, "skipped": True}` with `--skip-check` (logged as a warning). The checklist is printed on a ✗."""
+    if args.skip_check:
+        _log.warning("--skip-check: the hardware cell runs without its preflight (`tandem check`)")
+        return {"ok": True, "skipped": True}
+    from tandem.cli.commands.check import check_hardware_cell, checklist_lines
+    from tandem.run.preflight import PreflightSettings
+
+    print("preflight (tandem check) …", file=sys.stderr)
+    results = check_hardware_cell(scenario, path, args.overrides, PreflightSettings(), args.keys, args.insecure)
+    failed = [r.name for r in results if not r.ok]
+    if failed:
+        for line in checklist_lines(results):
+            print(line)
+        print(f"not running: the preflight failed ({', '.join(failed)}); fix the cell, or --skip-check")
+        if args.json:
+            emit_json({"success": False, "outcome": "preflight failed", "preflight": summary_json(results)})
+    return {"ok": not failed, "failed": failed}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -85,9 +115,15 @@ def run(args: argparse.Namespace) -> int:
         # Before seconds of planning, the same refusals `run_hardware` makes, for the scenario's own robots.
         identities = cell_identities(scenario.robot_ids)
         check_bus_plan(scenario.hardware.listen, args.keys, args.insecure, identities)
-    if args.backend == "sim" and (args.keys is not None or args.insecure):
-        msg = "--keys and --insecure are for --backend hardware (a sim run's bus admits its own processes only)"
+    if args.backend == "sim" and (args.keys is not None or args.insecure or args.skip_check):
+        msg = "--keys, --insecure and --skip-check are for --backend hardware (a sim run's bus admits its own processes"
+        msg += " only, and `tandem check` checks a sim cell on request)"
         raise UsageError(msg)
+    preflight: dict[str, Any] = {}
+    if args.backend == "hardware":
+        preflight = hardware_preflight(args, scenario, path)
+        if not preflight["ok"]:
+            return 1
     with envelope_progress(enabled=not args.json) as progress:
         model = prepare_task(scenario, args.seed, progress)
     recorder = None
@@ -141,6 +177,7 @@ def run(args: argparse.Namespace) -> int:
                 daemon_log_level=level,
             )
         summary.events = tally.counts()
+        summary.preflight = preflight
     finally:
         status.close()
         if recorder is not None:
