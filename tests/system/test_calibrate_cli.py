@@ -40,7 +40,8 @@ def test_calibrate_writes_a_scenario_whose_control_uses_the_fit(tmp_path: Path) 
     ("args", "says"),
     [
         (("--robot", "r3"), "--robot r3: not a robot of assembly"),
-        (("--robot", "r1", "--backend", "hardware"), "--backend hardware: the calibration drive on a real base"),
+        (("--robot", "r1", "--backend", "hardware"), "--backend hardware needs a [hardware] section"),
+        (("--robot", "r1", "--keys", "k"), "--keys and --insecure are for --backend hardware"),
         (("--robot", "r1", "--free-radius-m", "0.3"), "--free-radius-m 0.3: a free area of radius 0.3 m"),
     ],
 )

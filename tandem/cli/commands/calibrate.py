@@ -17,7 +17,14 @@ import math
 import time
 from pathlib import Path
 
-from estimator.base_calibration import PARAMETERS, BaseCalibration, calibration_pattern, calibration_spec, fit_base
+from estimator.base_calibration import (
+    PARAMETERS,
+    BaseCalibration,
+    Segment,
+    calibration_pattern,
+    calibration_spec,
+    fit_base,
+)
 from messages.keys import PART_BODY
 from messages.scenario import Scenario
 from tandem.cli.options import (
@@ -26,6 +33,7 @@ from tandem.cli.options import (
     derived_scenario_out,
     emit_json,
     non_negative_int,
+    positive_int,
     positive_number,
     scenario_from_args,
     scenario_path,
@@ -60,7 +68,17 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "--backend",
         choices=("sim", "hardware"),
         default="sim",
-        help="sim: the simulated cell of --seed, with its [sim_cell] errors (default); hardware: not yet",
+        help="sim: the simulated cell of --seed, with its [sim_cell] errors (default); hardware: the cell of the "
+        "scenario's [hardware] section (the robot's base on its port there, the tracker bridge it names)",
+    )
+    p.add_argument("--keys", type=Path, default=None, metavar="DIR", help="hardware: the cell's certificates")
+    p.add_argument("--insecure", action="store_true", help="hardware: an unauthenticated bus off loopback")
+    p.add_argument(
+        "--repeats",
+        type=positive_int,
+        default=3,
+        metavar="N",
+        help="--robot: how many times the pattern's pieces are driven (default: 3; about 30 s each)",
     )
     p.add_argument("--seed", type=non_negative_int, default=0, metavar="S", help="simulated cell (default: 0)")
     p.add_argument(
@@ -153,11 +171,15 @@ def run(args: argparse.Namespace) -> int:
         msg = f"--robot {args.robot}: not a robot of {scenario.name} (its robots: {', '.join(scenario.robot_ids)})"
         raise UsageError(msg)
     out: Path = args.out
-    carried = _writable(args, source, "the calibration drive on a real base")
+    carried = _writable(args, source)
     try:
-        pattern = calibration_pattern(args.free_radius_m, scenario.robot.radius_m, scenario.base.wheel_base_m)
+        pattern = calibration_pattern(
+            args.free_radius_m, scenario.robot.radius_m, scenario.base.wheel_base_m, repeats=args.repeats
+        )
     except ValueError as err:
         raise UsageError(f"--free-radius-m {args.free_radius_m:g}: {err}") from err
+    if args.backend == "hardware":
+        return _robot_on_hardware(args, scenario, source, out, pattern, carried)
     from tandem.lockstep.calibration_drive import drive_pattern
 
     started = time.perf_counter()
@@ -203,25 +225,106 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _robot_on_hardware(
+    args: argparse.Namespace,
+    scenario: Scenario,
+    source: Path,
+    out: Path,
+    pattern: list[Segment],
+    carried: list[tuple[str, str]],
+) -> int:
+    """`--robot R --backend hardware`: drive the real base on its port, fit, write; no truth to compare with."""
+    from tandem.run.calibration_hw import CalibrationAbortedError, drive_base, hardware_bus
+
+    started = time.perf_counter()
+    try:
+        with hardware_bus(scenario, args.keys, args.insecure) as (bus, keys):
+            drive = drive_base(scenario, args.robot, pattern, bus, keys, args.free_radius_m)
+    except (ValueError, CalibrationAbortedError) as err:
+        raise UsageError(f"--robot {args.robot}: {err}") from err
+    fit = fit_base(drive.recording, scenario.base.wheel_base_m, scenario.base.wheel_accel_max_m_s2)
+    wall = time.perf_counter() - started
+    assert scenario.hardware is not None
+    how = f"cell {scenario.hardware.cell!r}, {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC"
+    _write(out, fragment_text(scenario, source, out, args.robot, fit, how, carried))
+    duration = float(drive.recording.command_t_s[-1])
+    if args.json:
+        emit_json(
+            {
+                "scenario": scenario.name,
+                "robot": args.robot,
+                "backend": args.backend,
+                "out": str(out),
+                "drive_s": duration,
+                "farthest_m": drive.farthest_m,
+                "wall_s": wall,
+                "fit": fit.to_json(),
+            }
+        )
+        return 0
+    print(
+        f"Calibration: {args.robot} of {scenario.name} ({how}), {duration:.0f} s drive, {fit.samples} tracker "
+        f"poses → {out}"
+    )
+    print(f"{'parameter':>18} {'fitted':>11} {'± 1σ':>11}")
+    for i, name in enumerate(PARAMETERS):
+        print(f"{name:>18} {_shown(name, fit.values[i]):>11} {_shown(name, fit.sigma[i]):>11}")
+    print(
+        f"residuals {1e3 * fit.residual_m:.1f} mm, {math.degrees(fit.residual_rad):.2f}° RMS; the base stayed within "
+        f"{drive.farthest_m:.2f} m of its start; converged: {'yes' if fit.converged else 'NO'}"
+    )
+    return 0
+
+
 def _part(args: argparse.Namespace, scenario: Scenario, source: Path) -> int:
     """`--part`: the part's marker from the part held at a known pose (docs/calibration.md)."""
     if args.at is None or not all(math.isfinite(v) for v in args.at):
         raise UsageError("--part: give where the part lies, --at X Y DEG (finite numbers)")
     out: Path = args.out
-    carried = _writable(args, source, "sighting the part on a real cell")
+    carried = _writable(args, source)
     from estimator.base_calibration import part_marker
-    from tandem.lockstep.calibration_drive import sight_part
 
     at = (args.at[0], args.at[1], math.radians(args.at[2]))
-    seen = sight_part(scenario, at, args.seed)
-    mx, my, mth = part_marker(at, seen.sensed)
+    if args.backend == "hardware":
+        from tandem.run.calibration_hw import CalibrationAbortedError, hardware_bus, sight_part_on_bus
+
+        try:
+            with hardware_bus(scenario, args.keys, args.insecure) as (bus, keys):
+                sensed, frames = sight_part_on_bus(bus, keys)
+        except (ValueError, CalibrationAbortedError) as err:
+            raise UsageError(f"--part: {err}") from err
+        truth = None
+        assert scenario.hardware is not None
+        where = f"cell {scenario.hardware.cell!r}"
+    else:
+        from tandem.lockstep.calibration_drive import sight_part
+
+        seen = sight_part(scenario, at, args.seed)
+        sensed, frames, truth = seen.sensed, seen.frames, seen.truth
+        where = f"simulated cell, seed {args.seed}"
+    mx, my, mth = part_marker(at, sensed)
     comments = [
-        f"The part's marker of {scenario.name}, calibrated by `tandem calibrate --part` (simulated cell, seed "
-        f"{args.seed}): {seen.frames} tracker poses of the part at {args.at[0]:g}, {args.at[1]:g}, {args.at[2]:g}°."
+        f"The part's marker of {scenario.name}, calibrated by `tandem calibrate --part` ({where}): {frames} tracker"
+        f" poses of the part at {args.at[0]:g}, {args.at[1]:g}, {args.at[2]:g}°."
     ]
     rows = [f"marker_x_m = {mx!r}", f"marker_y_m = {my!r}", f"marker_theta_deg = {math.degrees(mth)!r}"]
     _write(out, _scenario_text(comments, source, out, carried, PART_BODY, rows))
-    truth = seen.truth
+    if truth is None:
+        if args.json:
+            emit_json(
+                {
+                    "scenario": scenario.name,
+                    "body": "part",
+                    "backend": args.backend,
+                    "out": str(out),
+                    "frames": frames,
+                    "marker": [mx, my, math.degrees(mth)],
+                }
+            )
+        else:
+            print(f"Calibration: the part's marker of {scenario.name} ({frames} tracker poses) → {out}")
+            print(f"  fitted x {1e3 * mx:+.1f} mm, y {1e3 * my:+.1f} mm, θ {math.degrees(mth):+.2f}°")
+        return 0
     if args.json:
         emit_json(
             {
@@ -230,30 +333,50 @@ def _part(args: argparse.Namespace, scenario: Scenario, source: Path) -> int:
                 "backend": args.backend,
                 "seed": args.seed,
                 "out": str(out),
-                "frames": seen.frames,
+                "frames": frames,
                 "marker": [mx, my, math.degrees(mth)],
                 "truth": [truth[0], truth[1], math.degrees(truth[2])],
             }
         )
         return 0
-    print(f"Calibration: the part's marker of {scenario.name} ({seen.frames} tracker poses) → {out}")
+    print(f"Calibration: the part's marker of {scenario.name} ({frames} tracker poses) → {out}")
     print(f"  fitted x {1e3 * mx:+.1f} mm, y {1e3 * my:+.1f} mm, θ {math.degrees(mth):+.2f}°")
     print(f"  truth  x {1e3 * truth[0]:+.1f} mm, y {1e3 * truth[1]:+.1f} mm, θ {math.degrees(truth[2]):+.2f}°")
     return 0
 
 
-def _writable(args: argparse.Namespace, source: Path, hardware_part: str) -> list[tuple[str, str]]:
+def _writable(args: argparse.Namespace, source: Path) -> list[tuple[str, str]]:
     """The checks before a calibration that writes a scenario: `--out`, the `--set` values it will carry (as
-    dotted keys), and the backend (`hardware_part`: what of it is not implemented)."""
+    dotted keys), and the backend's options (a hardware cell needs `[hardware]`; `--keys`, `--insecure` are
+    hardware's)."""
     derived_scenario_out(args.out, source, "calibrated")
     try:
         carried = carried_overrides(args.overrides)
     except ValueError as err:
         raise UsageError(str(err)) from err
-    if args.backend == "hardware":
-        msg = f"--backend hardware: {hardware_part} is not implemented yet; use the simulated cell (--backend sim)"
-        raise UsageError(msg)
+    _backend_options(args, scenario_from_args(args) if args.backend == "hardware" else None)
     return carried
+
+
+def _backend_options(args: argparse.Namespace, scenario: Scenario | None) -> None:
+    """`--keys`/`--insecure` only with `--backend hardware`, which needs a `[hardware]` section and a bus it can
+    secure (refused before anything starts, as `tandem run` does).
+
+    Raises:
+        UsageError: the options do not fit the backend.
+    """
+    if args.backend != "hardware":
+        if args.keys is not None or args.insecure:
+            raise UsageError("--keys and --insecure are for --backend hardware")
+        return
+    assert scenario is not None
+    if scenario.hardware is None:
+        msg = f"{scenario_path(args)}: --backend hardware needs a [hardware] section (cell, ports, listen, tracker)"
+        raise UsageError(msg)
+    from tandem.bus.security import cell_identities
+    from tandem.run.hardware import check_bus_plan
+
+    check_bus_plan(scenario.hardware.listen, args.keys, args.insecure, cell_identities(scenario.robot_ids))
 
 
 def _write(out: Path, text: str) -> None:

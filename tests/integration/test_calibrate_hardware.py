@@ -1,0 +1,188 @@
+"""`tandem calibrate --backend hardware`'s drive on a base it reaches through the real serial driver.
+
+The "hardware" is a Create 2 emulator on a pty, and a tracker made for the test: a thread that moves the base as
+the world would (each wheel at its own scale of the speed the emulator was commanded, ramped at the base's
+acceleration; a unicycle on a wheel base 4 % off the data sheet's), sees its marker 3 cm off the axle and turned
+4°, and publishes each pose on the cell's bus 40 ms after it happened. The drive and the fit must find all of it.
+Both run on one clock three times as fast as the wall (the pattern's 36 s in 12 s).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from drivers.create2.driver import Create2Driver
+from estimator.base_calibration import HOME, calibration_pattern, fit_base
+from messages.keys import CellKeys
+from messages.tracker import BodyPose, TrackerFrame
+from sim_backend.create2_emulator import Create2Emulator
+from tandem.bus.session import Bus
+from tandem.config.scenario_file import load_scenario
+from tandem.run.calibration_hw import drive_base, hardware_bus
+
+REPO = Path(__file__).resolve().parents[2]
+TINY = REPO / "tests" / "data" / "tiny_task.toml"
+SPEEDUP = 3.0
+TRUTH: dict[str, float] = {"left_scale": 1.025, "right_scale": 0.98, "wheel_base_m": 0.235 * 1.04, "latency_s": 0.04}
+MARKER = (0.03, -0.01, math.radians(4.0))
+
+pytestmark = pytest.mark.slow
+
+
+class Clock:
+    """Monotonic time since the test began, SPEEDUP times as fast [s]."""
+
+    def __init__(self) -> None:
+        self.t0 = time.monotonic()
+
+    def __call__(self) -> float:
+        return SPEEDUP * (time.monotonic() - self.t0)
+
+    def sleep(self, seconds: float) -> None:
+        time.sleep(seconds / SPEEDUP)
+
+
+class KinematicTracker(threading.Thread):
+    """The world and its tracker: the base moved by its commanded wheel speeds, its marker published late."""
+
+    def __init__(self, emulator: Create2Emulator, bus: Bus, keys: CellKeys, clock: Clock, accel_m_s2: float) -> None:
+        super().__init__(daemon=True)
+        self.emulator, self.bus, self.keys, self.clock, self.accel = emulator, bus, keys, clock, accel_m_s2
+        self.pose = [1.0, 1.0, 0.3]
+        self.speeds = [0.0, 0.0]
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        pending: list[tuple[float, tuple[float, float, float]]] = []
+        last = self.clock()
+        seq = 0
+        while not self.stop.is_set():
+            self.clock.sleep(0.005)
+            now = self.clock()
+            dt, last = now - last, now
+            left_cmd, right_cmd = (v / 1000.0 for v in self.emulator.wheel_speeds_mm_s)
+            targets = (TRUTH["left_scale"] * left_cmd, TRUTH["right_scale"] * right_cmd)
+            for j, target in enumerate(targets):
+                step = self.accel * dt
+                self.speeds[j] += max(-step, min(step, target - self.speeds[j]))
+            v = 0.5 * (self.speeds[0] + self.speeds[1])
+            w = (self.speeds[1] - self.speeds[0]) / TRUTH["wheel_base_m"]
+            x, y, th = self.pose
+            self.pose = [
+                x + v * math.cos(th + 0.5 * w * dt) * dt,
+                y + v * math.sin(th + 0.5 * w * dt) * dt,
+                th + w * dt,
+            ]
+            mx, my, mth = MARKER
+            x, y, th = self.pose
+            marker = (x + math.cos(th) * mx - math.sin(th) * my, y + math.sin(th) * mx + math.cos(th) * my, th + mth)
+            pending.append((now, marker))
+            while pending and pending[0][0] <= now - TRUTH["latency_s"]:
+                captured, (px, py, pth) = pending.pop(0)
+                seq += 1
+                bodies = (BodyPose("r1", px, py, math.remainder(pth, 2 * math.pi)),)
+                self.bus.publish(self.keys.tracker_frame, TrackerFrame(round(captured * 1e9), seq, bodies))
+
+
+def test_the_hardware_drive_and_the_fit_find_the_bases_errors(tmp_path: Path) -> None:
+    clock = Clock()
+    with Create2Emulator(clock=clock) as base:
+        cell = tmp_path / "cell.toml"
+        cell.write_text(
+            f'extends = "{TINY}"\nname = "hw_cal"\n\n[hardware]\ncell = "hwcal"\n'
+            f'ports = {{ r1 = "{base.port}" }}\nlisten = ["tcp/127.0.0.1:0"]\n'
+        )
+        scenario = load_scenario(cell)
+        pattern = calibration_pattern(0.6, scenario.robot.radius_m, scenario.base.wheel_base_m, repeats=1)
+        assert HOME in pattern
+        tracker: list[KinematicTracker] = []
+
+        def start_tracker(bus: Bus, keys: CellKeys) -> None:
+            tracker.append(KinematicTracker(base, bus, keys, clock, scenario.base.wheel_accel_max_m_s2))
+            tracker[0].start()
+
+        def driver(port: str) -> Create2Driver:
+            return Create2Driver(port, clock_ns=lambda: round(clock() * 1e9))
+
+        try:
+            with hardware_bus(scenario, None, True, start_tracker) as (bus, keys):
+                drive = drive_base(
+                    scenario, "r1", pattern, bus, keys, 0.6, driver, clock, clock.sleep, tracking_timeout_s=1.0
+                )
+        finally:
+            for t in tracker:
+                t.stop.set()
+        assert base.wheel_speeds_mm_s == (0, 0)  # stopped at the end
+    rec = drive.recording
+    assert rec.command_t_s[-1] > 25.0
+    assert len(rec.pose_t_s) > 2000
+    assert drive.farthest_m < 0.6 - scenario.robot.radius_m
+    fit = fit_base(rec, scenario.base.wheel_base_m, scenario.base.wheel_accel_max_m_s2)
+    got = dict(
+        zip(("left_scale", "right_scale", "wheel_base_m", "mx", "my", "mth", "latency_s"), fit.values, strict=True)
+    )
+    assert got["left_scale"] == pytest.approx(TRUTH["left_scale"], abs=0.01)
+    assert got["right_scale"] == pytest.approx(TRUTH["right_scale"], abs=0.01)
+    assert got["wheel_base_m"] == pytest.approx(TRUTH["wheel_base_m"], abs=0.006)
+    assert got["mx"] == pytest.approx(MARKER[0], abs=0.005)
+    assert got["my"] == pytest.approx(MARKER[1], abs=0.005)
+    assert math.degrees(got["mth"]) == pytest.approx(math.degrees(MARKER[2]), abs=1.0)
+    # The tracker's 40 ms and the pty's and the loop's own delays, on the test's clock.
+    assert got["latency_s"] == pytest.approx(TRUTH["latency_s"], abs=0.02)
+
+
+def test_the_parts_marker_on_hardware_is_the_tracked_pose_seen_from_where_the_part_lies(tmp_path: Path) -> None:
+    """The motioncapture mock holds the part's marker at (9.3, 1.6, 0°); the user laid the part at (9.28, 1.62,
+    2°): the marker sits at that offset, seen from the part's frame."""
+    mock = "lshape(9.3,1.6,0,1,0,0,0);robot1(8.3,1.9,0,1,0,0,0);robot2(8.3,0.8,0,1,0,0,0)"
+    cell = tmp_path / "cell.toml"
+    cell.write_text(
+        f'extends = "{TINY}"\nname = "hw_part"\n\n[hardware]\ncell = "hwpart"\nlisten = ["tcp/127.0.0.1:0"]\n\n'
+        '[hardware.tracker]\nsystem = "mock"\nhost = "localhost"\n'
+        'bodies = { part = "lshape", r1 = "robot1", r2 = "robot2" }\n'
+        f'options = {{ rigid_bodies = "{mock}" }}\n'
+    )
+    out = tmp_path / "calibrated.toml"
+    args = ["calibrate", str(cell), "--part", "--at", "9.28", "1.62", "2", "--backend", "hardware", "--out", str(out)]
+    proc = subprocess.run(
+        [sys.executable, "-m", "tandem.cli", *args, "--json"], capture_output=True, text=True, check=False
+    )
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert report["frames"] > 100
+    c, s = math.cos(math.radians(2.0)), math.sin(math.radians(2.0))
+    dx, dy = 9.3 - 9.28, 1.6 - 1.62
+    assert report["marker"] == pytest.approx([c * dx + s * dy, -s * dx + c * dy, -2.0], abs=1e-6)
+    assert load_scenario(out).calibration_of("part").marker == pytest.approx(
+        (report["marker"][0], report["marker"][1], math.radians(-2.0))
+    )
+    # A robot whose base is not plugged into this machine is refused, saying where to calibrate it.
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tandem.cli",
+            "calibrate",
+            str(cell),
+            "--robot",
+            "r1",
+            "--backend",
+            "hardware",
+            "--out",
+            str(tmp_path / "r1.toml"),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert "robot 'r1' has no serial port in [hardware].ports" in proc.stderr
+    assert not (tmp_path / "r1.toml").exists()
