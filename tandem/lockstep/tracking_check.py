@@ -102,6 +102,59 @@ def _onset(times: F64, along: F64, accel: float, speed: float) -> float:
     return best_t
 
 
+def skew_schedules(
+    scenario: Scenario,
+    starts: tuple[tuple[float, float, float], ...],
+    t0_ns: int,
+    speed_m_s: float = 0.1,
+    hold_s: float = 1.0,
+    length_m: float = 0.4,
+) -> tuple[Schedule, ...]:
+    """Each robot holds where it stands (`starts`, axle poses) for `hold_s` from `t0_ns`, then drives `length_m`
+    straight ahead at `speed_m_s`: one common start, as a primitive's robots have."""
+    accel = scenario.control.accel_m_s2
+    move_s = length_m / speed_m_s + speed_m_s / accel
+    return tuple(
+        Schedule(
+            rid,
+            "skew",
+            length_m,
+            t0_ns,
+            (
+                Segment(SegmentKind.HOLD, 0.0, hold_s, x, y, heading_rad=th),
+                Segment(
+                    SegmentKind.LINE,
+                    hold_s,
+                    move_s,
+                    x,
+                    y,
+                    heading_rad=th,
+                    length_m=length_m,
+                    speed_m_s=speed_m_s,
+                    accel_m_s2=accel,
+                ),
+            ),
+        )
+        for rid, (x, y, th) in zip(scenario.robot_ids, starts, strict=True)
+    )
+
+
+def skew_from_tracks(
+    tracks: tuple[list[tuple[float, float]], ...], accel_m_s2: float, speed_m_s: float = 0.1, hold_s: float = 1.0
+) -> StartSkew:
+    """The skew from each robot's track, (time after the common start [s], distance along its line [m]): each
+    onset fitted from half a second before its motion was due."""
+    onsets = []
+    for track in tracks:
+        arr = np.array([p for p in track if p[0] >= hold_s - 0.5])
+        if len(arr) < 10:
+            msg = f"too few tracked poses around the start ({len(arr)}) to fit an onset"
+            raise ValueError(msg)
+        onsets.append(_onset(arr[:, 0], arr[:, 1], accel_m_s2, speed_m_s) - hold_s)
+    skew = abs(onsets[1] - onsets[0])
+    return StartSkew((onsets[0], onsets[1]), skew, speed_m_s, skew * speed_m_s)
+
+
 def start_skew(scenario: Scenario, seed: int, speed_m_s: float = 0.1, hold_s: float = 1.0) -> StartSkew:
     """Both robots, side by side and 1 m apart, drive 0.4 m straight ahead on one schedule start (the part away)
     in the simulated cell of `seed`; each one's onset is fitted to the tracker's poses of it."""
@@ -115,30 +168,8 @@ def start_skew(scenario: Scenario, seed: int, speed_m_s: float = 0.1, hold_s: fl
     length = 0.4
     move_s = length / speed_m_s + speed_m_s / accel
     t0 = world.t_ns
-    schedules = tuple(
-        Schedule(
-            rid,
-            "skew",
-            length,
-            t0,
-            (
-                Segment(SegmentKind.HOLD, 0.0, hold_s, x, y, heading_rad=0.0),
-                Segment(
-                    SegmentKind.LINE,
-                    hold_s,
-                    move_s,
-                    x,
-                    y,
-                    heading_rad=0.0,
-                    length_m=length,
-                    speed_m_s=speed_m_s,
-                    accel_m_s2=accel,
-                ),
-            ),
-        )
-        for rid, (x, y, _) in zip(scenario.robot_ids, starts, strict=True)
-    )
-    seen: list[list[tuple[float, float]]] = [[], []]
+    schedules = skew_schedules(scenario, starts, t0, speed_m_s, hold_s, length)
+    seen: tuple[list[tuple[float, float]], ...] = ([], [])
     end = t0 + round((hold_s + 0.5 * move_s) * NS)
     while world.t_ns < end:
         loop.tick(schedules)
@@ -147,9 +178,4 @@ def start_skew(scenario: Scenario, seed: int, speed_m_s: float = 0.1, hold_s: fl
             est = loop.estimator.newest_pose(rid, t)
             if est is not None:
                 seen[j].append(((t - t0) / NS, est[0]))
-    onsets = []
-    for j in range(2):
-        arr = np.array([p for p in seen[j] if p[0] >= hold_s - 0.5])
-        onsets.append(_onset(arr[:, 0], arr[:, 1], accel, speed_m_s) - hold_s)
-    skew = abs(onsets[1] - onsets[0])
-    return StartSkew((onsets[0], onsets[1]), skew, speed_m_s, skew * speed_m_s)
+    return skew_from_tracks(seen, accel, speed_m_s, hold_s)

@@ -8,13 +8,16 @@ machine publishes the frames). Then:
   open-loop wheel speeds), and holds each piece of the pattern at the control rate, the driver's quantised
   speeds and the base's tracked poses stamped on one clock, homing the base on the tracked poses between pieces.
   The base is stopped if it leaves its free disk, if the tracker loses it, and on every way out;
-- `sight_part_on_bus`: it averages the tracker's poses of the part, lying where the user says.
+- `sight_part_on_bus`: it averages the tracker's poses of the part, lying where the user says;
+- `measure_skew`: it starts the robots' daemons as a run does and gives them one common start, and times each
+  robot's onset from the tracker (what E_d bounds).
 
 The recordings are fitted as the simulated cell's are (`estimator.base_calibration`).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
@@ -28,12 +31,17 @@ import numpy as np
 from drivers.base import DifferentialBase
 from drivers.registry import base_class
 from estimator.base_calibration import HOME, Recording, Segment, home_segments
-from messages.keys import PART_BODY, TRACKER, CellKeys
+from estimator.cell_estimator import CellEstimator, filter_limits, marker_offsets
+from geometry.units import NS
+from messages.keys import OPERATOR, PART_BODY, TRACKER, CellKeys
+from messages.runtime import EStop
 from messages.scenario import Scenario
 from messages.tracker import TrackerFrame
+from tandem.bus.config_digest import serve_scenario_digest
 from tandem.bus.security import cell_identities
 from tandem.bus.session import Bus, router
-from tandem.run.hardware import HARDWARE_TRACKING_TIMEOUT_S, bus_plan, tracker_command
+from tandem.lockstep.tracking_check import StartSkew, skew_from_tracks, skew_schedules
+from tandem.run.hardware import HARDWARE_TRACKING_TIMEOUT_S, HardwareBackend, bus_plan, tracker_command
 from tandem.run.host import Children, credentials_removed, sigterm_as_interrupt
 
 FIRST_POSE_TIMEOUT_S = 10.0
@@ -249,3 +257,112 @@ def sight_part_on_bus(bus: Bus, keys: CellKeys, seconds: float = 2.0) -> tuple[t
     arr = np.array(poses)
     theta = math.atan2(float(np.mean(np.sin(arr[:, 2]))), float(np.mean(np.cos(arr[:, 2]))))
     return (float(np.mean(arr[:, 0])), float(np.mean(arr[:, 1])), theta), len(poses)
+
+
+def measure_skew(
+    scenario: Scenario,
+    scenario_path: Path,
+    overrides: Sequence[str],
+    keys_dir: Path | None,
+    insecure: bool,
+    on_bus: Callable[[Bus, CellKeys], None] | None = None,
+    speed_m_s: float = 0.1,
+    hold_s: float = 1.0,
+    watch_s: float = 1.5,
+    start_timeout_s: float = 60.0,
+) -> StartSkew:
+    """The cell's start skew: both robots' daemons, as a run starts them, get one common start and drive a short
+    straight ahead from where they stand; each onset is fitted to the tracker's poses (cell clock).
+
+    This process serves the scenario's digest and the coordinator's token, as a run's coordinator, so the
+    daemons take the schedules; it watches `watch_s` of motion after the common start, then e-stops both.
+    Each robot needs about `speed_m_s × watch_s` + 0.1 m free ahead of it.
+
+    Raises:
+        ValueError: the scenario has no `[hardware]` section.
+        SecurityError: the bus cannot be secured as asked.
+        CalibrationAbortedError: a daemon never confirmed the scenario, or the tracker lost a robot.
+    """
+    hw = scenario.hardware
+    if hw is None:
+        msg = f"scenario {scenario.name!r} has no [hardware] section (cell, ports, listen, tracker)"
+        raise ValueError(msg)
+    robots = scenario.robot_ids
+    keys = CellKeys(hw.cell)
+    plan = bus_plan(hw.listen, keys, keys_dir, insecure, cell_identities(robots))
+    children = Children(plan.child_env)
+    estimator = CellEstimator(robots, filter_limits(scenario), marker_offsets(scenario))
+    cond = threading.Condition()
+    newest_t = [0]
+    alive: set[str] = set()
+    tracks: dict[str, list[tuple[int, float, float]]] = {r: [] for r in robots}
+
+    def on_frame(frame: TrackerFrame) -> None:
+        with cond:
+            estimator.update(frame)
+            newest_t[0] = max(newest_t[0], frame.t_ns)
+            for rid in robots:
+                pose = estimator.newest_pose(rid, frame.t_ns)
+                if pose is not None and frame.get(rid) is not None:
+                    tracks[rid].append((frame.t_ns, pose[0], pose[1]))
+            cond.notify_all()
+
+    def on_token(rid: str, _key: str, alive_now: bool) -> None:
+        with cond:
+            if alive_now:
+                alive.add(rid)
+            cond.notify_all()
+
+    def wait(ready: Callable[[], bool], timeout_s: float) -> bool:
+        with cond:
+            return cond.wait_for(ready, timeout_s)
+
+    with (
+        credentials_removed(plan.credentials),
+        sigterm_as_interrupt(),
+        router(plan.listen, security=plan.router) as bus,
+    ):
+        connect = [loc for loc in bus.locators() if "127.0.0.1" in loc] or bus.locators()
+        bus.subscribe(keys.tracker_frame, TrackerFrame, lambda _k, f: on_frame(f))
+        for rid in robots:
+            bus.watch_liveliness(keys.robot(rid, "alive"), functools.partial(on_token, rid))
+        digest = serve_scenario_digest(bus, keys, scenario)
+        bus.declare_token(keys.coordinator_alive)
+        try:
+            HardwareBackend(scenario, scenario_path, overrides, "warning").start(children, connect)
+            if on_bus is not None:
+                on_bus(bus, keys)
+            if not wait(lambda: alive >= set(robots), start_timeout_s):
+                missing = ", ".join(sorted(set(robots) - alive))
+                msg = f"the daemon of {missing} never confirmed the scenario in {start_timeout_s:g} s"
+                raise CalibrationAbortedError(msg)
+            if not wait(lambda: all(tracks[r] for r in robots), FIRST_POSE_TIMEOUT_S):
+                msg = f"the tracker sent no pose of {' and '.join(r for r in robots if not tracks[r])}"
+                raise CalibrationAbortedError(msg)
+            with cond:
+                t_now = newest_t[0]
+                starts = []
+                for rid in robots:
+                    pose = estimator.newest_pose(rid, t_now)
+                    assert pose is not None
+                    starts.append((pose[0], pose[1], pose[2]))
+            t0 = t_now + round(1.0 * NS)  # time for both schedules to arrive
+            for schedule in skew_schedules(scenario, tuple(starts), t0, speed_m_s, hold_s):
+                bus.publish(keys.robot(schedule.robot, "schedule"), schedule)
+            end = t0 + round((hold_s + watch_s) * NS)
+            if not wait(lambda: newest_t[0] >= end, 5.0 + 2.0 * (hold_s + watch_s)):
+                msg = "the tracker stopped before the motion was watched"
+                raise CalibrationAbortedError(msg)
+        finally:
+            bus.publish(keys.estop_from(OPERATOR), EStop(0, OPERATOR, "tandem calibrate --skew: measured"))
+            time.sleep(0.2)
+            children.stop()
+            digest.stop()
+    along: list[list[tuple[float, float]]] = []
+    for rid, (x0, y0, th0) in zip(robots, starts, strict=True):
+        c, s = math.cos(th0), math.sin(th0)
+        along.append([((t - t0) / NS, (x - x0) * c + (y - y0) * s) for t, x, y in tracks[rid] if t <= end])
+    try:
+        return skew_from_tracks(tuple(along), scenario.control.accel_m_s2, speed_m_s, hold_s)
+    except ValueError as err:
+        raise CalibrationAbortedError(str(err)) from err

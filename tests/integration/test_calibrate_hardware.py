@@ -15,6 +15,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -50,45 +51,70 @@ class Clock:
         time.sleep(seconds / SPEEDUP)
 
 
-class KinematicTracker(threading.Thread):
-    """The world and its tracker: the base moved by its commanded wheel speeds, its marker published late."""
+@dataclass(frozen=True)
+class BaseTruth:
+    """What the test's world does with a base: wheel scales, wheel base, marker (x, y, θ), tracker latency."""
 
-    def __init__(self, emulator: Create2Emulator, bus: Bus, keys: CellKeys, clock: Clock, accel_m_s2: float) -> None:
+    left_scale: float = 1.0
+    right_scale: float = 1.0
+    wheel_base_m: float = 0.235
+    marker: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    latency_s: float = 0.0
+
+
+ERRORS = BaseTruth(TRUTH["left_scale"], TRUTH["right_scale"], TRUTH["wheel_base_m"], MARKER, TRUTH["latency_s"])
+
+
+class KinematicTracker(threading.Thread):
+    """The world and its tracker: each base moved by its commanded wheel speeds, its marker published late."""
+
+    def __init__(
+        self,
+        bases: dict[str, tuple[Create2Emulator, BaseTruth, tuple[float, float, float]]],
+        bus: Bus,
+        keys: CellKeys,
+        clock: Clock,
+        accel_m_s2: float,
+        step_s: float = 0.005,
+    ) -> None:
         super().__init__(daemon=True)
-        self.emulator, self.bus, self.keys, self.clock, self.accel = emulator, bus, keys, clock, accel_m_s2
-        self.pose = [1.0, 1.0, 0.3]
-        self.speeds = [0.0, 0.0]
+        self.bases, self.bus, self.keys, self.clock, self.accel, self.step = bases, bus, keys, clock, accel_m_s2, step_s
+        self.poses = {rid: list(start) for rid, (_e, _t, start) in bases.items()}
+        self.speeds = {rid: [0.0, 0.0] for rid in bases}
         self.stop = threading.Event()
 
     def run(self) -> None:
-        pending: list[tuple[float, tuple[float, float, float]]] = []
+        pending: list[tuple[float, BodyPose]] = []
         last = self.clock()
         seq = 0
+        latency = max(t.latency_s for _e, t, _s in self.bases.values())
         while not self.stop.is_set():
-            self.clock.sleep(0.005)
+            self.clock.sleep(self.step)
             now = self.clock()
             dt, last = now - last, now
-            left_cmd, right_cmd = (v / 1000.0 for v in self.emulator.wheel_speeds_mm_s)
-            targets = (TRUTH["left_scale"] * left_cmd, TRUTH["right_scale"] * right_cmd)
-            for j, target in enumerate(targets):
-                step = self.accel * dt
-                self.speeds[j] += max(-step, min(step, target - self.speeds[j]))
-            v = 0.5 * (self.speeds[0] + self.speeds[1])
-            w = (self.speeds[1] - self.speeds[0]) / TRUTH["wheel_base_m"]
-            x, y, th = self.pose
-            self.pose = [
-                x + v * math.cos(th + 0.5 * w * dt) * dt,
-                y + v * math.sin(th + 0.5 * w * dt) * dt,
-                th + w * dt,
-            ]
-            mx, my, mth = MARKER
-            x, y, th = self.pose
-            marker = (x + math.cos(th) * mx - math.sin(th) * my, y + math.sin(th) * mx + math.cos(th) * my, th + mth)
-            pending.append((now, marker))
-            while pending and pending[0][0] <= now - TRUTH["latency_s"]:
-                captured, (px, py, pth) = pending.pop(0)
+            for rid, (emulator, truth, _start) in self.bases.items():
+                left_cmd, right_cmd = (v / 1000.0 for v in emulator.wheel_speeds_mm_s)
+                speeds = self.speeds[rid]
+                for j, target in enumerate((truth.left_scale * left_cmd, truth.right_scale * right_cmd)):
+                    step = self.accel * dt
+                    speeds[j] += max(-step, min(step, target - speeds[j]))
+                v = 0.5 * (speeds[0] + speeds[1])
+                w = (speeds[1] - speeds[0]) / truth.wheel_base_m
+                x, y, th = self.poses[rid]
+                x, y, th = (
+                    x + v * math.cos(th + 0.5 * w * dt) * dt,
+                    y + v * math.sin(th + 0.5 * w * dt) * dt,
+                    th + w * dt,
+                )
+                self.poses[rid] = [x, y, th]
+                mx, my, mth = truth.marker
+                mark = (x + math.cos(th) * mx - math.sin(th) * my, y + math.sin(th) * mx + math.cos(th) * my, th + mth)
+                pending.append((now, BodyPose(rid, mark[0], mark[1], math.remainder(mark[2], 2 * math.pi))))
+            due = [p for p in pending if p[0] <= now - latency]
+            pending = pending[len(due) :]
+            for captured in sorted({t for t, _b in due}):
                 seq += 1
-                bodies = (BodyPose("r1", px, py, math.remainder(pth, 2 * math.pi)),)
+                bodies = tuple(b for t, b in due if t == captured)
                 self.bus.publish(self.keys.tracker_frame, TrackerFrame(round(captured * 1e9), seq, bodies))
 
 
@@ -106,7 +132,8 @@ def test_the_hardware_drive_and_the_fit_find_the_bases_errors(tmp_path: Path) ->
         tracker: list[KinematicTracker] = []
 
         def start_tracker(bus: Bus, keys: CellKeys) -> None:
-            tracker.append(KinematicTracker(base, bus, keys, clock, scenario.base.wheel_accel_max_m_s2))
+            bases = {"r1": (base, ERRORS, (1.0, 1.0, 0.3))}
+            tracker.append(KinematicTracker(bases, bus, keys, clock, scenario.base.wheel_accel_max_m_s2))
             tracker[0].start()
 
         def driver(port: str) -> Create2Driver:
@@ -186,3 +213,54 @@ def test_the_parts_marker_on_hardware_is_the_tracked_pose_seen_from_where_the_pa
     assert proc.returncode == 2
     assert "robot 'r1' has no serial port in [hardware].ports" in proc.stderr
     assert not (tmp_path / "r1.toml").exists()
+
+
+class WallClock(Clock):
+    """The wall's own pace: the daemons run on it."""
+
+    def __call__(self) -> float:
+        return time.monotonic()
+
+    def sleep(self, seconds: float) -> None:
+        time.sleep(seconds)
+
+
+def test_the_start_skew_on_hardware_comes_from_both_daemons_and_the_tracker(tmp_path: Path) -> None:
+    """Both daemons started as a run starts them, on two pty emulators, one common start: each robot's onset is
+    fitted to the test tracker's poses (100 Hz, 10 ms late), and the skew is within a control period."""
+    from tandem.run.calibration_hw import measure_skew
+
+    clock = WallClock()
+    with Create2Emulator() as b1, Create2Emulator() as b2:
+        cell = tmp_path / "cell.toml"
+        cell.write_text(
+            f'extends = "{TINY}"\nname = "hw_skew"\n\n[hardware]\ncell = "hwskew"\n'
+            f'ports = {{ r1 = "{b1.port}", r2 = "{b2.port}" }}\nlisten = ["tcp/127.0.0.1:0"]\n'
+        )
+        scenario = load_scenario(cell)
+        tracker: list[KinematicTracker] = []
+        late = BaseTruth(latency_s=0.01)
+
+        def start_tracker(bus: Bus, keys: CellKeys) -> None:
+            bases = {"r1": (b1, late, (8.3, 1.9, math.pi)), "r2": (b2, late, (8.3, 0.8, math.pi))}
+            accel = scenario.base.wheel_accel_max_m_s2
+            tracker.append(KinematicTracker(bases, bus, keys, clock, accel, step_s=0.01))
+            tracker[0].start()
+
+        try:
+            skew = measure_skew(scenario, cell, [], None, False, start_tracker)
+        finally:
+            for t in tracker:
+                t.stop.set()
+        assert b1.wheel_speeds_mm_s == (0, 0)  # the e-stop after the measurement
+        assert b2.wheel_speeds_mm_s == (0, 0)
+        moved = [
+            math.hypot(p[0] - x, p[1] - y)
+            for p, x, y in zip(tracker[0].poses.values(), (8.3, 8.3), (1.9, 0.8), strict=True)
+        ]
+    assert all(0.05 < m < 0.3 for m in moved), moved
+    period = 1.0 / scenario.control.rate_hz
+    # Each onset within a control period and the tracker's latency of the common start; the two within a period.
+    assert all(-0.02 < t < period + 0.06 for t in skew.onsets_s), skew
+    assert skew.skew_s <= period + 0.005
+    assert skew.lead_m < scenario.errors.E_d_m

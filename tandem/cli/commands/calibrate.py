@@ -393,13 +393,23 @@ def _write(out: Path, text: str) -> None:
 
 def _skew(args: argparse.Namespace, scenario: Scenario) -> int:
     """`--skew`: how far apart the robots start a common motion, against the E_d the model allows for it."""
-    if args.backend == "hardware":
-        raise UsageError("--backend hardware: the skew drive on real bases is not implemented yet (use --backend sim)")
     if args.out is not None or args.at is not None:
         raise UsageError("--skew measures and reports; it writes no scenario and takes no --out or --at")
-    from tandem.lockstep.tracking_check import start_skew
+    _backend_options(args, scenario if args.backend == "hardware" else None)
+    if args.backend == "hardware":
+        from tandem.run.calibration_hw import CalibrationAbortedError, measure_skew
 
-    skew = start_skew(scenario, args.seed)
+        try:
+            skew = measure_skew(scenario, scenario_path(args), args.overrides, args.keys, args.insecure)
+        except CalibrationAbortedError as err:
+            raise UsageError(f"--skew: {err}") from err
+        assert scenario.hardware is not None
+        where = f"cell {scenario.hardware.cell!r}"
+    else:
+        from tandem.lockstep.tracking_check import start_skew
+
+        skew = start_skew(scenario, args.seed)
+        where = f"simulated cell, seed {args.seed}"
     e_d = scenario.errors.E_d_m
     ok = skew.lead_m <= e_d
     if args.json:
@@ -407,7 +417,7 @@ def _skew(args: argparse.Namespace, scenario: Scenario) -> int:
             {
                 "scenario": scenario.name,
                 "backend": args.backend,
-                "seed": args.seed,
+                "seed": args.seed if args.backend == "sim" else None,
                 "onsets_ms": [1e3 * t for t in skew.onsets_s],
                 "skew_ms": 1e3 * skew.skew_s,
                 "speed_m_s": skew.speed_m_s,
@@ -419,7 +429,7 @@ def _skew(args: argparse.Namespace, scenario: Scenario) -> int:
     else:
         r1, r2 = scenario.robot_ids
         print(
-            f"Start skew of {scenario.name} (simulated cell, seed {args.seed}): {r1} began "
+            f"Start skew of {scenario.name} ({where}): {r1} began "
             f"{1e3 * skew.onsets_s[0]:.0f} ms, {r2} {1e3 * skew.onsets_s[1]:.0f} ms after the common start: skew "
             f"{1e3 * skew.skew_s:.0f} ms, a lead of {1e3 * skew.lead_m:.1f} mm at {skew.speed_m_s:g} m/s, "
             + ("within" if ok else "BEYOND")
