@@ -465,6 +465,25 @@ def scenario_as_measured(args: argparse.Namespace) -> Scenario:
     return replace(scenario, errors=errors) if notes else scenario
 
 
+def measured_overrides(scenario: Scenario) -> list[str]:
+    """The `--set` values that widen `scenario`'s E_t, E_θ, E_v to what its `[calibration]` measured (each
+    widening warned on stderr, as `scenario_as_measured`): for commands whose child processes load the scenario
+    from its file (`tandem trials --cell runtime`), so they run on the same bounds."""
+    from planner.uncertainty import measured_errors
+
+    errors, notes = measured_errors(scenario)
+    for note in notes:
+        print(f"tandem: warning: {note}", file=sys.stderr)
+    e, out = scenario.errors, []
+    if errors.E_t_m != e.E_t_m:
+        out.append(f"errors.E_t_m={errors.E_t_m!r}")
+    if errors.E_theta_rad != e.E_theta_rad:
+        out.append(f"errors.E_theta_deg={math.degrees(errors.E_theta_rad)!r}")
+    if errors.E_v_m_s != e.E_v_m_s:
+        out.append(f"errors.E_v_m_s={errors.E_v_m_s!r}")
+    return out
+
+
 def _finite(value: Any) -> Any:
     """JSON has no inf or NaN: write them as null."""
     if isinstance(value, float) and not math.isfinite(value):

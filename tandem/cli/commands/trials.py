@@ -28,6 +28,7 @@ from tandem.cli.options import (
     add_work_options,
     emit_json,
     figure_file,
+    measured_overrides,
     non_negative_int,
     positive_number,
     sample_count,
@@ -162,7 +163,10 @@ def run(args: argparse.Namespace) -> int:
         UsageError: `--cell runtime` with `--png` (its trajectories stay in the runs' processes) or `--cluster`.
     """
     path = scenario_path(args)
-    scenario = load_scenario(path, args.overrides)
+    # A calibrated cell's residuals widen the uncertainty the trials draw from, as verify's and synthesize's
+    # proofs do: the trials are then of the cell as measured (every run, lockstep or runtime, gets the bounds).
+    overrides = [*args.overrides, *measured_overrides(load_scenario(path, args.overrides))]
+    scenario = load_scenario(path, overrides)
     on_runtime = args.cell == RUNTIME
     if on_runtime and (args.png is not None or args.cluster is not None):
         msg = "--cell runtime runs on this machine and keeps no trajectories: no --png, no --cluster"
@@ -173,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
     cores = os.cpu_count() or 1
     # A runtime run keeps about one core busy (its cell, two daemons, the coordinator): one per two cores.
     jobs = args.jobs or min(args.n, max(1, cores // 2) if on_runtime else cores)
-    runtime = (path, tuple(args.overrides), args.speed) if on_runtime else None
+    runtime = (path, tuple(overrides), args.speed) if on_runtime else None
     results = run_all(scenario, model, args.n, args.seed, jobs, not args.json, args.cluster, runtime)
     summary = summarize(results, time.perf_counter() - started)
     summary.update(
