@@ -140,8 +140,13 @@ class CellWatcher:
                 self._lock.wait(min(left, 0.1))
             return True
 
-    def answered(self) -> bool:
-        """Every robot's daemon confirmed or refused the scenario (call under `wait`)."""
+    def answered(self, exited: Callable[[str], int | None]) -> bool:
+        """Every robot's daemon confirmed or refused the scenario, or exited (`exited`: a child's exit status, None
+        while it runs or when it is not this process's); call under `wait`."""
+        for rid in self.robots:
+            code = exited(rid)
+            if rid not in self.digests and code is not None:
+                self.digests[rid] = f"its daemon exited with status {code} before answering"
         return all(r in self.digests for r in self.robots)
 
     def watched_s(self) -> float:
@@ -221,11 +226,21 @@ def check_cell(
         bus.declare_token(keys.coordinator_alive)
         try:
             backend.start(children, connect)
-            watcher.wait(watcher.answered, settings.start_timeout_s)
+
+            def exited(name: str) -> int | None:
+                proc = children.processes.get(name)
+                return None if proc is None else proc.poll()
+
+            # A daemon that exits (a port that does not open, a scenario it refuses) answers nothing: stop waiting.
+            watcher.wait(lambda: watcher.answered(exited), settings.start_timeout_s)
             with watcher._lock:
                 watcher.watching = True
-            # Cell time, not wall: a slowed simulated cell is watched as long as a real one; wall bounds it.
-            watcher.wait(lambda: watcher.watched_s() >= settings.window_s, 5.0 * settings.window_s + 5.0)
+            # Cell time, not wall: a slowed simulated cell is watched as long as a real one; wall bounds it. A
+            # tracker bridge that exited sends nothing more.
+            watcher.wait(
+                lambda: watcher.watched_s() >= settings.window_s or exited("tracker") is not None,
+                5.0 * settings.window_s + 5.0,
+            )
             for seq in range(settings.probes):
                 watcher.probe(seq)
                 time.sleep(settings.probe_period_s)

@@ -279,6 +279,8 @@ def tracker_poses(scenario: Scenario, seen: Observations, limits: CheckLimits) -
             free = bool(checker.disks_free(pose[:, :2], scenario.robot.radius_m)[0])
         if not free:
             problems.append(f"{body} at ({x:.3f}, {y:.3f}) m outside the workspace or on an obstacle")
+    if not where and not problems:
+        problems.append("no poses to check")
     value = "; ".join(problems) if problems else ", ".join(f"{b} ({p[0]:.2f}, {p[1]:.2f})" for b, p in where.items())
     return CheckResult("tracker poses", not problems, value, limit, {"poses": where})
 

@@ -196,3 +196,30 @@ def test_certificates_expired_near_expiry_or_not_yet_valid_fail(scenario: Scenar
     assert "not valid before" in failed(scenario, seen)["credentials"]
     seen.credentials = "passwords"
     assert failed(scenario, seen) == {}
+
+
+def test_a_silent_tracker_fails_every_tracker_check(scenario: Scenario) -> None:
+    seen = healthy(scenario)
+    seen.frames = []
+    bad = failed(scenario, seen)
+    assert [k for k in bad if k.startswith("tracker")] == [
+        "tracker rate",
+        "tracker bodies",
+        "tracker freshness",
+        "tracker poses",
+        "tracker latency",
+    ]
+    assert bad["tracker poses"] == "no poses to check"
+
+
+def test_a_daemon_that_exits_before_answering_ends_the_wait_and_says_so() -> None:
+    from messages.keys import CellKeys
+    from tandem.run.preflight import CellWatcher
+
+    watcher = CellWatcher(None, CellKeys("lab"), ("r1", "r2"))  # type: ignore[arg-type]  # no bus: nothing is sent
+    codes = {"r1": 2, "r2": None}
+    assert not watcher.answered(codes.get)
+    assert watcher.digests == {"r1": "its daemon exited with status 2 before answering"}
+    watcher._on_token("r2", "tandem/lab/robot/r2/alive", True)
+    assert watcher.answered(codes.get)
+    assert watcher.digests["r2"] == ""
