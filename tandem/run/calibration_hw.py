@@ -33,6 +33,7 @@ from drivers.registry import base_class
 from estimator.base_calibration import HOME, Recording, Segment, home_segments
 from estimator.cell_estimator import CellEstimator, filter_limits, marker_offsets
 from geometry.units import NS
+from messages.control import WheelCommand
 from messages.keys import OPERATOR, PART_BODY, TRACKER, CellKeys
 from messages.runtime import EStop
 from messages.scenario import Scenario
@@ -259,6 +260,20 @@ def sight_part_on_bus(bus: Bus, keys: CellKeys, seconds: float = 2.0) -> tuple[t
     return (float(np.mean(arr[:, 0])), float(np.mean(arr[:, 1])), theta), len(poses)
 
 
+@dataclass(frozen=True)
+class HardwareSkew:
+    """The start skew of a real cell.
+
+    Attributes:
+        skew: the onsets fitted to the tracker's poses, their skew and the lead it gives.
+        command_onsets_s: per robot, when its daemon sent its first moving command of the common start, from
+            the commands the daemon reports [s after the motion was due; cell clock]; None when none came.
+    """
+
+    skew: StartSkew
+    command_onsets_s: dict[str, float | None]
+
+
 def measure_skew(
     scenario: Scenario,
     scenario_path: Path,
@@ -270,9 +285,10 @@ def measure_skew(
     hold_s: float = 1.0,
     watch_s: float = 1.5,
     start_timeout_s: float = 60.0,
-) -> StartSkew:
+) -> HardwareSkew:
     """The cell's start skew: both robots' daemons, as a run starts them, get one common start and drive a short
-    straight ahead from where they stand; each onset is fitted to the tracker's poses (cell clock).
+    straight ahead from where they stand; each onset is fitted to the tracker's poses (cell clock), and each
+    daemon's first moving command is timed from the commands it reports.
 
     This process serves the scenario's digest and the coordinator's token, as a run's coordinator, so the
     daemons take the schedules; it watches `watch_s` of motion after the common start, then e-stops both.
@@ -296,6 +312,14 @@ def measure_skew(
     newest_t = [0]
     alive: set[str] = set()
     tracks: dict[str, list[tuple[int, float, float]]] = {r: [] for r in robots}
+    first_move: dict[str, int] = {}
+    common_t0 = [-1]
+
+    def on_command(rid: str, _key: str, cmd: WheelCommand) -> None:
+        moving = cmd.left_m_s != 0.0 or cmd.right_m_s != 0.0
+        with cond:
+            if moving and cmd.schedule_t0_ns == common_t0[0] and rid not in first_move:
+                first_move[rid] = cmd.t_ns
 
     def on_frame(frame: TrackerFrame) -> None:
         with cond:
@@ -326,6 +350,7 @@ def measure_skew(
         bus.subscribe(keys.tracker_frame, TrackerFrame, lambda _k, f: on_frame(f))
         for rid in robots:
             bus.watch_liveliness(keys.robot(rid, "alive"), functools.partial(on_token, rid))
+            bus.subscribe(keys.robot(rid, "cmd"), WheelCommand, functools.partial(on_command, rid))
         digest = serve_scenario_digest(bus, keys, scenario)
         bus.declare_token(keys.coordinator_alive)
         try:
@@ -347,6 +372,8 @@ def measure_skew(
                     assert pose is not None
                     starts.append((pose[0], pose[1], pose[2]))
             t0 = t_now + round(1.0 * NS)  # time for both schedules to arrive
+            with cond:
+                common_t0[0] = t0
             for schedule in skew_schedules(scenario, tuple(starts), t0, speed_m_s, hold_s):
                 bus.publish(keys.robot(schedule.robot, "schedule"), schedule)
             end = t0 + round((hold_s + watch_s) * NS)
@@ -363,6 +390,9 @@ def measure_skew(
         c, s = math.cos(th0), math.sin(th0)
         along.append([((t - t0) / NS, (x - x0) * c + (y - y0) * s) for t, x, y in tracks[rid] if t <= end])
     try:
-        return skew_from_tracks(tuple(along), scenario.control.accel_m_s2, speed_m_s, hold_s)
+        skew = skew_from_tracks(tuple(along), scenario.control.accel_m_s2, speed_m_s, hold_s)
     except ValueError as err:
         raise CalibrationAbortedError(str(err)) from err
+    due = t0 + round(hold_s * NS)
+    commands = {rid: (first_move[rid] - due) / NS if rid in first_move else None for rid in robots}
+    return HardwareSkew(skew, commands)

@@ -248,7 +248,7 @@ def test_the_start_skew_on_hardware_comes_from_both_daemons_and_the_tracker(tmp_
             tracker[0].start()
 
         try:
-            skew = measure_skew(scenario, cell, [], None, False, start_tracker)
+            measured = measure_skew(scenario, cell, [], None, False, start_tracker)
         finally:
             for t in tracker:
                 t.stop.set()
@@ -259,7 +259,10 @@ def test_the_start_skew_on_hardware_comes_from_both_daemons_and_the_tracker(tmp_
             for p, x, y in zip(tracker[0].poses.values(), (8.3, 8.3), (1.9, 0.8), strict=True)
         ]
     assert all(0.05 < m < 0.3 for m in moved), moved
+    skew = measured.skew
     period = 1.0 / scenario.control.rate_hz
+    # Each daemon's first moving command within a control period of when the motion was due (cell clock).
+    assert all(t is not None and 0.0 <= t <= period + 1e-9 for t in measured.command_onsets_s.values()), measured
     # Each onset within a control period and the tracker's latency of the common start; the two within a period.
     assert all(-0.02 < t < period + 0.06 for t in skew.onsets_s), skew
     assert skew.skew_s <= period + 0.005

@@ -400,9 +400,10 @@ def _skew(args: argparse.Namespace, scenario: Scenario) -> int:
         from tandem.run.calibration_hw import CalibrationAbortedError, measure_skew
 
         try:
-            skew = measure_skew(scenario, scenario_path(args), args.overrides, args.keys, args.insecure)
+            measured = measure_skew(scenario, scenario_path(args), args.overrides, args.keys, args.insecure)
         except CalibrationAbortedError as err:
             raise UsageError(f"--skew: {err}") from err
+        skew, commands = measured.skew, measured.command_onsets_s
         assert scenario.hardware is not None
         where = f"cell {scenario.hardware.cell!r}"
     else:
@@ -410,6 +411,7 @@ def _skew(args: argparse.Namespace, scenario: Scenario) -> int:
 
         skew = start_skew(scenario, args.seed)
         where = f"simulated cell, seed {args.seed}"
+        commands = {}
     e_d = scenario.errors.E_d_m
     ok = skew.lead_m <= e_d
     if args.json:
@@ -424,6 +426,7 @@ def _skew(args: argparse.Namespace, scenario: Scenario) -> int:
                 "lead_m": skew.lead_m,
                 "E_d_m": e_d,
                 "within_E_d": ok,
+                "command_onsets_ms": {r: None if t is None else 1e3 * t for r, t in commands.items()} or None,
             }
         )
     else:
@@ -435,4 +438,7 @@ def _skew(args: argparse.Namespace, scenario: Scenario) -> int:
             + ("within" if ok else "BEYOND")
             + f" the model's E_d = {1e3 * e_d:g} mm"
         )
+        if commands:
+            sent = ", ".join(f"{r} {'none' if t is None else f'{1e3 * t:+.0f} ms'}" for r, t in commands.items())
+            print(f"  first moving command of each daemon, after the motion was due: {sent}")
     return 0 if ok else 1
