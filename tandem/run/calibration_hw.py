@@ -39,11 +39,10 @@ from messages.runtime import EStop
 from messages.scenario import Scenario
 from messages.tracker import TrackerFrame
 from tandem.bus.config_digest import serve_scenario_digest
-from tandem.bus.security import cell_identities
-from tandem.bus.session import Bus, router
+from tandem.bus.session import Bus
 from tandem.lockstep.tracking_check import StartSkew, skew_from_tracks, skew_schedules
-from tandem.run.hardware import HARDWARE_TRACKING_TIMEOUT_S, HardwareBackend, bus_plan, tracker_command
-from tandem.run.host import Children, credentials_removed, sigterm_as_interrupt
+from tandem.run.hardware import HARDWARE_TRACKING_TIMEOUT_S, HardwareBackend, hardware_cell, tracker_command
+from tandem.run.host import Children, hosted_bus
 
 FIRST_POSE_TIMEOUT_S = 10.0
 """How long to wait for the tracker's first pose of the body [s of wall]."""
@@ -104,19 +103,9 @@ def hardware_bus(
         ValueError: the scenario has no `[hardware]` section.
         SecurityError: the bus cannot be secured as asked.
     """
-    hw = scenario.hardware
-    if hw is None:
-        msg = f"scenario {scenario.name!r} has no [hardware] section (cell, ports, listen, tracker)"
-        raise ValueError(msg)
-    keys = CellKeys(hw.cell)
-    plan = bus_plan(hw.listen, keys, keys_dir, insecure, cell_identities(scenario.robot_ids))
+    hw, keys, plan = hardware_cell(scenario, keys_dir, insecure)
     children = Children(plan.child_env)
-    with (
-        credentials_removed(plan.credentials),
-        sigterm_as_interrupt(),
-        router(plan.listen, security=plan.router) as bus,
-    ):
-        connect = [loc for loc in bus.locators() if "127.0.0.1" in loc] or bus.locators()
+    with hosted_bus(plan) as (bus, connect):
         try:
             if hw.tracker is not None:
                 children.start("tracker", tracker_command(hw, connect), TRACKER, infrastructure=True)
@@ -299,13 +288,8 @@ def measure_skew(
         SecurityError: the bus cannot be secured as asked.
         CalibrationAbortedError: a daemon never confirmed the scenario, or the tracker lost a robot.
     """
-    hw = scenario.hardware
-    if hw is None:
-        msg = f"scenario {scenario.name!r} has no [hardware] section (cell, ports, listen, tracker)"
-        raise ValueError(msg)
     robots = scenario.robot_ids
-    keys = CellKeys(hw.cell)
-    plan = bus_plan(hw.listen, keys, keys_dir, insecure, cell_identities(robots))
+    _hw, keys, plan = hardware_cell(scenario, keys_dir, insecure)
     children = Children(plan.child_env)
     estimator = CellEstimator(robots, filter_limits(scenario), marker_offsets(scenario))
     cond = threading.Condition()
@@ -341,12 +325,7 @@ def measure_skew(
         with cond:
             return cond.wait_for(ready, timeout_s)
 
-    with (
-        credentials_removed(plan.credentials),
-        sigterm_as_interrupt(),
-        router(plan.listen, security=plan.router) as bus,
-    ):
-        connect = [loc for loc in bus.locators() if "127.0.0.1" in loc] or bus.locators()
+    with hosted_bus(plan) as (bus, connect):
         bus.subscribe(keys.tracker_frame, TrackerFrame, lambda _k, f: on_frame(f))
         for rid in robots:
             bus.watch_liveliness(keys.robot(rid, "alive"), functools.partial(on_token, rid))

@@ -144,6 +144,21 @@ class HardwareBackend:
         return Truth(result.sensed_final if result.sensed_final is not None else (nan, nan, nan))
 
 
+def hardware_cell(scenario: Scenario, keys_dir: Path | None, insecure: bool) -> tuple[HardwareSpec, CellKeys, BusPlan]:
+    """The scenario's `[hardware]` cell, its keys and its bus plan (`bus_plan`, for the scenario's identities).
+
+    Raises:
+        ValueError: the scenario has no `[hardware]` section.
+        SecurityError: the bus cannot be secured as asked.
+    """
+    hw = scenario.hardware
+    if hw is None:
+        msg = f"scenario {scenario.name!r} has no [hardware] section (cell, ports, listen, tracker)"
+        raise ValueError(msg)
+    keys = CellKeys(hw.cell)
+    return hw, keys, bus_plan(hw.listen, keys, keys_dir, insecure, cell_identities(scenario.robot_ids))
+
+
 def check_hardware(
     scenario: Scenario,
     scenario_path: Path,
@@ -160,12 +175,7 @@ def check_hardware(
         ValueError: the scenario has no `[hardware]` section.
         SecurityError: the bus cannot be secured as asked (`bus_plan`).
     """
-    hw = scenario.hardware
-    if hw is None:
-        msg = f"scenario {scenario.name!r} has no [hardware] section (cell, ports, listen, tracker)"
-        raise ValueError(msg)
-    keys = CellKeys(hw.cell)
-    plan = bus_plan(hw.listen, keys, keys_dir, insecure, cell_identities(scenario.robot_ids))
+    hw, keys, plan = hardware_cell(scenario, keys_dir, insecure)
     backend = HardwareBackend(scenario, scenario_path, overrides, daemon_log_level)
     started = {rid for rid, _port in hw.ports}
     on_board = [rid for rid in scenario.robot_ids if rid not in started]
@@ -195,12 +205,7 @@ def run_hardware(
         ValueError: the scenario has no `[hardware]` section.
         SecurityError: the bus cannot be secured as asked (`bus_plan`).
     """
-    hw = scenario.hardware
-    if hw is None:
-        msg = f"scenario {scenario.name!r} has no [hardware] section (cell, ports, listen, tracker)"
-        raise ValueError(msg)
-    keys = CellKeys(hw.cell)
-    plan = bus_plan(hw.listen, keys, keys_dir, insecure, cell_identities(scenario.robot_ids))
+    _hw, keys, plan = hardware_cell(scenario, keys_dir, insecure)
     backend = HardwareBackend(scenario, scenario_path, overrides, daemon_log_level)
     return host_run(
         scenario,

@@ -342,6 +342,19 @@ def sigterm_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, old)
 
 
+@contextmanager
+def hosted_bus(plan: BusPlan) -> Iterator[tuple[Bus, list[str]]]:
+    """The router of `plan` with its security, and the endpoints this machine's children connect to (loopback
+    when the router also listens there); SIGTERM ends the block as Ctrl-C does, and the plan's per-run
+    credentials are deleted however it ends."""
+    with (
+        credentials_removed(plan.credentials),
+        sigterm_as_interrupt(),
+        router(plan.listen, security=plan.router) as bus,
+    ):
+        yield bus, [loc for loc in bus.locators() if "127.0.0.1" in loc] or bus.locators()
+
+
 def nominal_pushes(scenario: Scenario, model: TaskModel, seed: int) -> tuple[PlannedPush, ...]:
     """The nominal primitive plan the coordinator publishes (a dry run of the tracker along the path)."""
     steps = nominal_plan(scenario, model, seed).steps
@@ -390,13 +403,7 @@ def host_run(
     """
     wall0 = time.monotonic()
     children = Children(bus_plan.child_env)
-    with (
-        credentials_removed(bus_plan.credentials),
-        sigterm_as_interrupt(),
-        router(bus_plan.listen, security=bus_plan.router) as bus,
-    ):
-        # The children run on this machine: they connect over loopback when the router also listens there.
-        connect = [loc for loc in bus.locators() if "127.0.0.1" in loc] or bus.locators()
+    with hosted_bus(bus_plan) as (bus, connect):
         for tap in (recorder, *taps):
             if tap is not None:
                 tap.attach(bus, keys)

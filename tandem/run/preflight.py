@@ -32,8 +32,8 @@ from messages.stop_reason import StopReason
 from messages.tracker import TrackerFrame
 from tandem.bus.certificates import certificate_validity
 from tandem.bus.config_digest import serve_scenario_digest
-from tandem.bus.session import Bus, router
-from tandem.run.host import Backend, BusPlan, Children, credentials_removed, sigterm_as_interrupt
+from tandem.bus.session import Bus
+from tandem.run.host import Backend, BusPlan, Children, hosted_bus
 from tandem.run.preflight_checks import (
     CertificateSeen,
     CheckLimits,
@@ -214,12 +214,7 @@ def check_cell(
     robots = scenario.robot_ids
     children = Children(plan.child_env)
     seen = Observations(window_s=settings.window_s)
-    with (
-        credentials_removed(plan.credentials),
-        sigterm_as_interrupt(),
-        router(plan.listen, security=plan.router) as bus,
-    ):
-        connect = [loc for loc in bus.locators() if "127.0.0.1" in loc] or bus.locators()
+    with hosted_bus(plan) as (bus, connect):
         watcher = CellWatcher(bus, keys, robots)
         watcher.attach()
         digest = serve_scenario_digest(bus, keys, scenario)
