@@ -261,8 +261,11 @@ def test_the_start_skew_on_hardware_comes_from_both_daemons_and_the_tracker(tmp_
     assert all(0.05 < m < 0.3 for m in moved), moved
     skew = measured.skew
     period = 1.0 / scenario.control.rate_hz
-    # Each daemon's first moving command within a control period of when the motion was due (cell clock).
-    assert all(t is not None and 0.0 <= t <= period + 1e-9 for t in measured.command_onsets_s.values()), measured
+    # Each daemon's first moving command at its first tick from when the motion was due (cell clock): the daemons
+    # tick on every 4th frame, and this tracker's frames come every 10-11 ms, so within 4 of its intervals.
+    assert all(t is not None and 0.0 <= t <= 1.2 * period for t in measured.command_onsets_s.values()), measured
+    first = [t for t in measured.command_onsets_s.values() if t is not None]
+    assert abs(first[0] - first[1]) <= period + 0.005  # the same tick (a frame lost on the way: the next one)
     # Each onset within a control period and the tracker's latency of the common start; the two within a period.
     assert all(-0.02 < t < period + 0.06 for t in skew.onsets_s), skew
     assert skew.skew_s <= period + 0.005
