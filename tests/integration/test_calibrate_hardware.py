@@ -9,6 +9,7 @@ Both run on one clock three times as fast as the wall (the pattern's 36 s in 12 
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import subprocess
@@ -82,14 +83,17 @@ class KinematicTracker(threading.Thread):
         self.poses = {rid: list(start) for rid, (_e, _t, start) in bases.items()}
         self.speeds = {rid: [0.0, 0.0] for rid in bases}
         self.stop = threading.Event()
+        self.stamps: list[float] = []  # capture time of each frame published [s]
 
     def run(self) -> None:
         pending: list[tuple[float, BodyPose]] = []
         last = self.clock()
         seq = 0
         latency = max(t.latency_s for _e, t, _s in self.bases.values())
+        next_step = last
         while not self.stop.is_set():
-            self.clock.sleep(self.step)
+            next_step += self.step  # a steady cadence: late steps are followed by early ones
+            self.clock.sleep(max(0.0, next_step - self.clock()))
             now = self.clock()
             dt, last = now - last, now
             for rid, (emulator, truth, _start) in self.bases.items():
@@ -116,6 +120,7 @@ class KinematicTracker(threading.Thread):
                 seq += 1
                 bodies = tuple(b for t, b in due if t == captured)
                 self.bus.publish(self.keys.tracker_frame, TrackerFrame(round(captured * 1e9), seq, bodies))
+                self.stamps.append(captured)
 
 
 def test_the_hardware_drive_and_the_fit_find_the_bases_errors(tmp_path: Path) -> None:
@@ -262,8 +267,10 @@ def test_the_start_skew_on_hardware_comes_from_both_daemons_and_the_tracker(tmp_
     skew = measured.skew
     period = 1.0 / scenario.control.rate_hz
     # Each daemon's first moving command at its first tick from when the motion was due (cell clock): the daemons
-    # tick on every 4th frame, and this tracker's frames come every 10-11 ms, so within 4 of its intervals.
-    assert all(t is not None and 0.0 <= t <= 1.2 * period for t in measured.command_onsets_s.values()), measured
+    # tick on every 4th frame, so within 4 of the tracker's frame intervals (the longest one, on a busy host).
+    stamps = tracker[0].stamps
+    ticks_apart = 4 * max(b - a for a, b in itertools.pairwise(stamps))
+    assert all(t is not None and 0.0 <= t <= ticks_apart for t in measured.command_onsets_s.values()), measured
     first = [t for t in measured.command_onsets_s.values() if t is not None]
     assert abs(first[0] - first[1]) <= period + 0.005  # the same tick (a frame lost on the way: the next one)
     # Each onset within a control period and the tracker's latency of the common start; the two within a period.
