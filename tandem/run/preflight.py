@@ -160,6 +160,19 @@ class CellWatcher:
             self._sent[seq] = sent
         self.bus.publish(self.keys.clock_probe, ClockProbe(seq, sent))
 
+    def set_watching(self, on: bool) -> None:
+        """Keep the frames that arrive from now on (True) or no more (False)."""
+        with self._lock:
+            self.watching = on
+
+    def fill(self, seen: Observations) -> None:
+        """Copy what was heard into `seen`: frames, statuses, digests, clock probes."""
+        with self._lock:
+            seen.frames = list(self.frames)
+            seen.statuses = {r: [s for _t, s in v] for r, v in self.statuses.items()}
+            seen.digests = dict(self.digests)
+            seen.clocks = {r: list(v) for r, v in self.echoes.items()}
+
     def statuses_since(self, robot: str, since_ns: int) -> list[tuple[int, BaseStatus]]:
         """`robot`'s statuses that arrived after `since_ns` [ns; `clock`]."""
         with self._lock:
@@ -182,7 +195,7 @@ def _estop_test(watcher: CellWatcher, robots: Sequence[str], wait_s: float) -> d
     out = {}
     for rid in robots:
         hit = stopped(rid)
-        before = [s for _t, s in watcher.statuses[rid]]
+        before = [s for _t, s in watcher.statuses_since(rid, -1)]
         answering = len(before) > 1 and before[-1].frames > before[0].frames
         if hit is None:
             out[rid] = EStopSeen(True, None, "", answering)
@@ -228,8 +241,7 @@ def check_cell(
 
             # A daemon that exits (a port that does not open, a scenario it refuses) answers nothing: stop waiting.
             watcher.wait(lambda: watcher.answered(exited), settings.start_timeout_s)
-            with watcher._lock:
-                watcher.watching = True
+            watcher.set_watching(True)
             # Cell time, not wall: a slowed simulated cell is watched as long as a real one; wall bounds it. A
             # tracker bridge that exited sends nothing more.
             watcher.wait(
@@ -240,8 +252,7 @@ def check_cell(
                 watcher.probe(seq)
                 time.sleep(settings.probe_period_s)
             time.sleep(0.2)  # the last echoes
-            with watcher._lock:
-                watcher.watching = False
+            watcher.set_watching(False)
             if on_board and not settings.estop_on_board:
                 seen.estops = {r: EStopSeen(False) for r in robots}
             else:
@@ -249,11 +260,7 @@ def check_cell(
         finally:
             children.stop()
             digest.stop()
-    with watcher._lock:
-        seen.frames = list(watcher.frames)
-        seen.statuses = {r: [s for _t, s in v] for r, v in watcher.statuses.items()}
-        seen.digests = dict(watcher.digests)
-        seen.clocks = {r: list(v) for r, v in watcher.echoes.items()}
+    watcher.fill(seen)
     if keys_dir is not None:
         seen.credentials = "certificates"
         seen.certificates = [
