@@ -140,6 +140,7 @@ def drive_base(
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
     tracking_timeout_s: float = HARDWARE_TRACKING_TIMEOUT_S,
+    progress: Callable[[int, int], None] | None = None,
 ) -> HardwareDrive:
     """Drive `robot`'s base through `pattern` on its `[hardware].ports` port while recording its tracked poses.
 
@@ -154,6 +155,7 @@ def drive_base(
         open_driver: opens the base on a port (default: the scenario's protocol, `for_port`).
         clock, sleep: the drive's clock [s] and its sleep (a test runs them faster than real time).
         tracking_timeout_s: no pose of the robot for this long stops the drive, as it stops a daemon [s].
+        progress: called with (pieces driven, pieces in all) after each piece of the pattern.
 
     Raises:
         ValueError: `robot` has no port in `[hardware].ports`.
@@ -207,14 +209,16 @@ def drive_base(
 
     driver.wake()
     try:
-        for segment in pattern:
+        for done, segment in enumerate(pattern, 1):
             if segment is not HOME:
                 hold(segment)
-                continue
-            newest = log.newest()
-            assert newest is not None
-            for seg in home_segments(newest[1], start, scenario.base.wheel_base_m):
-                hold(seg)
+            else:
+                newest = log.newest()
+                assert newest is not None
+                for seg in home_segments(newest[1], start, scenario.base.wheel_base_m):
+                    hold(seg)
+            if progress is not None:
+                progress(done, len(pattern))
         hold(Segment(0.0, 0.0, period, "stop"))
     finally:
         driver.close()  # stops the base, whatever happened

@@ -167,6 +167,7 @@ def check_hardware(
     keys_dir: Path | None = None,
     insecure: bool = False,
     daemon_log_level: str = "warning",
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[CheckResult]:
     """`tandem check --backend hardware`: the daemons of `[hardware].ports` and the tracker bridge started as
     for a run, watched, e-stopped (unless a daemon runs on its robot) and judged.
@@ -180,7 +181,7 @@ def check_hardware(
     started = {rid for rid, _port in hw.ports}
     on_board = [rid for rid in scenario.robot_ids if rid not in started]
     limits = replace(settings.limits, tracking_timeout_s=HARDWARE_TRACKING_TIMEOUT_S)
-    return check_cell(scenario, keys, plan, backend, replace(settings, limits=limits), keys_dir, on_board)
+    return check_cell(scenario, keys, plan, backend, replace(settings, limits=limits), keys_dir, on_board, progress)
 
 
 def run_hardware(

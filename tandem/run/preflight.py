@@ -212,6 +212,7 @@ def check_cell(
     settings: PreflightSettings,
     keys_dir: Path | None = None,
     on_board: Sequence[str] = (),
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[CheckResult]:
     """Start the cell's processes, watch them, press the e-stop, stop them, and judge (the module docstring).
 
@@ -223,7 +224,14 @@ def check_cell(
         settings: windows, timeouts and limits.
         keys_dir: the cell's certificates (judged for validity), if the bus uses them.
         on_board: robots whose daemons run on their robots (not started here).
+        progress: called with (steps done, steps in all) as it goes: started, answered, watched, probed, e-stopped.
     """
+    steps = 5
+
+    def step(done: int) -> None:
+        if progress is not None:
+            progress(done, steps)
+
     robots = scenario.robot_ids
     children = Children(plan.child_env)
     seen = Observations(window_s=settings.window_s)
@@ -234,6 +242,7 @@ def check_cell(
         bus.declare_token(keys.coordinator_alive)
         try:
             backend.start(children, connect)
+            step(1)
 
             def exited(name: str) -> int | None:
                 proc = children.processes.get(name)
@@ -241,6 +250,7 @@ def check_cell(
 
             # A daemon that exits (a port that does not open, a scenario it refuses) answers nothing: stop waiting.
             watcher.wait(lambda: watcher.answered(exited), settings.start_timeout_s)
+            step(2)
             watcher.set_watching(True)
             # Cell time, not wall: a slowed simulated cell is watched as long as a real one; wall bounds it. A
             # tracker bridge that exited sends nothing more.
@@ -248,15 +258,18 @@ def check_cell(
                 lambda: watcher.watched_s() >= settings.window_s or exited("tracker") is not None,
                 5.0 * settings.window_s + 5.0,
             )
+            step(3)
             for seq in range(settings.probes):
                 watcher.probe(seq)
                 time.sleep(settings.probe_period_s)
             time.sleep(0.2)  # the last echoes
             watcher.set_watching(False)
+            step(4)
             if on_board and not settings.estop_on_board:
                 seen.estops = {r: EStopSeen(False) for r in robots}
             else:
                 seen.estops = _estop_test(watcher, robots, settings.estop_wait_s)
+            step(5)
         finally:
             children.stop()
             digest.stop()

@@ -184,6 +184,7 @@ def check_sim(
     cell: str = "sim",
     faults: Sequence[str] = (),
     daemon_log_level: str = "warning",
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[CheckResult]:
     """`tandem check` on the simulated cell (world seeded by `seed`; `faults`: `tandem sim-cell`'s
     `--hide`/`--switch-off`), running on by itself at real-time speed."""
@@ -192,7 +193,8 @@ def check_sim(
         scenario, scenario_path, overrides, seed, 1.0, cell, daemon_log_level, held=False, faults=faults
     )
     limits = replace(settings.limits, tracking_timeout_s=SIM_TRACKING_TIMEOUT_S)
-    return check_cell(scenario, keys, sim_bus_plan(scenario, keys), backend, replace(settings, limits=limits))
+    plan = sim_bus_plan(scenario, keys)
+    return check_cell(scenario, keys, plan, backend, replace(settings, limits=limits), progress=progress)
 
 
 def run_sim(

@@ -35,6 +35,7 @@ from tandem.cli.options import (
     non_negative_int,
     positive_int,
     positive_number,
+    progress_bar,
     scenario_from_args,
     scenario_path,
 )
@@ -238,8 +239,11 @@ def _robot_on_hardware(
 
     started = time.perf_counter()
     try:
-        with hardware_bus(scenario, args.keys, args.insecure) as (bus, keys):
-            drive = drive_base(scenario, args.robot, pattern, bus, keys, args.free_radius_m)
+        with (
+            hardware_bus(scenario, args.keys, args.insecure) as (bus, keys),
+            progress_bar(len(pattern), f"{args.robot} calibration drive", enabled=not args.json) as progress,
+        ):
+            drive = drive_base(scenario, args.robot, pattern, bus, keys, args.free_radius_m, progress=progress)
     except (ValueError, CalibrationAbortedError) as err:
         raise UsageError(f"--robot {args.robot}: {err}") from err
     fit = fit_base(drive.recording, scenario.base.wheel_base_m, scenario.base.wheel_accel_max_m_s2)

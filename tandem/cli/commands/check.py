@@ -11,6 +11,7 @@ are valid and not about to expire. Prints a checklist (✓/✗ and the number be
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -24,6 +25,7 @@ from tandem.cli.options import (
     emit_json,
     non_negative_int,
     positive_number,
+    progress_bar,
     scenario_path,
 )
 from tandem.config.scenario_file import load_scenario
@@ -91,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
         if args.hide or args.switch_off:
             msg = "--hide and --switch-off break the simulated cell (--backend sim)"
             raise UsageError(msg)
-        results = check_hardware_cell(scenario, path, args.overrides, settings, args.keys, args.insecure)
+        with progress_bar(5, "preflight", enabled=not args.json) as progress:
+            results = check_hardware_cell(scenario, path, args.overrides, settings, args.keys, args.insecure, progress)
     else:
         if args.keys is not None or args.insecure:
             msg = "--keys and --insecure are for --backend hardware (a sim cell's bus admits its own processes only)"
@@ -101,7 +104,10 @@ def run(args: argparse.Namespace) -> int:
         faults = [a for body in args.hide for a in ("--hide", body)]
         faults += [a for robot in args.switch_off for a in ("--switch-off", robot)]
         check_fault_names(scenario.robot_ids, args.hide, args.switch_off)
-        results = check_sim(scenario, path, args.overrides, args.seed, settings, args.cell, faults)
+        with progress_bar(5, "preflight", enabled=not args.json) as progress:
+            results = check_sim(
+                scenario, path, args.overrides, args.seed, settings, args.cell, faults, progress=progress
+            )
     print(f"tandem check: {scenario.name} ({args.backend})")
     for line in checklist_lines(results):
         print(line)
@@ -121,6 +127,7 @@ def check_hardware_cell(
     settings: PreflightSettings,
     keys: Path | None,
     insecure: bool,
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[CheckResult]:
     """`--backend hardware`: the scenario's `[hardware]` cell, its bus secured as a run's would be.
 
@@ -135,4 +142,4 @@ def check_hardware_cell(
         raise UsageError(msg)
     # Refused before any process starts, as `tandem run` does (a SecurityError is a usage error).
     check_bus_plan(scenario.hardware.listen, keys, insecure, cell_identities(scenario.robot_ids))
-    return check_hardware(scenario, path, overrides, settings, keys, insecure)
+    return check_hardware(scenario, path, overrides, settings, keys, insecure, progress=progress)
