@@ -20,6 +20,7 @@ from drivers.base import BaseMode, DifferentialBase, SerialTap, WheelLimits
 _PROTOCOLS: Mapping[str, str] = MappingProxyType(
     {
         "create2": "drivers.create2.driver:Create2Driver",
+        "ros2": "drivers.ros2.base:Ros2Base",
     }
 )
 """Protocol name → `module:Class` of its `DifferentialBase`."""
