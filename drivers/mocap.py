@@ -85,6 +85,9 @@ class MocapSource:
         self.missing: dict[str, int] = dict.fromkeys(self.bodies, 0)
         self._gone: set[str] = set()
 
+    def close(self) -> None:
+        """Nothing to release: the library's connection ends with the object (here for a common interface)."""
+
     def next_frame(self) -> tuple[TrackerFrame, list[Event]]:
         """Block for the system's next frame; returns it and the bodies that went missing or came back."""
         self._mc.waitForNextFrame()

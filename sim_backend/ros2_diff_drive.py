@@ -30,7 +30,8 @@ CMD_VEL_TIMEOUT_S = 0.5
 """`diff_drive_controller`'s default `cmd_vel_timeout` [s]."""
 
 
-def _typestore() -> Any:
+def jazzy_typestore() -> Any:
+    """A fresh `rosbags` typestore of ROS 2 Jazzy."""
     from rosbags.typesys import Stores, get_typestore
 
     return get_typestore(Stores.ROS2_JAZZY)
@@ -84,7 +85,7 @@ class SimDiffDrive:
         self._cmd_at: float | None = None  # monotonic time of the last fresh command
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._ts = _typestore()
+        self._ts = jazzy_typestore()
         cfg = zenoh.Config()
         cfg.insert_json5("mode", '"client"')
         cfg.insert_json5("scouting/multicast/enabled", "false")

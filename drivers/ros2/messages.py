@@ -19,7 +19,8 @@ ODOMETRY = "nav_msgs/msg/Odometry"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 STRING = "std_msgs/msg/String"
-KNOWN = (TWIST, TWIST_STAMPED, ODOMETRY, POSE_STAMPED, TF_MESSAGE, STRING)
+NAMED_POSE_ARRAY = "motion_capture_tracking_interfaces/msg/NamedPoseArray"
+KNOWN = (TWIST, TWIST_STAMPED, ODOMETRY, POSE_STAMPED, TF_MESSAGE, STRING, NAMED_POSE_ARRAY)
 """The ROS 2 types Tandem reads or writes."""
 
 NS = 1_000_000_000
@@ -29,12 +30,26 @@ class MessageFormatError(ValueError):
     """Bytes that are not a valid CDR message of the type expected."""
 
 
+# motion_capture_tracking's messages (IMRCLab/motion_capture_tracking, motion_capture_tracking_interfaces/msg):
+# not in the ROS 2 release, registered from their definitions.
+_MOTION_CAPTURE_TRACKING = {
+    "motion_capture_tracking_interfaces/msg/NamedPose": "string name\ngeometry_msgs/Pose pose\n",
+    NAMED_POSE_ARRAY: "std_msgs/Header header\nNamedPose[] poses\n",
+}
+
+
 @functools.cache
 def typestore() -> Any:
-    """`rosbags`' typestore of ROS 2 Jazzy (the message definitions and their hashes of that release)."""
-    from rosbags.typesys import Stores, get_typestore
+    """`rosbags`' typestore of ROS 2 Jazzy (the message definitions and their hashes of that release), with
+    motion_capture_tracking's `NamedPose` and `NamedPoseArray` added."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    return get_typestore(Stores.ROS2_JAZZY)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types: dict[str, Any] = {}
+    for name, text in _MOTION_CAPTURE_TRACKING.items():
+        types.update(get_types_from_msg(text, name))
+    store.register(types)
+    return store
 
 
 def type_hash(ros_type: str) -> str:
@@ -205,6 +220,34 @@ def decode_pose_stamped(data: bytes | memoryview) -> PlanarPose:
     return PlanarPose(
         _ns(msg.header.stamp), str(msg.header.frame_id), float(pos.x), float(pos.y), _yaw(msg.pose.orientation)
     )
+
+
+def encode_named_poses(t_ns: int, frame_id: str, poses: dict[str, tuple[float, float, float]]) -> bytes:
+    """motion_capture_tracking's `NamedPoseArray` of planar poses (name → x, y, yaw)."""
+    ts = typestore()
+    header = ts.types["std_msgs/msg/Header"](stamp=_stamp(t_ns), frame_id=frame_id)
+    out = []
+    for name, (x, y, yaw) in poses.items():
+        quat = ts.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
+        pose = ts.types["geometry_msgs/msg/Pose"](
+            position=ts.types["geometry_msgs/msg/Point"](x=x, y=y, z=0.0), orientation=quat
+        )
+        out.append(ts.types["motion_capture_tracking_interfaces/msg/NamedPose"](name=name, pose=pose))
+    return bytes(ts.serialize_cdr(ts.types[NAMED_POSE_ARRAY](header=header, poses=out), NAMED_POSE_ARRAY))
+
+
+def decode_named_poses(data: bytes | memoryview) -> tuple[int, str, dict[str, tuple[float, float, float]]]:
+    """(stamp [ns], frame, name → planar pose) of a `NamedPoseArray`.
+
+    Raises:
+        MessageFormatError: the bytes are not one.
+    """
+    msg = _decode(data, NAMED_POSE_ARRAY)
+    poses = {}
+    for p in msg.poses:
+        pos = p.pose.position
+        poses[str(p.name)] = (float(pos.x), float(pos.y), _yaw(p.pose.orientation))
+    return _ns(msg.header.stamp), str(msg.header.frame_id), poses
 
 
 def encode_tf(transforms: list[Transform]) -> bytes:

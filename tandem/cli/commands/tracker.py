@@ -7,8 +7,12 @@ import signal
 import sys
 import threading
 from types import FrameType
+from typing import TYPE_CHECKING
 
 from drivers.mocap import MocapSource, parse_bodies
+
+if TYPE_CHECKING:
+    from drivers.ros2.tracker import Ros2PoseSource
 from messages.keys import TRACKER, CellKeys
 from messages.scenario import HardwareTrackerSpec, field_default
 from tandem.bus.session import Bus, BusConfig, client_security
@@ -41,7 +45,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     """Register `tandem tracker`."""
     p = sub.add_parser("tracker", help="publish a motion-capture system's rigid bodies as tracker frames")
     host = field_default(HardwareTrackerSpec, "host")
-    p.add_argument("--system", required=True, help="motioncapture type: vicon, optitrack, qualisys, vrpn, mock …")
+    p.add_argument(
+        "--system",
+        required=True,
+        help="motioncapture type: vicon, optitrack, qualisys, vrpn, mock …; or ros2 (poses from a ROS 2 graph)",
+    )
     p.add_argument("--host", default=host, help=f"tracker host name or address (default: {host})")
     p.add_argument(
         "--bodies",
@@ -72,14 +80,51 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.set_defaults(run=run)
 
 
+ROS2_OPTIONS = ("source", "dialect", "domain", "topic", "world", "rate_hz")
+"""`--option` keys of `--system ros2` (drivers.ros2.tracker)."""
+
+
+def ros2_source(host: str, bodies: dict[str, str], options: dict[str, str]) -> Ros2PoseSource:
+    """`--system ros2`: `--host` is the ROS 2 graph's Zenoh router (`tcp/HOST:PORT`, or a host name for port
+    7447), the bodies name topics (`source=pose`), rigid bodies (`named`) or child frames (`tf`).
+
+    Raises:
+        UsageError: an unknown option or a bad value.
+        ConnectionError: no router answered.
+    """
+    from drivers.ros2.tracker import Ros2PoseSource
+
+    unknown = sorted(set(options) - set(ROS2_OPTIONS))
+    if unknown:
+        msg = f"--option {unknown[0]}: --system ros2 takes {', '.join(ROS2_OPTIONS)}"
+        raise UsageError(msg)
+    connect = host if "/" in host else f"tcp/{host}:7447"
+    try:
+        return Ros2PoseSource(
+            connect,
+            bodies,
+            source=options.get("source", "pose"),
+            dialect=options.get("dialect", "rmw_zenoh"),
+            domain=int(options.get("domain", "0")),
+            topic=options.get("topic", "/poses"),
+            world=options.get("world", "world"),
+            rate_hz=float(options.get("rate_hz", "100")),
+        )
+    except ValueError as err:
+        raise UsageError(f"--system ros2: {err}") from err
+
+
 def run(args: argparse.Namespace) -> int:
     """Publish frames until SIGTERM, Ctrl-C or `--frames`; print the counters."""
     if not args.connect:
         msg = "give --connect ENDPOINT (the coordinator's router)"
         raise UsageError(msg)
-    config = {"hostname": args.host, **dict(args.option)}
+    source: MocapSource | Ros2PoseSource
     try:
-        source = MocapSource(args.system, config, args.bodies)
+        if args.system == "ros2":
+            source = ros2_source(args.host, args.bodies, dict(args.option))
+        else:
+            source = MocapSource(args.system, {"hostname": args.host, **dict(args.option)}, args.bodies)
     except ConnectionError as err:
         raise UsageError(str(err)) from err
     keys = CellKeys(args.cell)
@@ -91,16 +136,19 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     die_with_parent()  # a SIGKILLed `tandem run` still ends its tracker bridge
-    with Bus(
-        BusConfig(mode="client", connect=tuple(args.connect), security=client_security("tracker", args.keys))
-    ) as bus:
-        bus.declare_token(keys.tracker_alive)
-        while not done.is_set() and (args.frames is None or source.seq < args.frames):
-            frame, events = source.next_frame()
-            for e in events:
-                print(f"tracker: {e.kind}: {e.detail}", file=sys.stderr)
-                bus.publish(keys.events_from(TRACKER), e)
-            bus.publish(keys.tracker_frame, frame)
+    try:
+        with Bus(
+            BusConfig(mode="client", connect=tuple(args.connect), security=client_security("tracker", args.keys))
+        ) as bus:
+            bus.declare_token(keys.tracker_alive)
+            while not done.is_set() and (args.frames is None or source.seq < args.frames):
+                frame, events = source.next_frame()
+                for e in events:
+                    print(f"tracker: {e.kind}: {e.detail}", file=sys.stderr)
+                    bus.publish(keys.events_from(TRACKER), e)
+                bus.publish(keys.tracker_frame, frame)
+    finally:
+        source.close()
     out = {"frames": source.seq, "missing": source.missing}
     print(f"tracker: {source.seq} frames published; missing body-frames {source.missing}")
     if args.json:

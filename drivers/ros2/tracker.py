@@ -1,0 +1,198 @@
+"""Poses from a ROS 2 motion-capture graph as Tandem's tracker frames (`tandem tracker --system ros2`).
+
+Three sources, as labs run them:
+- `pose`: one `geometry_msgs/msg/PoseStamped` topic per body (vrpn_mocap: `/vrpn_mocap/<body>/pose`); a body of
+  `--bodies` names its topic;
+- `named`: motion_capture_tracking's `NamedPoseArray` on one topic (default `/poses`); a body names its rigid body;
+- `tf`: the transforms of `/tf`; a body names its child frame, whose parent must be the world frame.
+
+The newest pose of each body since the last frame goes into a frame every 1/rate s, stamped on arrival with this
+bridge's monotonic clock (the cell clock of a hardware run, as the motioncapture bridge's); a body with no new
+pose since the last frame is left out of it (and reported once, then again when it returns), never replaced by
+its last pose. The messages' own stamps (the mocap driver's, in ROS time) give the frame's `latency_ns`: now on
+the wall clock less the oldest stamp in the frame, when it is a plausible 0–1 s (the host clocks agree). With
+rmw_zenoh a sample without its attachment is refused, as rmw_zenoh's subscribers refuse it.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import threading
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from drivers.ros2.bridge import bridge_key
+from drivers.ros2.messages import (
+    NAMED_POSE_ARRAY,
+    POSE_STAMPED,
+    TF_MESSAGE,
+    MessageFormatError,
+    decode_named_poses,
+    decode_pose_stamped,
+    decode_tf,
+)
+from drivers.ros2.rmw_zenoh import Attachment, AttachmentError, Node, qos_chunk, topic_key
+from messages.control import Event
+from messages.tracker import BodyPose, TrackerFrame
+
+NS = 1_000_000_000
+SOURCES = ("pose", "named", "tf")
+LATENCY_PLAUSIBLE_NS = NS
+
+
+class Ros2PoseSource:
+    """Frames from a ROS 2 graph, with `drivers.mocap.MocapSource`'s interface (`next_frame`, `seq`, `missing`)."""
+
+    def __init__(
+        self,
+        connect: str,
+        bodies: Mapping[str, str],
+        *,
+        source: str = "pose",
+        dialect: str = "rmw_zenoh",
+        domain: int = 0,
+        topic: str = "/poses",
+        world: str = "world",
+        rate_hz: float = 100.0,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+        wall_ns: Callable[[], int] = time.time_ns,
+    ) -> None:
+        """Connect to the graph's router at `connect` and subscribe.
+
+        Raises:
+            ValueError: an unknown source or dialect, a rate that is not positive.
+            ConnectionError: no router answered at `connect`.
+        """
+        import zenoh
+
+        if source not in SOURCES:
+            msg = f"ROS 2 tracker source must be one of {', '.join(SOURCES)}, got {source!r}"
+            raise ValueError(msg)
+        if dialect not in ("rmw_zenoh", "bridge"):
+            msg = f"ROS 2 dialect must be rmw_zenoh or bridge, got {dialect!r}"
+            raise ValueError(msg)
+        if not rate_hz > 0.0:
+            msg = f"rate must be > 0 Hz, got {rate_hz}"
+            raise ValueError(msg)
+        self.bodies = dict(bodies)
+        self.source, self.dialect, self.domain, self.world = source, dialect, domain, world
+        self.period_ns = round(NS / rate_hz)
+        self.clock_ns, self.wall_ns = clock_ns, wall_ns
+        self.seq = 0
+        self.missing: dict[str, int] = dict.fromkeys(self.bodies, 0)
+        self.refused = 0
+        self._gone: set[str] = set()
+        self._lock = threading.Lock()
+        self._newest: dict[str, tuple[int, tuple[float, float, float]]] = {}  # body → (stamp ns, pose)
+        self._next_ns: int | None = None
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", '"client"')
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        cfg.insert_json5("connect/endpoints", json.dumps([connect]))
+        cfg.insert_json5("connect/timeout_ms", "2000")
+        try:
+            self.session: Any = zenoh.open(cfg)
+        except zenoh.ZError as err:
+            msg = f"no Zenoh router of the ROS 2 graph answered at {connect}: {err}"
+            raise ConnectionError(msg) from err
+        self._declared: list[Any] = []
+        by_topic: dict[str, tuple[str, Callable[[bytes], None]]] = {}
+        if source == "pose":
+            for cell, name in self.bodies.items():
+                by_topic[name] = (POSE_STAMPED, functools.partial(self._on_pose, cell))
+        elif source == "named":
+            by_topic[topic] = (NAMED_POSE_ARRAY, self._on_named)
+        else:
+            by_topic["/tf"] = (TF_MESSAGE, self._on_tf)
+        node = Node(domain, str(self.session.zid()), 0, "tandem_tracker")
+        tokens = [node.token()]
+        for k, (name, (ros_type, handler)) in enumerate(by_topic.items(), 1):
+            key = topic_key(domain, name, ros_type) if dialect == "rmw_zenoh" else bridge_key(name)
+            self._declared.append(self.session.declare_subscriber(key, self._receiver(handler)))
+            tokens.append(node.endpoint_token(False, k, name, ros_type, qos_chunk(10)))
+        if dialect == "rmw_zenoh":
+            self._declared += [self.session.liveliness().declare_token(t) for t in tokens]
+
+    def _receiver(self, handler: Callable[[bytes], None]) -> Callable[[Any], None]:
+        def on_sample(sample: Any) -> None:
+            if self.dialect == "rmw_zenoh":
+                att = sample.attachment
+                try:
+                    Attachment.decode(None if att is None else att.to_bytes())
+                except AttachmentError:
+                    with self._lock:
+                        self.refused += 1
+                    return
+            try:
+                handler(sample.payload.to_bytes())
+            except MessageFormatError:
+                with self._lock:
+                    self.refused += 1
+
+        return on_sample
+
+    def _keep(self, cell: str, stamp_ns: int, pose: tuple[float, float, float]) -> None:
+        with self._lock:
+            self._newest[cell] = (stamp_ns, pose)
+
+    def _on_pose(self, cell: str, data: bytes) -> None:
+        p = decode_pose_stamped(data)
+        self._keep(cell, p.t_ns, (p.x_m, p.y_m, p.yaw_rad))
+
+    def _on_named(self, data: bytes) -> None:
+        stamp, _frame, poses = decode_named_poses(data)
+        for cell, name in self.bodies.items():
+            if name in poses:
+                self._keep(cell, stamp, poses[name])
+
+    def _on_tf(self, data: bytes) -> None:
+        by_child = {name: cell for cell, name in self.bodies.items()}
+        for tr in decode_tf(data):
+            cell = by_child.get(tr.child)
+            if cell is not None and tr.parent == self.world:
+                self._keep(cell, tr.pose.t_ns, (tr.pose.x_m, tr.pose.y_m, tr.pose.yaw_rad))
+
+    def next_frame(self) -> tuple[TrackerFrame, list[Event]]:
+        """Wait for the next period; the bodies that came since the last frame, and who went missing or came back."""
+        now = self.clock_ns()
+        if self._next_ns is None:
+            self._next_ns = now
+        self._next_ns += self.period_ns
+        wait = self._next_ns - now
+        if wait > 0:
+            time.sleep(wait / NS)
+        else:
+            self._next_ns = now  # fell behind: go on from here, no burst
+        t = self.clock_ns()
+        with self._lock:
+            fresh, self._newest = self._newest, {}
+        events, poses = [], []
+        stamps = []
+        for cell, name in self.bodies.items():
+            got = fresh.get(cell)
+            if got is None:
+                self.missing[cell] += 1
+                if cell not in self._gone:
+                    self._gone.add(cell)
+                    events.append(Event(t, "tracker", "body_missing", f"{cell} ({name!r}) not in the frame"))
+                continue
+            if cell in self._gone:
+                self._gone.discard(cell)
+                events.append(Event(t, "tracker", "body_back", f"{cell} ({name!r}) seen again"))
+            stamp, (x, y, th) = got
+            poses.append(BodyPose(cell, x, y, th))
+            if stamp > 0:
+                stamps.append(stamp)
+        latency = self.wall_ns() - min(stamps) if stamps else 0
+        self.seq += 1
+        frame = TrackerFrame(t, self.seq, tuple(poses), latency if 0 <= latency < LATENCY_PLAUSIBLE_NS else 0)
+        return frame, events
+
+    def close(self) -> None:
+        """Undeclare and close the session."""
+        for entity in reversed(self._declared):
+            entity.undeclare()
+        self._declared.clear()
+        self.session.close()
