@@ -20,7 +20,9 @@ POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 STRING = "std_msgs/msg/String"
 NAMED_POSE_ARRAY = "motion_capture_tracking_interfaces/msg/NamedPoseArray"
-KNOWN = (TWIST, TWIST_STAMPED, ODOMETRY, POSE_STAMPED, TF_MESSAGE, STRING, NAMED_POSE_ARRAY)
+PATH = "nav_msgs/msg/Path"
+MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+KNOWN = (TWIST, TWIST_STAMPED, ODOMETRY, POSE_STAMPED, TF_MESSAGE, STRING, NAMED_POSE_ARRAY, PATH, MARKER_ARRAY)
 """The ROS 2 types Tandem reads or writes."""
 
 NS = 1_000_000_000
@@ -248,6 +250,112 @@ def decode_named_poses(data: bytes | memoryview) -> tuple[int, str, dict[str, tu
         pos = p.pose.position
         poses[str(p.name)] = (float(pos.x), float(pos.y), _yaw(p.pose.orientation))
     return _ns(msg.header.stamp), str(msg.header.frame_id), poses
+
+
+def _pose_msg(x: float, y: float, yaw: float) -> Any:
+    t = typestore().types
+    quat = t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
+    return t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0), orientation=quat)
+
+
+def encode_string(text: str) -> bytes:
+    """`std_msgs/msg/String`."""
+    ts = typestore()
+    return bytes(ts.serialize_cdr(ts.types[STRING](data=text), STRING))
+
+
+def decode_string(data: bytes | memoryview) -> str:
+    """The text of a `std_msgs/msg/String`.
+
+    Raises:
+        MessageFormatError: the bytes are not one.
+    """
+    return str(_decode(data, STRING).data)
+
+
+def encode_path(t_ns: int, frame_id: str, poses: list[tuple[float, float, float]]) -> bytes:
+    """`nav_msgs/msg/Path` through planar poses (x, y, yaw), every pose stamped `t_ns`."""
+    ts = typestore()
+    t = ts.types
+    header = t["std_msgs/msg/Header"](stamp=_stamp(t_ns), frame_id=frame_id)
+    stamped = [t[POSE_STAMPED](header=header, pose=_pose_msg(*p)) for p in poses]
+    return bytes(ts.serialize_cdr(t[PATH](header=header, poses=stamped), PATH))
+
+
+def decode_path(data: bytes | memoryview) -> tuple[str, list[tuple[float, float, float]]]:
+    """(frame, planar poses) of a `nav_msgs/msg/Path`.
+
+    Raises:
+        MessageFormatError: the bytes are not one.
+    """
+    msg = _decode(data, PATH)
+    poses = [(float(p.pose.position.x), float(p.pose.position.y), _yaw(p.pose.orientation)) for p in msg.poses]
+    return str(msg.header.frame_id), poses
+
+
+@dataclass(frozen=True)
+class Outline:
+    """A closed outline on the floor, drawn as one line-strip marker.
+
+    Attributes:
+        ns: the marker's namespace (`obstacles`, `workspace`, `part`).
+        marker_id: its id within the namespace.
+        points: its vertices (x, y) [m], not repeated at the end.
+        rgba: its colour, 0…1 each.
+    """
+
+    ns: str
+    marker_id: int
+    points: tuple[tuple[float, float], ...]
+    rgba: tuple[float, float, float, float]
+
+
+def encode_outlines(t_ns: int, frame_id: str, outlines: list[Outline], width_m: float = 0.02) -> bytes:
+    """`visualization_msgs/msg/MarkerArray` of closed line strips (RViz and Foxglove draw them)."""
+    import numpy as np
+
+    ts = typestore()
+    t = ts.types
+    header = t["std_msgs/msg/Header"](stamp=_stamp(t_ns), frame_id=frame_id)
+    point = t["geometry_msgs/msg/Point"]
+    marker_cls = t["visualization_msgs/msg/Marker"]
+    markers = []
+    for o in outlines:
+        pts = [point(x=x, y=y, z=0.0) for x, y in (*o.points, o.points[0])]
+        markers.append(
+            marker_cls(
+                header=header,
+                ns=o.ns,
+                id=o.marker_id,
+                type=marker_cls.LINE_STRIP,
+                action=marker_cls.ADD,
+                pose=_pose_msg(0.0, 0.0, 0.0),
+                scale=_vector3(width_m, 0.0, 0.0),
+                color=t["std_msgs/msg/ColorRGBA"](r=o.rgba[0], g=o.rgba[1], b=o.rgba[2], a=o.rgba[3]),
+                lifetime=t["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),
+                frame_locked=False,
+                points=pts,
+                colors=[],
+                texture_resource="",
+                texture=t["sensor_msgs/msg/CompressedImage"](header=header, format="", data=np.zeros(0, np.uint8)),
+                uv_coordinates=[],
+                text="",
+                mesh_resource="",
+                mesh_file=t["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
+                mesh_use_embedded_materials=False,
+            )
+        )
+    return bytes(ts.serialize_cdr(t[MARKER_ARRAY](markers=markers), MARKER_ARRAY))
+
+
+def decode_outlines(data: bytes | memoryview) -> list[tuple[str, int, list[tuple[float, float]]]]:
+    """(namespace, id, points) of each marker of a `visualization_msgs/msg/MarkerArray`.
+
+    Raises:
+        MessageFormatError: the bytes are not one.
+    """
+    msg = _decode(data, MARKER_ARRAY)
+    return [(str(m.ns), int(m.id), [(float(p.x), float(p.y)) for p in m.points]) for m in msg.markers]
 
 
 def encode_tf(transforms: list[Transform]) -> bytes:

@@ -16,6 +16,7 @@ from tandem.cli.options import (
     add_json_option,
     add_scenario_options,
     emit_json,
+    endpoint,
     new_file,
     non_negative_int,
     positive_number,
@@ -66,6 +67,20 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     p.add_argument("--no-log", action="store_true", help="do not record the run")
     p.add_argument("--rerun", type=Path, default=None, metavar="OUT.rrd", help="stream the run into a Rerun recording")
+    p.add_argument(
+        "--ros2-out",
+        type=endpoint,
+        default=None,
+        metavar="ENDPOINT",
+        help="publish the run's estimates, plan, scene and events as ROS 2 topics under /tandem on the ROS 2 graph "
+        "whose Zenoh router is at ENDPOINT (rmw_zenohd, or zenoh-bridge-ros2dds's with --ros2-dialect bridge)",
+    )
+    p.add_argument(
+        "--ros2-dialect",
+        choices=("rmw_zenoh", "bridge"),
+        default="rmw_zenoh",
+        help="how --ros2-out speaks: rmw_zenoh (default) or zenoh-bridge-ros2dds's keys",
+    )
     p.add_argument(
         "-v",
         "--verbose",
@@ -143,6 +158,13 @@ def run(args: argparse.Namespace) -> int:
         from tandem.cli.rerun_live import RerunTap  # rerun-sdk costs 0.3 s to import: only when asked for
 
         taps.append(RerunTap(args.rerun, scenario))
+    if args.ros2_out is not None:
+        from tandem.run.ros2_out import Ros2Out
+
+        try:
+            taps.append(Ros2Out(args.ros2_out, scenario, dialect=args.ros2_dialect))
+        except ConnectionError as err:
+            raise UsageError(f"--ros2-out {args.ros2_out}: {err}") from err
     # With -v the log is the display; a status line would be torn by the log lines between its updates.
     status = StatusLine(enabled=not (verbose or args.json))
     level = "info" if verbose else "warning"
