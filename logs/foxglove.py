@@ -116,8 +116,10 @@ def scene(
     obstacles: Sequence[Sequence[Sequence[float]]],
     path: Sequence[Sequence[float]],
     part_outline: Sequence[Sequence[float]],
+    robots: Sequence[tuple[str, float]] = (),
 ) -> SceneUpdate:
-    """Workspace walls, obstacles, the planned path (world frame) and the part outline (in the `part` frame)."""
+    """Workspace walls, obstacles, the planned path (world frame), the part outline (in the `part` frame) and each
+    robot's disk (`robots`: its frame and radius [m], drawn in its own frame)."""
     walls = []
     if bounds is not None:
         x0, y0, x1, y1 = bounds
@@ -136,4 +138,21 @@ def scene(
         frame_locked=True,
         lines=[_line(part_outline, (0.17, 0.63, 0.17, 1.0), loop=True)],
     )
-    return SceneUpdate(entities=[world, part])
+    disks = [
+        SceneEntity(
+            timestamp=stamp(t_ns),
+            frame_id=name,
+            id=f"{name}_disk",
+            frame_locked=True,
+            lines=[
+                _line(
+                    [(radius * math.cos(a), radius * math.sin(a)) for a in (2 * math.pi * k / 24 for k in range(24))]
+                    + [(0.0, 0.0), (radius, 0.0)],
+                    (0.85, 0.33, 0.1, 1.0),
+                    loop=False,
+                )
+            ],
+        )
+        for name, radius in robots
+    ]
+    return SceneUpdate(entities=[world, part, *disks])

@@ -78,11 +78,11 @@ def log_messages(path: Path) -> Iterator[tuple[str, int, bytes]]:
             yield topics[record.channel_id], record.log_time, record.data
 
 
-def load_run(path: Path) -> RecordedRun:
-    """Read a log for re-execution.
+def recorded_scenario(path: Path) -> tuple[Scenario, dict[str, Any]]:
+    """The resolved scenario of a log's manifest, and the manifest.
 
     Raises:
-        ReplayError: no manifest with a scenario.
+        ReplayError: no manifest with a scenario, or one that does not load.
     """
     scan = LogScan(path)
     for _ in records(path, scan):
@@ -92,10 +92,19 @@ def load_run(path: Path) -> RecordedRun:
         msg = f"{path}: no run manifest with the resolved scenario (metadata 'manifest')"
         raise ReplayError(msg)
     try:
-        scenario = build(Scenario, manifest["scenario"])
+        return build(Scenario, manifest["scenario"]), manifest
     except MessageError as err:
         msg = f"{path}: the manifest's scenario does not load: {err}"
         raise ReplayError(msg) from err
+
+
+def load_run(path: Path) -> RecordedRun:
+    """Read a log for re-execution.
+
+    Raises:
+        ReplayError: no manifest with a scenario.
+    """
+    scenario, manifest = recorded_scenario(path)
     run = RecordedRun(scenario, default_protocol=_manifest_protocol(manifest, scenario))
     for topic, _t, data in log_messages(path):
         if not topic.startswith("tandem/"):

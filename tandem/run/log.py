@@ -59,7 +59,7 @@ def manifest(scenario: Scenario, seed: int, backend: str, speed: float, argv: li
 
 
 def scene_builder(scenario: Scenario) -> Any:
-    """The `/viz/scene` message for a plan: walls, obstacles, path, part outline."""
+    """The `/viz/scene` message for a plan: walls, obstacles, path, part outline, the robots' disks."""
     part = PartGeometry.from_spec(scenario.part)
     ws = scenario.workspace
     outline = [(float(x), float(y)) for x, y in part.vertices]
@@ -71,6 +71,7 @@ def scene_builder(scenario: Scenario) -> Any:
             [o.vertices_m for o in ws.obstacles] if ws is not None else [],
             [(p[0], p[1]) for p in plan.path],
             outline,
+            [(rid, scenario.robot.radius_m) for rid in scenario.robot_ids],
         )
 
     return build

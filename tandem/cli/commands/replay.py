@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from logs.errors import ReplayError
 from logs.replay import check, load_run, republish
@@ -33,7 +34,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument(
         "--insecure",
         action="store_true",
-        help="allow --listen off loopback: anyone who reaches it gets the run's schedules (an isolated network)",
+        help="allow --listen (or --foxglove) off loopback: anyone who reaches it gets the run (an isolated network)",
+    )
+    p.add_argument(
+        "--foxglove",
+        default=None,
+        metavar="[HOST:]PORT",
+        help="serve the re-published run live to Foxglove (ws://HOST:PORT; loopback unless HOST says otherwise)",
     )
     add_json_option(p)
     p.set_defaults(run=run)
@@ -62,8 +69,23 @@ def run(args: argparse.Namespace) -> int:
             from tandem.bus.security import check_listen  # its SecurityError exits 2 like bad input (tandem.cli)
 
             check_listen(listen, False, args.insecure, "Re-publish on loopback (the default)")
+        from tandem.cli.commands.run import foxglove_address
+
+        view = foxglove_address(args.foxglove, args.insecure)
         with Bus(BusConfig(mode=mode, listen=listen, connect=tuple(args.connect), block=True)) as bus:
-            sent = republish(args.file, bus.publish_raw, args.rate)
+            fox = None
+            if view is not None:
+                from logs.replay import recorded_scenario
+                from tandem.run.foxglove_live import FoxgloveTap
+
+                fox = FoxgloveTap(view[0], view[1], recorded_scenario(args.file)[0])
+                print(f"Foxglove: ws://{fox.host}:{fox.port} (Open connection → Foxglove WebSocket)", file=sys.stderr)
+                fox.attach(bus, None)
+            try:
+                sent = republish(args.file, bus.publish_raw, args.rate)
+            finally:
+                if fox is not None:
+                    fox.close()
     except ReplayError as err:
         raise UsageError(str(err)) from err
     print(f"{args.file}: {sent} messages re-published at {args.rate:g}x")

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from messages.scenario import Scenario
+from tandem.bus.security import is_loopback
 from tandem.cell.loop_stats import loop_line
 from tandem.cli.options import (
     TASK_SCENARIO,
@@ -68,6 +69,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--no-log", action="store_true", help="do not record the run")
     p.add_argument("--rerun", type=Path, default=None, metavar="OUT.rrd", help="stream the run into a Rerun recording")
     p.add_argument(
+        "--foxglove",
+        default=None,
+        metavar="[HOST:]PORT",
+        help="serve the run live to Foxglove (ws://HOST:PORT; loopback unless HOST says otherwise, which needs "
+        "--insecure: it gives read access to the cell)",
+    )
+    p.add_argument(
         "--ros2-out",
         type=endpoint,
         default=None,
@@ -90,6 +98,29 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     add_json_option(p)
     p.set_defaults(run=run)
+
+
+def foxglove_address(text: str | None, insecure: bool) -> tuple[str, int] | None:
+    """`--foxglove [HOST:]PORT` as (host, port), refused off loopback without `--insecure` (None when not asked).
+
+    Raises:
+        UsageError: a malformed address, or one off loopback without `--insecure`.
+    """
+    if text is None:
+        return None
+    from tandem.run.foxglove_live import parse_address
+
+    try:
+        host, port = parse_address(text)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+    if not is_loopback(f"tcp/{host}:{port}") and not insecure:
+        msg = (
+            f"--foxglove {text}: a view off loopback gives anyone who reaches {host} read access to the cell; "
+            "serve it on loopback (PORT alone) or add --insecure on an isolated network"
+        )
+        raise UsageError(msg)
+    return host, port
 
 
 def hardware_preflight(args: argparse.Namespace, scenario: Scenario, path: Path) -> dict[str, Any]:
@@ -130,9 +161,12 @@ def run(args: argparse.Namespace) -> int:
         # Before seconds of planning, the same refusals `run_hardware` makes, for the scenario's own robots.
         identities = cell_identities(scenario.robot_ids)
         check_bus_plan(scenario.hardware.listen, args.keys, args.insecure, identities)
-    if args.backend == "sim" and (args.keys is not None or args.insecure or args.skip_check):
+    foxglove_at = foxglove_address(args.foxglove, args.insecure)
+    public_view = foxglove_at is not None and not is_loopback(f"tcp/{foxglove_at[0]}:{foxglove_at[1]}")
+    if args.backend == "sim" and (args.keys is not None or (args.insecure and not public_view) or args.skip_check):
         msg = "--keys, --insecure and --skip-check are for --backend hardware (a sim run's bus admits its own processes"
-        msg += " only, and `tandem check` checks a sim cell on request)"
+        msg += " only, and `tandem check` checks a sim cell on request); --insecure also opens a --foxglove view"
+        msg += " off loopback"
         raise UsageError(msg)
     preflight: dict[str, Any] = {}
     if args.backend == "hardware":
@@ -158,6 +192,12 @@ def run(args: argparse.Namespace) -> int:
         from tandem.cli.rerun_live import RerunTap  # rerun-sdk costs 0.3 s to import: only when asked for
 
         taps.append(RerunTap(args.rerun, scenario))
+    if foxglove_at is not None:
+        from tandem.run.foxglove_live import FoxgloveTap
+
+        fox = FoxgloveTap(foxglove_at[0], foxglove_at[1], scenario)
+        print(f"Foxglove: ws://{fox.host}:{fox.port} (Open connection → Foxglove WebSocket)", file=sys.stderr)
+        taps.append(fox)
     if args.ros2_out is not None:
         from tandem.run.ros2_out import Ros2Out
 
