@@ -148,3 +148,14 @@ def test_the_dds_bridge_routes_a_topic_on_its_name() -> None:
     assert bridge_key("/odom", namespace="/robot2") == "robot2/odom"
     with pytest.raises(ValueError, match="has no name"):
         bridge_key("/")
+
+
+def test_the_daemon_gives_a_ros2_base_the_scenarios_wheel_base() -> None:
+    from tandem.cli.commands.daemon import base_port
+    from tandem.config.scenario_file import load_scenario
+
+    sc = load_scenario("assembly", ["calibration.r1.wheel_base_m=0.241"])
+    assert base_port("ros2", "ros2:/r1?connect=tcp/10.0.0.5:7447", sc, "r1").endswith("&wheel_base_m=0.241")
+    assert base_port("ros2", "ros2:/r2", sc, "r2") == "ros2:/r2?wheel_base_m=0.235"
+    assert base_port("ros2", "ros2:/r2?wheel_base_m=0.3", sc, "r2") == "ros2:/r2?wheel_base_m=0.3"
+    assert base_port("create2", "/dev/ttyUSB0", sc, "r1") == "/dev/ttyUSB0"

@@ -16,6 +16,7 @@ from drivers.errors import DriverError
 from drivers.registry import DEFAULT_PROTOCOL, UnknownProtocolError, protocol_names
 from drivers.registry import open_base as open_registered_base
 from messages.keys import CellKeys, partner_of
+from messages.scenario import Scenario
 from tandem.bus.session import Bus, BusConfig, client_security
 from tandem.cell.daemon import DaemonSettings, RobotDaemon
 from tandem.cell.lifetime import die_with_parent
@@ -101,6 +102,17 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.set_defaults(run=run)
 
 
+def base_port(protocol: str, port: str, scenario: Scenario, robot: str) -> str:
+    """`port` as the base's driver takes it: a ROS 2 base's URL gets the robot's wheel base from the scenario
+    (its calibration's, or the nominal one) unless it names one, so v, ω and the wheel speeds agree with the
+    follower's model."""
+    if protocol != "ros2" or "wheel_base_m=" in port:
+        return port
+    cal = scenario.calibration_of(robot)
+    wheel_base = scenario.base.wheel_base_m if cal.wheel_base_m is None else cal.wheel_base_m
+    return f"{port}{'&' if '?' in port else '?'}wheel_base_m={wheel_base!r}"
+
+
 def open_base(protocol: str, port: str, tap: SerialTap | None = None) -> DifferentialBase:
     """The driver of a registered base protocol (`drivers.registry`); `tap` sees the raw serial traffic.
 
@@ -155,7 +167,8 @@ def run(args: argparse.Namespace) -> int:
     die_with_parent()  # a SIGKILLed `tandem run` still stops this daemon (and its base) through SIGTERM
     # The tap needs the daemon, which needs the driver: the holder closes the loop once both exist.
     holder: list[RobotDaemon] = []
-    driver = open_base(args.protocol, args.port, lambda d, b: holder[0].on_serial(d, b) if holder else None)
+    port = base_port(args.protocol, args.port, scenario, args.robot)
+    driver = open_base(args.protocol, port, lambda d, b: holder[0].on_serial(d, b) if holder else None)
     mode = "peer" if args.listen and not args.connect else "client"
     with (
         driver,
