@@ -47,6 +47,30 @@ def parse_bodies(text: str) -> dict[str, str]:
     return out
 
 
+class BodyPresence:
+    """Which bodies a tracker source has lost: each loss and each return is reported once, every absent frame
+    counted (`missing`), so consumers see the gap rather than a stale pose."""
+
+    def __init__(self, bodies: Mapping[str, str]) -> None:
+        self.bodies = dict(bodies)
+        self.missing: dict[str, int] = dict.fromkeys(self.bodies, 0)
+        self._gone: set[str] = set()
+
+    def seen(self, t_ns: int, cell: str, present: bool, events: list[Event]) -> bool:
+        """Note whether `cell` is in the frame of `t_ns`, appending an event when that changed; returns `present`."""
+        name = self.bodies[cell]
+        if not present:
+            self.missing[cell] += 1
+            if cell not in self._gone:
+                self._gone.add(cell)
+                events.append(Event(t_ns, "tracker", "body_missing", f"{cell} ({name!r}) not in the frame"))
+            return False
+        if cell in self._gone:
+            self._gone.discard(cell)
+            events.append(Event(t_ns, "tracker", "body_back", f"{cell} ({name!r}) seen again"))
+        return True
+
+
 class MocapSource:
     """Frames from one motion-capture system, for the bodies of one cell."""
 
@@ -82,8 +106,8 @@ class MocapSource:
         self.bodies = dict(bodies)
         self.clock_ns = clock_ns
         self.seq = 0
-        self.missing: dict[str, int] = dict.fromkeys(self.bodies, 0)
-        self._gone: set[str] = set()
+        self._presence = BodyPresence(self.bodies)
+        self.missing = self._presence.missing
 
     def close(self) -> None:
         """Nothing to release: the library's connection ends with the object (here for a common interface)."""
@@ -94,19 +118,12 @@ class MocapSource:
         t = self.clock_ns()
         rigid = self._mc.rigidBodies
         poses = []
-        events = []
+        events: list[Event] = []
         for cell, name in self.bodies.items():
             body = rigid.get(name)
             finite = body is not None and all(math.isfinite(float(v)) for v in body.position)
-            if not finite:
-                self.missing[cell] += 1
-                if cell not in self._gone:
-                    self._gone.add(cell)
-                    events.append(Event(t, "tracker", "body_missing", f"{cell} ({name!r}) not in the frame"))
+            if not self._presence.seen(t, cell, finite, events):
                 continue
-            if cell in self._gone:
-                self._gone.discard(cell)
-                events.append(Event(t, "tracker", "body_back", f"{cell} ({name!r}) seen again"))
             q = body.rotation
             yaw = yaw_from_quaternion(float(q.w), float(q.x), float(q.y), float(q.z))
             poses.append(BodyPose(cell, float(body.position[0]), float(body.position[1]), yaw))

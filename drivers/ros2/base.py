@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import json
 import math
 import threading
 import time
@@ -52,7 +51,8 @@ from drivers.ros2.messages import (
     encode_twist,
     encode_twist_stamped,
 )
-from drivers.ros2.rmw_zenoh import Attachment, AttachmentError, Node, gid_of, qos_chunk, topic_key
+from drivers.ros2.node import graph_session, has_attachment
+from drivers.ros2.rmw_zenoh import Attachment, Node, gid_of, qos_chunk, topic_key
 
 NS = 1_000_000_000
 DEADMAN_S = 0.2
@@ -62,7 +62,6 @@ MAX_SPEED_M_S = 1.0
 and a scenario asking for more than this is warned about by the daemon."""
 RESOLUTION_M_S = 1e-4
 """Commands are rounded to 0.1 mm/s, so a replay re-quantises exactly what was sent."""
-CONNECT_TIMEOUT_MS = 2000
 DIALECTS = ("rmw_zenoh", "bridge")
 
 
@@ -216,22 +215,13 @@ class Ros2Base(DifferentialBase):
         Raises:
             PortOpenError: no router at `connect` answered within 2 s.
         """
-        import zenoh
-
         if self._state is LinkState.CONNECTED:
             return
         url = self.url
-        cfg = zenoh.Config()
-        cfg.insert_json5("mode", '"client"')
-        cfg.insert_json5("scouting/multicast/enabled", "false")
-        cfg.insert_json5("scouting/gossip/enabled", "false")
-        cfg.insert_json5("connect/endpoints", json.dumps(list(url.connect)))
-        cfg.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
         try:
-            session = zenoh.open(cfg)
-        except zenoh.ZError as err:
-            reason = f"no Zenoh router of the ROS 2 graph answered at {', '.join(url.connect)}: {err}"
-            raise PortOpenError(self.port, reason) from err
+            session = graph_session(url.connect)
+        except ConnectionError as err:
+            raise PortOpenError(self.port, str(err)) from err
         self._session = session
         self._publisher = session.declare_publisher(url.key(url.cmd_topic, url.cmd_type))
         self._declared.append(session.declare_subscriber(url.key(url.odom_topic, ODOMETRY), self._on_odometry))
@@ -247,14 +237,10 @@ class Ros2Base(DifferentialBase):
 
     def _on_odometry(self, sample: Any) -> None:
         data = sample.payload.to_bytes()
-        if self.url.dialect == "rmw_zenoh":
-            attachment = sample.attachment
-            try:
-                Attachment.decode(None if attachment is None else attachment.to_bytes())
-            except AttachmentError:
-                with self._lock:
-                    self._rejected += 1
-                return
+        if self.url.dialect == "rmw_zenoh" and not has_attachment(sample):
+            with self._lock:
+                self._rejected += 1
+            return
         with self._lock:
             self._inbox.append(data)
 

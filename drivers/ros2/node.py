@@ -10,11 +10,45 @@ from __future__ import annotations
 import json
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from drivers.ros2.bridge import bridge_key
-from drivers.ros2.rmw_zenoh import Attachment, Node, gid_of, qos_chunk, topic_key
+from drivers.ros2.rmw_zenoh import Attachment, AttachmentError, Node, gid_of, qos_chunk, topic_key
+
+CONNECT_TIMEOUT_MS = 2000
+"""How long a client waits for the ROS 2 graph's router before giving up [ms]."""
+
+
+def graph_session(connect: Sequence[str]) -> Any:
+    """A Zenoh client session to the ROS 2 graph's router(s) at `connect` (multicast and gossip scouting off).
+
+    Raises:
+        ConnectionError: no router answered within `CONNECT_TIMEOUT_MS`.
+    """
+    import zenoh
+
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("scouting/gossip/enabled", "false")
+    cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    cfg.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
+    try:
+        return zenoh.open(cfg)
+    except zenoh.ZError as err:
+        msg = f"no Zenoh router of the ROS 2 graph answered at {', '.join(connect)}: {err}"
+        raise ConnectionError(msg) from err
+
+
+def has_attachment(sample: Any) -> bool:
+    """Whether a Zenoh sample carries rmw_zenoh's attachment (its subscribers drop one that does not)."""
+    att = sample.attachment
+    try:
+        Attachment.decode(None if att is None else att.to_bytes())
+    except AttachmentError:
+        return False
+    return True
 
 
 class Ros2Node:
@@ -36,22 +70,11 @@ class Ros2Node:
             ValueError: an unknown dialect.
             ConnectionError: no router answered at `connect` within 2 s.
         """
-        import zenoh
-
         if dialect not in ("rmw_zenoh", "bridge"):
             msg = f"ROS 2 dialect must be rmw_zenoh or bridge, got {dialect!r}"
             raise ValueError(msg)
         self.dialect, self.domain, self.wall_ns = dialect, domain, wall_ns
-        cfg = zenoh.Config()
-        cfg.insert_json5("mode", '"client"')
-        cfg.insert_json5("scouting/multicast/enabled", "false")
-        cfg.insert_json5("connect/endpoints", json.dumps([connect]))
-        cfg.insert_json5("connect/timeout_ms", "2000")
-        try:
-            self.session: Any = zenoh.open(cfg)
-        except zenoh.ZError as err:
-            msg = f"no Zenoh router of the ROS 2 graph answered at {connect}: {err}"
-            raise ConnectionError(msg) from err
+        self.session: Any = graph_session([connect])
         self.node = Node(domain, str(self.session.zid()), 0, name, namespace)
         self._lock = threading.Lock()
         self._publishers: dict[str, tuple[Any, bytes, list[int]]] = {}  # topic → (publisher, gid, [sequence])

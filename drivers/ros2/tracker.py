@@ -17,12 +17,12 @@ rmw_zenoh a sample without its attachment is refused, as rmw_zenoh's subscribers
 from __future__ import annotations
 
 import functools
-import json
 import threading
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from drivers.mocap import BodyPresence
 from drivers.ros2.bridge import bridge_key
 from drivers.ros2.messages import (
     NAMED_POSE_ARRAY,
@@ -33,7 +33,8 @@ from drivers.ros2.messages import (
     decode_pose_stamped,
     decode_tf,
 )
-from drivers.ros2.rmw_zenoh import Attachment, AttachmentError, Node, qos_chunk, topic_key
+from drivers.ros2.node import graph_session, has_attachment
+from drivers.ros2.rmw_zenoh import Node, qos_chunk, topic_key
 from messages.control import Event
 from messages.tracker import BodyPose, TrackerFrame
 
@@ -65,8 +66,6 @@ class Ros2PoseSource:
             ValueError: an unknown source or dialect, a rate that is not positive.
             ConnectionError: no router answered at `connect`.
         """
-        import zenoh
-
         if source not in SOURCES:
             msg = f"ROS 2 tracker source must be one of {', '.join(SOURCES)}, got {source!r}"
             raise ValueError(msg)
@@ -81,22 +80,13 @@ class Ros2PoseSource:
         self.period_ns = round(NS / rate_hz)
         self.clock_ns, self.wall_ns = clock_ns, wall_ns
         self.seq = 0
-        self.missing: dict[str, int] = dict.fromkeys(self.bodies, 0)
+        self._presence = BodyPresence(self.bodies)
+        self.missing = self._presence.missing
         self.refused = 0
-        self._gone: set[str] = set()
         self._lock = threading.Lock()
         self._newest: dict[str, tuple[int, tuple[float, float, float]]] = {}  # body → (stamp ns, pose)
         self._next_ns: int | None = None
-        cfg = zenoh.Config()
-        cfg.insert_json5("mode", '"client"')
-        cfg.insert_json5("scouting/multicast/enabled", "false")
-        cfg.insert_json5("connect/endpoints", json.dumps([connect]))
-        cfg.insert_json5("connect/timeout_ms", "2000")
-        try:
-            self.session: Any = zenoh.open(cfg)
-        except zenoh.ZError as err:
-            msg = f"no Zenoh router of the ROS 2 graph answered at {connect}: {err}"
-            raise ConnectionError(msg) from err
+        self.session: Any = graph_session([connect])
         self._declared: list[Any] = []
         by_topic: dict[str, tuple[str, Callable[[bytes], None]]] = {}
         if source == "pose":
@@ -117,14 +107,10 @@ class Ros2PoseSource:
 
     def _receiver(self, handler: Callable[[bytes], None]) -> Callable[[Any], None]:
         def on_sample(sample: Any) -> None:
-            if self.dialect == "rmw_zenoh":
-                att = sample.attachment
-                try:
-                    Attachment.decode(None if att is None else att.to_bytes())
-                except AttachmentError:
-                    with self._lock:
-                        self.refused += 1
-                    return
+            if self.dialect == "rmw_zenoh" and not has_attachment(sample):
+                with self._lock:
+                    self.refused += 1
+                return
             try:
                 handler(sample.payload.to_bytes())
             except MessageFormatError:
@@ -168,19 +154,15 @@ class Ros2PoseSource:
         t = self.clock_ns()
         with self._lock:
             fresh, self._newest = self._newest, {}
-        events, poses = [], []
-        stamps = []
-        for cell, name in self.bodies.items():
+        events: list[Event] = []
+        poses: list[BodyPose] = []
+        stamps: list[int] = []
+        for cell in self.bodies:
             got = fresh.get(cell)
             if got is None:
-                self.missing[cell] += 1
-                if cell not in self._gone:
-                    self._gone.add(cell)
-                    events.append(Event(t, "tracker", "body_missing", f"{cell} ({name!r}) not in the frame"))
+                self._presence.seen(t, cell, False, events)
                 continue
-            if cell in self._gone:
-                self._gone.discard(cell)
-                events.append(Event(t, "tracker", "body_back", f"{cell} ({name!r}) seen again"))
+            self._presence.seen(t, cell, True, events)
             stamp, (x, y, th) = got
             poses.append(BodyPose(cell, x, y, th))
             if stamp > 0:
