@@ -17,6 +17,7 @@ from typing import Any
 import pytest
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from tandem.cli.commands.run import foxglove_address
@@ -28,9 +29,9 @@ TINY = REPO / "tests" / "data" / "tiny_task.toml"
 pytestmark = pytest.mark.slow
 
 
-def _port_from(proc: subprocess.Popen[str], timeout_s: float) -> int:
-    """The port of the `Foxglove: ws://127.0.0.1:PORT` line the run prints on stderr (read in a thread)."""
-    lines: list[str] = []
+def _port_from(proc: subprocess.Popen[str], timeout_s: float, lines: list[str]) -> int:
+    """The port of the `Foxglove: ws://127.0.0.1:PORT` line the run prints on stderr (read into `lines` by a
+    thread, kept for the failure's message)."""
 
     def read() -> None:
         assert proc.stderr is not None
@@ -48,17 +49,24 @@ def _port_from(proc: subprocess.Popen[str], timeout_s: float) -> int:
 
 
 def test_a_websocket_client_decodes_the_scene_and_the_transforms_of_a_live_run() -> None:
-    cmd = [sys.executable, "-m", "tandem.cli", "run", str(TINY), "--cell", "foxglove", "--speed", "8", "--no-log"]
-    proc = subprocess.Popen([*cmd, "--foxglove", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # At 4x the tiny task lasts about a minute of wall: time enough for a loaded host to connect and subscribe.
+    cmd = [sys.executable, "-m", "tandem.cli", "run", str(TINY), "--cell", "foxglove", "--speed", "4", "--no-log"]
+    proc = subprocess.Popen([*cmd, "--foxglove", "0"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     got: dict[str, Any] = {}
+    lines: list[str] = []
     try:
-        port = _port_from(proc, 90.0)
+        port = _port_from(proc, 90.0, lines)
         with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:  # type: ignore[list-item]
             channels: dict[int, dict[str, Any]] = {}
             subscribed: dict[int, str] = {}
             deadline = time.monotonic() + 60.0
             while time.monotonic() < deadline and not {"/viz/scene", "/viz/tf"} <= set(got):
-                message = ws.recv(timeout=5.0)
+                try:
+                    message = ws.recv(timeout=5.0)
+                except ConnectionClosed as closed:
+                    tail = "".join(lines)[-3000:]
+                    msg = f"the server closed ({closed}); run exit {proc.poll()}, got {sorted(got)}; stderr:\n{tail}"
+                    raise AssertionError(msg) from closed
                 if isinstance(message, str):
                     op = json.loads(message)
                     if op.get("op") == "advertise":
