@@ -13,6 +13,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from drivers.mocap import yaw_from_quaternion
+
 TWIST = "geometry_msgs/msg/Twist"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -111,12 +113,29 @@ class Transform:
 
 
 def _yaw(q: Any) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return yaw_from_quaternion(float(q.w), float(q.x), float(q.y), float(q.z))
 
 
 def _stamp(t_ns: int) -> Any:
     time_cls = typestore().types["builtin_interfaces/msg/Time"]
     return time_cls(sec=t_ns // NS, nanosec=t_ns % NS)
+
+
+def _header(t_ns: int, frame_id: str) -> Any:
+    return typestore().types["std_msgs/msg/Header"](stamp=_stamp(t_ns), frame_id=frame_id)
+
+
+def _quaternion(yaw: float) -> Any:
+    """A rotation by `yaw` about z."""
+    half = 0.5 * yaw
+    return typestore().types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
+
+
+def _pose_msg(x: float, y: float, yaw: float) -> Any:
+    t = typestore().types
+    return t["geometry_msgs/msg/Pose"](
+        position=t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0), orientation=_quaternion(yaw)
+    )
 
 
 def _ns(stamp: Any) -> int:
@@ -147,8 +166,7 @@ def encode_twist(v_m_s: float, omega_rad_s: float) -> bytes:
 def encode_twist_stamped(v_m_s: float, omega_rad_s: float, t_ns: int, frame_id: str) -> bytes:
     """`geometry_msgs/msg/TwistStamped` (what `diff_drive_controller` takes since Jazzy)."""
     ts = typestore()
-    header = ts.types["std_msgs/msg/Header"](stamp=_stamp(t_ns), frame_id=frame_id)
-    msg = ts.types[TWIST_STAMPED](header=header, twist=_twist(v_m_s, omega_rad_s))
+    msg = ts.types[TWIST_STAMPED](header=_header(t_ns, frame_id), twist=_twist(v_m_s, omega_rad_s))
     return bytes(ts.serialize_cdr(msg, TWIST_STAMPED))
 
 
@@ -170,13 +188,10 @@ def encode_odometry(odom: PlanarOdometry) -> bytes:
 
     ts = typestore()
     p = odom.pose
-    header = ts.types["std_msgs/msg/Header"](stamp=_stamp(p.t_ns), frame_id=p.frame_id)
-    half = 0.5 * p.yaw_rad
-    quat = ts.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
-    pose = ts.types["geometry_msgs/msg/Pose"](
-        position=ts.types["geometry_msgs/msg/Point"](x=p.x_m, y=p.y_m, z=0.0), orientation=quat
+    header = _header(p.t_ns, p.frame_id)
+    pose_cov = ts.types["geometry_msgs/msg/PoseWithCovariance"](
+        pose=_pose_msg(p.x_m, p.y_m, p.yaw_rad), covariance=np.zeros(36)
     )
-    pose_cov = ts.types["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36))
     twist_cov = ts.types["geometry_msgs/msg/TwistWithCovariance"](
         twist=_twist(odom.v_m_s, odom.omega_rad_s), covariance=np.zeros(36)
     )
@@ -201,12 +216,8 @@ def decode_odometry(data: bytes | memoryview) -> PlanarOdometry:
 def encode_pose_stamped(pose: PlanarPose) -> bytes:
     """`geometry_msgs/msg/PoseStamped` of a planar pose (z = 0, rotation about z only)."""
     ts = typestore()
-    header = ts.types["std_msgs/msg/Header"](stamp=_stamp(pose.t_ns), frame_id=pose.frame_id)
-    half = 0.5 * pose.yaw_rad
-    quat = ts.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
-    point = ts.types["geometry_msgs/msg/Point"](x=pose.x_m, y=pose.y_m, z=0.0)
     msg = ts.types[POSE_STAMPED](
-        header=header, pose=ts.types["geometry_msgs/msg/Pose"](position=point, orientation=quat)
+        header=_header(pose.t_ns, pose.frame_id), pose=_pose_msg(pose.x_m, pose.y_m, pose.yaw_rad)
     )
     return bytes(ts.serialize_cdr(msg, POSE_STAMPED))
 
@@ -227,15 +238,10 @@ def decode_pose_stamped(data: bytes | memoryview) -> PlanarPose:
 def encode_named_poses(t_ns: int, frame_id: str, poses: dict[str, tuple[float, float, float]]) -> bytes:
     """motion_capture_tracking's `NamedPoseArray` of planar poses (name → x, y, yaw)."""
     ts = typestore()
-    header = ts.types["std_msgs/msg/Header"](stamp=_stamp(t_ns), frame_id=frame_id)
-    out = []
-    for name, (x, y, yaw) in poses.items():
-        quat = ts.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
-        pose = ts.types["geometry_msgs/msg/Pose"](
-            position=ts.types["geometry_msgs/msg/Point"](x=x, y=y, z=0.0), orientation=quat
-        )
-        out.append(ts.types["motion_capture_tracking_interfaces/msg/NamedPose"](name=name, pose=pose))
-    return bytes(ts.serialize_cdr(ts.types[NAMED_POSE_ARRAY](header=header, poses=out), NAMED_POSE_ARRAY))
+    named = ts.types["motion_capture_tracking_interfaces/msg/NamedPose"]
+    out = [named(name=name, pose=_pose_msg(x, y, yaw)) for name, (x, y, yaw) in poses.items()]
+    msg = ts.types[NAMED_POSE_ARRAY](header=_header(t_ns, frame_id), poses=out)
+    return bytes(ts.serialize_cdr(msg, NAMED_POSE_ARRAY))
 
 
 def decode_named_poses(data: bytes | memoryview) -> tuple[int, str, dict[str, tuple[float, float, float]]]:
@@ -250,12 +256,6 @@ def decode_named_poses(data: bytes | memoryview) -> tuple[int, str, dict[str, tu
         pos = p.pose.position
         poses[str(p.name)] = (float(pos.x), float(pos.y), _yaw(p.pose.orientation))
     return _ns(msg.header.stamp), str(msg.header.frame_id), poses
-
-
-def _pose_msg(x: float, y: float, yaw: float) -> Any:
-    t = typestore().types
-    quat = t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))
-    return t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0), orientation=quat)
 
 
 def encode_string(text: str) -> bytes:
@@ -277,7 +277,7 @@ def encode_path(t_ns: int, frame_id: str, poses: list[tuple[float, float, float]
     """`nav_msgs/msg/Path` through planar poses (x, y, yaw), every pose stamped `t_ns`."""
     ts = typestore()
     t = ts.types
-    header = t["std_msgs/msg/Header"](stamp=_stamp(t_ns), frame_id=frame_id)
+    header = _header(t_ns, frame_id)
     stamped = [t[POSE_STAMPED](header=header, pose=_pose_msg(*p)) for p in poses]
     return bytes(ts.serialize_cdr(t[PATH](header=header, poses=stamped), PATH))
 
@@ -316,7 +316,7 @@ def encode_outlines(t_ns: int, frame_id: str, outlines: list[Outline], width_m: 
 
     ts = typestore()
     t = ts.types
-    header = t["std_msgs/msg/Header"](stamp=_stamp(t_ns), frame_id=frame_id)
+    header = _header(t_ns, frame_id)
     point = t["geometry_msgs/msg/Point"]
     marker_cls = t["visualization_msgs/msg/Marker"]
     markers = []
@@ -364,12 +364,13 @@ def encode_tf(transforms: list[Transform]) -> bytes:
     out = []
     for tr in transforms:
         p = tr.pose
-        header = ts.types["std_msgs/msg/Header"](stamp=_stamp(p.t_ns), frame_id=tr.parent)
-        half = 0.5 * p.yaw_rad
-        quat = ts.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
-        transform = ts.types["geometry_msgs/msg/Transform"](translation=_vector3(p.x_m, p.y_m), rotation=quat)
+        transform = ts.types["geometry_msgs/msg/Transform"](
+            translation=_vector3(p.x_m, p.y_m), rotation=_quaternion(p.yaw_rad)
+        )
         out.append(
-            ts.types["geometry_msgs/msg/TransformStamped"](header=header, child_frame_id=tr.child, transform=transform)
+            ts.types["geometry_msgs/msg/TransformStamped"](
+                header=_header(p.t_ns, tr.parent), child_frame_id=tr.child, transform=transform
+            )
         )
     return bytes(ts.serialize_cdr(ts.types[TF_MESSAGE](transforms=out), TF_MESSAGE))
 
