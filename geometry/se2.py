@@ -47,6 +47,12 @@ def relative(origin: Pose, pose: Pose) -> Pose:
     return c * dx + s * dy, -s * dx + c * dy, pose[2] - origin[2]
 
 
+def mean_pose(poses: F64) -> Pose:
+    """The mean of `(N, 3)` poses: positions averaged, headings by their circular mean (wrapped)."""
+    theta = math.atan2(float(np.mean(np.sin(poses[:, 2]))), float(np.mean(np.cos(poses[:, 2]))))
+    return float(np.mean(poses[:, 0])), float(np.mean(poses[:, 1])), theta
+
+
 def transform_points(pose: F64, points: F64) -> F64:
     """Map body-frame points into the world.
 

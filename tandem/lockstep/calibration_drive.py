@@ -16,6 +16,7 @@ import numpy as np
 from drivers.registry import DEFAULT_PROTOCOL, base_class
 from estimator.base_calibration import HOME, Recording, Segment, home_segments
 from geometry.part import PartGeometry
+from geometry.se2 import mean_pose
 from geometry.units import NS
 from messages.keys import PART_BODY
 from messages.scenario import Scenario
@@ -143,19 +144,17 @@ def sight_part(scenario: Scenario, at: Sequence[float], seed: int, seconds: floa
     robots = ((AWAY_M, AWAY_M, 0.0), (-AWAY_M, AWAY_M, 0.0))
     sim = simulated_cell(scenario, part, seed, run_generators([seed, 0, 19]), pose, robots)
     world, tracker, errors = sim.world, sim.tracker, sim.errors
-    xs, ys, cs, ss = [], [], [], []
-    for _ in range(max(1, round(seconds * scenario.tracker.rate_hz))):
-        for name, x, y, th in tracker.samples(world.truth()):
-            if name == PART_BODY:
-                xs.append(x)
-                ys.append(y)
-                cs.append(math.cos(th))
-                ss.append(math.sin(th))
-    if not xs:
+    seen = [
+        (x, y, th)
+        for _ in range(max(1, round(seconds * scenario.tracker.rate_hz)))
+        for name, x, y, th in tracker.samples(world.truth())
+        if name == PART_BODY
+    ]
+    if not seen:
         msg = "the tracker reported no pose of the part"
         raise RuntimeError(msg)
-    n = len(xs)
-    sensed = (sum(xs) / n, sum(ys) / n, math.atan2(sum(ss), sum(cs)))
+    n = len(seen)
+    sensed = mean_pose(np.array(seen))
     bx, by, bth = tracker.biases[PART_BODY]
     # The tracker's world-frame position error, seen from the part's frame at `at`, joins the marker's offset.
     cp, sp = math.cos(pose[2]), math.sin(pose[2])

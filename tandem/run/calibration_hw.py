@@ -32,17 +32,17 @@ from drivers.base import DifferentialBase
 from drivers.registry import base_class
 from estimator.base_calibration import HOME, Recording, Segment, home_segments
 from estimator.cell_estimator import CellEstimator, filter_limits, marker_offsets
+from geometry.se2 import mean_pose
 from geometry.units import NS
 from messages.control import WheelCommand
 from messages.keys import OPERATOR, PART_BODY, TRACKER, CellKeys
 from messages.runtime import EStop
 from messages.scenario import Scenario
 from messages.tracker import TrackerFrame
-from tandem.bus.config_digest import serve_scenario_digest
 from tandem.bus.session import Bus
 from tandem.lockstep.tracking_check import StartSkew, skew_from_tracks, skew_schedules
 from tandem.run.hardware import HARDWARE_TRACKING_TIMEOUT_S, HardwareBackend, hardware_cell, tracker_command
-from tandem.run.host import Children, hosted_bus
+from tandem.run.host import Children, hosted_bus, standing_in_for_the_coordinator
 
 FIRST_POSE_TIMEOUT_S = 10.0
 """How long to wait for the tracker's first pose of the body [s of wall]."""
@@ -248,9 +248,7 @@ def sight_part_on_bus(bus: Bus, keys: CellKeys, seconds: float = 2.0) -> tuple[t
         raise CalibrationAbortedError(msg)
     time.sleep(seconds)
     _times, poses = log.snapshot()
-    arr = np.array(poses)
-    theta = math.atan2(float(np.mean(np.sin(arr[:, 2]))), float(np.mean(np.cos(arr[:, 2]))))
-    return (float(np.mean(arr[:, 0])), float(np.mean(arr[:, 1])), theta), len(poses)
+    return mean_pose(np.array(poses)), len(poses)
 
 
 @dataclass(frozen=True)
@@ -294,7 +292,6 @@ def measure_skew(
     """
     robots = scenario.robot_ids
     _hw, keys, plan = hardware_cell(scenario, keys_dir, insecure)
-    children = Children(plan.child_env)
     estimator = CellEstimator(robots, filter_limits(scenario), marker_offsets(scenario))
     cond = threading.Condition()
     newest_t = [0]
@@ -329,13 +326,11 @@ def measure_skew(
         with cond:
             return cond.wait_for(ready, timeout_s)
 
-    with hosted_bus(plan) as (bus, connect):
+    with standing_in_for_the_coordinator(scenario, keys, plan) as (bus, connect, children):
         bus.subscribe(keys.tracker_frame, TrackerFrame, lambda _k, f: on_frame(f))
         for rid in robots:
             bus.watch_liveliness(keys.robot(rid, "alive"), functools.partial(on_token, rid))
             bus.subscribe(keys.robot(rid, "cmd"), WheelCommand, functools.partial(on_command, rid))
-        digest = serve_scenario_digest(bus, keys, scenario)
-        bus.declare_token(keys.coordinator_alive)
         try:
             HardwareBackend(scenario, scenario_path, overrides, "warning").start(children, connect)
             if on_bus is not None:
@@ -364,10 +359,9 @@ def measure_skew(
                 msg = "the tracker stopped before the motion was watched"
                 raise CalibrationAbortedError(msg)
         finally:
+            # Both bases stop before their daemons go (the way out stops the children).
             bus.publish(keys.estop_from(OPERATOR), EStop(0, OPERATOR, "tandem calibrate --skew: measured"))
             time.sleep(0.2)
-            children.stop()
-            digest.stop()
     along: list[list[tuple[float, float]]] = []
     for rid, (x0, y0, th0) in zip(robots, starts, strict=True):
         c, s = math.cos(th0), math.sin(th0)

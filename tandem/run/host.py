@@ -33,6 +33,7 @@ from logs.recorder import Recorder
 from messages.keys import COORDINATOR, CellKeys
 from messages.runtime import BaseStatus, EStop, PlannedPush
 from messages.scenario import Scenario
+from tandem.bus.config_digest import serve_scenario_digest
 from tandem.bus.security import BusSecurity, RunCredentials
 from tandem.bus.session import Bus, router
 from tandem.cell.coordinator import Coordinator, CoordinatorSettings
@@ -353,6 +354,25 @@ def hosted_bus(plan: BusPlan) -> Iterator[tuple[Bus, list[str]]]:
         router(plan.listen, security=plan.router) as bus,
     ):
         yield bus, [loc for loc in bus.locators() if "127.0.0.1" in loc] or bus.locators()
+
+
+@contextmanager
+def standing_in_for_the_coordinator(
+    scenario: Scenario, keys: CellKeys, plan: BusPlan
+) -> Iterator[tuple[Bus, list[str], Children]]:
+    """The router of `plan`, serving `scenario`'s digest and the coordinator's liveliness token as a run's
+    coordinator does, so daemons started on it wake their bases and take schedules: what `tandem check` and
+    `tandem calibrate --skew` need without a task. Yields the bus, the endpoints children connect to, and the
+    children (started by the caller once it has subscribed); every child is stopped on the way out."""
+    children = Children(plan.child_env)
+    with hosted_bus(plan) as (bus, connect):
+        digest = serve_scenario_digest(bus, keys, scenario)
+        bus.declare_token(keys.coordinator_alive)
+        try:
+            yield bus, connect, children
+        finally:
+            children.stop()
+            digest.stop()
 
 
 def nominal_pushes(scenario: Scenario, model: TaskModel, seed: int) -> tuple[PlannedPush, ...]:
