@@ -31,11 +31,9 @@ from messages.scenario import Scenario
 from messages.stop_reason import StopReason
 from messages.tracker import TrackerFrame
 from tandem.bus.certificates import certificate_validity
-from tandem.bus.config_digest import serve_scenario_digest
 from tandem.bus.session import Bus
-from tandem.run.host import Backend, BusPlan, Children, hosted_bus
+from tandem.run.host import Backend, BusPlan, standing_in_for_the_coordinator
 from tandem.run.preflight_checks import (
-    CertificateSeen,
     CheckLimits,
     CheckResult,
     ClockSample,
@@ -195,12 +193,7 @@ def _estop_test(watcher: CellWatcher, robots: Sequence[str], wait_s: float) -> d
     out = {}
     for rid in robots:
         hit = stopped(rid)
-        before = [s for _t, s in watcher.statuses_since(rid, -1)]
-        answering = len(before) > 1 and before[-1].frames > before[0].frames
-        if hit is None:
-            out[rid] = EStopSeen(True, None, "", answering)
-        else:
-            out[rid] = EStopSeen(True, (hit[0] - pressed) / NS, hit[1].reason, answering)
+        out[rid] = EStopSeen(True) if hit is None else EStopSeen(True, (hit[0] - pressed) / NS, hit[1].reason)
     return out
 
 
@@ -233,52 +226,43 @@ def check_cell(
             progress(done, steps)
 
     robots = scenario.robot_ids
-    children = Children(plan.child_env)
     seen = Observations(window_s=settings.window_s)
-    with hosted_bus(plan) as (bus, connect):
+    with standing_in_for_the_coordinator(scenario, keys, plan) as (bus, connect, children):
         watcher = CellWatcher(bus, keys, robots)
         watcher.attach()
-        digest = serve_scenario_digest(bus, keys, scenario)
-        bus.declare_token(keys.coordinator_alive)
-        try:
-            backend.start(children, connect)
-            step(1)
+        backend.start(children, connect)
+        step(1)
 
-            def exited(name: str) -> int | None:
-                proc = children.processes.get(name)
-                return None if proc is None else proc.poll()
+        def exited(name: str) -> int | None:
+            proc = children.processes.get(name)
+            return None if proc is None else proc.poll()
 
-            # A daemon that exits (a port that does not open, a scenario it refuses) answers nothing: stop waiting.
-            watcher.wait(lambda: watcher.answered(exited), settings.start_timeout_s)
-            step(2)
-            watcher.set_watching(True)
-            # Cell time, not wall: a slowed simulated cell is watched as long as a real one; wall bounds it. A
-            # tracker bridge that exited sends nothing more.
-            watcher.wait(
-                lambda: watcher.watched_s() >= settings.window_s or exited("tracker") is not None,
-                5.0 * settings.window_s + 5.0,
-            )
-            step(3)
-            for seq in range(settings.probes):
-                watcher.probe(seq)
-                time.sleep(settings.probe_period_s)
-            time.sleep(0.2)  # the last echoes
-            watcher.set_watching(False)
-            step(4)
-            if on_board and not settings.estop_on_board:
-                seen.estops = {r: EStopSeen(False) for r in robots}
-            else:
-                seen.estops = _estop_test(watcher, robots, settings.estop_wait_s)
-            step(5)
-        finally:
-            children.stop()
-            digest.stop()
+        # A daemon that exits (a port that does not open, a scenario it refuses) answers nothing: stop waiting.
+        watcher.wait(lambda: watcher.answered(exited), settings.start_timeout_s)
+        step(2)
+        watcher.set_watching(True)
+        # Cell time, not wall: a slowed simulated cell is watched as long as a real one; wall bounds it. A
+        # tracker bridge that exited sends nothing more.
+        watcher.wait(
+            lambda: watcher.watched_s() >= settings.window_s or exited("tracker") is not None,
+            5.0 * settings.window_s + 5.0,
+        )
+        step(3)
+        for seq in range(settings.probes):
+            watcher.probe(seq)
+            time.sleep(settings.probe_period_s)
+        time.sleep(0.2)  # the last echoes
+        watcher.set_watching(False)
+        step(4)
+        if on_board and not settings.estop_on_board:
+            seen.estops = {r: EStopSeen(False) for r in robots}
+        else:
+            seen.estops = _estop_test(watcher, robots, settings.estop_wait_s)
+        step(5)
     watcher.fill(seen)
     if keys_dir is not None:
         seen.credentials = "certificates"
-        seen.certificates = [
-            CertificateSeen(c.path.name, c.not_before, c.not_after) for c in certificate_validity(keys_dir)
-        ]
+        seen.certificates = certificate_validity(keys_dir)
     elif plan.credentials is None:
         seen.credentials = "open"
     return evaluate(scenario, seen, settings.limits)

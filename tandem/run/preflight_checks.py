@@ -19,12 +19,14 @@ from typing import Any
 import numpy as np
 
 from geometry.part import PartGeometry
+from geometry.se2 import mean_pose
 from geometry.units import NS
 from messages.keys import PART_BODY, body_names
 from messages.runtime import BaseState, BaseStatus
 from messages.scenario import Scenario
 from messages.stop_reason import StopReason
 from planner.workspace import Footprint, WorkspaceChecker
+from tandem.bus.certificates import CertificateValidity
 
 
 @dataclass(frozen=True)
@@ -111,22 +113,11 @@ class EStopSeen:
             outlast the check, and the run after it would find the base stopped).
         after_s: from the e-stop leaving to the base's stopped status arriving [s]; None when none came.
         reason: the stopped status's reason.
-        base_answering: the base still sent sensor frames (a daemon can only report a stop it could command).
     """
 
     tested: bool
     after_s: float | None = None
     reason: str = ""
-    base_answering: bool = False
-
-
-@dataclass(frozen=True)
-class CertificateSeen:
-    """One certificate's validity (`tandem keys`), or the cell's kind of credentials when it has none."""
-
-    name: str
-    not_before: datetime.datetime
-    not_after: datetime.datetime
 
 
 @dataclass
@@ -152,7 +143,7 @@ class Observations:
     clocks: dict[str, list[ClockSample]] = field(default_factory=dict)
     estops: dict[str, EStopSeen] = field(default_factory=dict)
     credentials: str = "passwords"
-    certificates: list[CertificateSeen] = field(default_factory=list)
+    certificates: list[CertificateValidity] = field(default_factory=list)
     now: datetime.datetime = field(default_factory=lambda: datetime.datetime.now(datetime.UTC))
 
 
@@ -242,11 +233,6 @@ def _poses(seen: Observations, body: str) -> np.ndarray:
     return np.array([f.bodies[body] for f in seen.frames if body in f.bodies], dtype=np.float64).reshape(-1, 3)
 
 
-def _mean_pose(poses: np.ndarray) -> tuple[float, float, float]:
-    theta = math.atan2(float(np.mean(np.sin(poses[:, 2]))), float(np.mean(np.cos(poses[:, 2]))))
-    return float(np.mean(poses[:, 0])), float(np.mean(poses[:, 1])), theta
-
-
 def tracker_poses(scenario: Scenario, seen: Observations, limits: CheckLimits) -> CheckResult:
     """Every body's poses finite, at rest, inside the workspace and clear of the obstacles."""
     e = scenario.errors
@@ -266,7 +252,7 @@ def tracker_poses(scenario: Scenario, seen: Observations, limits: CheckLimits) -
         if not np.all(np.isfinite(poses)):
             problems.append(f"{body} not finite")
             continue
-        x, y, th = _mean_pose(poses)
+        x, y, th = mean_pose(poses)
         where[body] = [x, y, th]
         wander_m = float(np.max(np.hypot(poses[:, 0] - x, poses[:, 1] - y)))
         wander_rad = float(np.max(np.abs(np.angle(np.exp(1j * (poses[:, 2] - th))))))
@@ -326,14 +312,20 @@ def _last(seen: Observations, robot: str) -> BaseStatus | None:
     return statuses[-1] if statuses else None
 
 
+def _sensor_frames(seen: Observations, robot: str) -> int:
+    """The sensor frames the base sent between its daemon's first and last status (0 without two)."""
+    statuses = seen.statuses.get(robot, [])
+    return statuses[-1].frames - statuses[0].frames if len(statuses) > 1 else 0
+
+
 def base_answers(robot: str, seen: Observations) -> CheckResult:
     """The daemon reports, its base woke and streams sensor frames."""
     name, limit = f"base {robot}", "daemon reporting, base streaming sensor frames"
     statuses = seen.statuses.get(robot, [])
     if not statuses:
         return CheckResult(name, False, "no status from its daemon", limit)
-    # The frames counted while watching (before the e-stop test): a base that streams keeps counting.
-    frames = statuses[-1].frames - statuses[0].frames
+    # A base that streams keeps counting its frames from report to report.
+    frames = _sensor_frames(seen, robot)
     last = statuses[-1]
     problems = []
     if frames <= 0:
@@ -394,7 +386,7 @@ def estop(robot: str, seen: Observations, limits: CheckLimits) -> CheckResult:
     problems = []
     if test.after_s > limits.estop_max_s:
         problems.append(f"reported after {1e3 * test.after_s:.0f} ms")
-    if not test.base_answering:
+    if _sensor_frames(seen, robot) <= 0:  # a daemon can only report a stop it could command
         problems.append("its base sends no sensor frames: the stop cannot be confirmed")
     if not test.reason.startswith(StopReason.ESTOP.value):
         problems.append(f"stopped for another reason: {test.reason}")
@@ -424,7 +416,7 @@ def credentials(seen: Observations, limits: CheckLimits) -> CheckResult:
             why = f"expire in {days:.0f} days ({cert.not_after:%Y-%m-%d})"
         else:
             continue
-        wrong.setdefault(why, []).append(cert.name)
+        wrong.setdefault(why, []).append(cert.path.name)
     problems = [f"{', '.join(names)}: {why}" for why, names in wrong.items()]
     if not seen.certificates:
         problems.append("no certificates")

@@ -12,10 +12,9 @@ import pytest
 
 from messages.runtime import BaseState, BaseStatus
 from messages.scenario import Scenario
-from tandem.bus.certificates import certificate_validity, make_cell_keys
+from tandem.bus.certificates import CertificateValidity, certificate_validity, make_cell_keys
 from tandem.config.scenario_file import load_scenario
 from tandem.run.preflight_checks import (
-    CertificateSeen,
     CheckLimits,
     ClockSample,
     EStopSeen,
@@ -74,9 +73,13 @@ def healthy(scenario: Scenario, n: int = 200, rate_hz: float = 100.0, latency_ns
         statuses={r: [status(r, 10), status(r, 150)] for r in scenario.robot_ids},
         digests=dict.fromkeys(scenario.robot_ids, ""),
         clocks=clocks,
-        estops={r: EStopSeen(True, 0.01, "e-stop from operator: tandem check", True) for r in scenario.robot_ids},
+        estops={r: EStopSeen(True, 0.01, "e-stop from operator: tandem check") for r in scenario.robot_ids},
         credentials="certificates",
-        certificates=[CertificateSeen("ca.pem", NOW - datetime.timedelta(days=1), NOW + datetime.timedelta(days=300))],
+        certificates=[
+            CertificateValidity(
+                Path("ca.pem"), "tandem cell CA", NOW - datetime.timedelta(days=1), NOW + datetime.timedelta(days=300)
+            )
+        ],
         now=NOW,
     )
 
@@ -149,6 +152,8 @@ def test_a_silent_base_a_low_battery_and_an_unknown_battery(scenario: Scenario) 
         "base r1": "no sensor frame in 2 reports (switched off, or no base on the port?)",
         "battery r1": "unknown: no sensor frame from the base",
         "battery r2": "15 %, not charging",
+        # The e-stop's stop was reported, but a base that sends nothing cannot confirm it (as on the live cell).
+        "e-stop r1": "its base sends no sensor frames: the stop cannot be confirmed",
     }
     seen.statuses["r1"] = [status("r1", 10, -1.0), status("r1", 150, -1.0)]  # a protocol without a battery
     assert set(failed(scenario, seen)) == {"battery r2"}
@@ -171,12 +176,14 @@ def test_a_skewed_or_silent_clock_fails(scenario: Scenario) -> None:
 
 def test_an_estop_late_missing_unconfirmed_or_for_another_reason_fails(scenario: Scenario) -> None:
     seen = healthy(scenario)
-    seen.estops = {"r1": EStopSeen(True, 0.35, "e-stop from operator: x", True), "r2": EStopSeen(True, None)}
+    seen.estops = {"r1": EStopSeen(True, 0.35, "e-stop from operator: x"), "r2": EStopSeen(True, None)}
     assert failed(scenario, seen) == {"e-stop r1": "reported after 350 ms", "e-stop r2": "no stopped status came"}
-    seen.estops = {"r1": EStopSeen(True, 0.02, "stale tracking", True), "r2": EStopSeen(True, 0.02, "e-stop", False)}
+    seen.estops = {"r1": EStopSeen(True, 0.02, "stale tracking"), "r2": EStopSeen(True, 0.02, "e-stop")}
+    seen.statuses["r2"] = [status("r2", 0), status("r2", 0)]  # the daemon reports, its base sends nothing
     bad = failed(scenario, seen)
     assert bad["e-stop r1"] == "stopped for another reason: stale tracking"
     assert bad["e-stop r2"] == "its base sends no sensor frames: the stop cannot be confirmed"
+    seen = healthy(scenario)
     seen.estops = {r: EStopSeen(False) for r in scenario.robot_ids}  # daemons on board: not pressed, not failed
     assert failed(scenario, seen) == {}
 
@@ -188,7 +195,7 @@ def test_certificates_expired_near_expiry_or_not_yet_valid_fail(scenario: Scenar
     assert len(certificates) == 1 + len(made.identities)
     seen = healthy(scenario)
     seen.now = datetime.datetime.now(datetime.UTC)
-    seen.certificates = [CertificateSeen(c.path.name, c.not_before, c.not_after) for c in certificates]
+    seen.certificates = certificates
     assert failed(scenario, seen)["credentials"].endswith("expire in 10 days (" + f"{made.not_after:%Y-%m-%d})")
     seen.now = seen.now + datetime.timedelta(days=11)
     assert "expired on" in failed(scenario, seen)["credentials"]
