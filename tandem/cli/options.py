@@ -465,6 +465,22 @@ def scenario_as_measured(args: argparse.Namespace) -> Scenario:
     return replace(scenario, errors=errors) if notes else scenario
 
 
+def require_hardware_cell(path: Path, scenario: Scenario, keys: Path | None, insecure: bool) -> None:
+    """What `--backend hardware` needs before any planning or process: a `[hardware]` section, and a bus it can
+    secure as asked (`tandem.run.hardware.check_bus_plan`, for the scenario's own robots).
+
+    Raises:
+        UsageError: no `[hardware]` section; SecurityError (a usage error): a bus that cannot be secured.
+    """
+    if scenario.hardware is None:
+        msg = f"{path}: --backend hardware needs a [hardware] section (cell, ports, listen, tracker)"
+        raise UsageError(msg)
+    from tandem.bus.security import cell_identities
+    from tandem.run.hardware import check_bus_plan
+
+    check_bus_plan(scenario.hardware.listen, keys, insecure, cell_identities(scenario.robot_ids))
+
+
 def measured_overrides(scenario: Scenario) -> list[str]:
     """The `--set` values that widen `scenario`'s E_t, E_θ, E_v to what its `[calibration]` measured (each
     widening warned on stderr, as `scenario_as_measured`): for commands whose child processes load the scenario

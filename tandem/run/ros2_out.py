@@ -14,7 +14,6 @@ Stamps are this machine's wall clock (ROS time). Off unless asked for.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from drivers.ros2.messages import (
@@ -31,6 +30,7 @@ from drivers.ros2.messages import (
 )
 from drivers.ros2.node import Ros2Node
 from geometry.part import PartGeometry
+from geometry.se2 import to_world
 from messages.control import Event
 from messages.keys import CellKeys
 from messages.runtime import Estimate, Plan
@@ -51,12 +51,8 @@ def scene_outlines(scenario: Scenario) -> list[Outline]:
             for k, o in enumerate(scenario.workspace.obstacles)
         ]
     if scenario.task is not None:
-        gx, gy, gth = scenario.task.goal
         part = PartGeometry.from_spec(scenario.part)
-        c, s = math.cos(gth), math.sin(gth)
-        goal = tuple(
-            (gx + c * float(vx) - s * float(vy), gy + s * float(vx) + c * float(vy)) for vx, vy in part.vertices
-        )
+        goal = tuple(to_world(scenario.task.goal, float(vx), float(vy)) for vx, vy in part.vertices)
         out.append(Outline("goal", 0, goal, (0.2, 0.8, 0.2, 1.0)))
     return out
 

@@ -36,6 +36,7 @@ from tandem.cli.options import (
     positive_int,
     positive_number,
     progress_bar,
+    require_hardware_cell,
     scenario_from_args,
     scenario_path,
 )
@@ -172,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
         msg = f"--robot {args.robot}: not a robot of {scenario.name} (its robots: {', '.join(scenario.robot_ids)})"
         raise UsageError(msg)
     out: Path = args.out
-    carried = _writable(args, source)
+    carried = _writable(args, source, scenario)
     try:
         pattern = calibration_pattern(
             args.free_radius_m, scenario.robot.radius_m, scenario.base.wheel_base_m, repeats=args.repeats
@@ -285,7 +286,7 @@ def _part(args: argparse.Namespace, scenario: Scenario, source: Path) -> int:
     if args.at is None or not all(math.isfinite(v) for v in args.at):
         raise UsageError("--part: give where the part lies, --at X Y DEG (finite numbers)")
     out: Path = args.out
-    carried = _writable(args, source)
+    carried = _writable(args, source, scenario)
     from estimator.base_calibration import part_marker
 
     at = (args.at[0], args.at[1], math.radians(args.at[2]))
@@ -349,7 +350,7 @@ def _part(args: argparse.Namespace, scenario: Scenario, source: Path) -> int:
     return 0
 
 
-def _writable(args: argparse.Namespace, source: Path) -> list[tuple[str, str]]:
+def _writable(args: argparse.Namespace, source: Path, scenario: Scenario) -> list[tuple[str, str]]:
     """The checks before a calibration that writes a scenario: `--out`, the `--set` values it will carry (as
     dotted keys), and the backend's options (a hardware cell needs `[hardware]`; `--keys`, `--insecure` are
     hardware's)."""
@@ -358,11 +359,11 @@ def _writable(args: argparse.Namespace, source: Path) -> list[tuple[str, str]]:
         carried = carried_overrides(args.overrides)
     except ValueError as err:
         raise UsageError(str(err)) from err
-    _backend_options(args, scenario_from_args(args) if args.backend == "hardware" else None)
+    _backend_options(args, scenario)
     return carried
 
 
-def _backend_options(args: argparse.Namespace, scenario: Scenario | None) -> None:
+def _backend_options(args: argparse.Namespace, scenario: Scenario) -> None:
     """`--keys`/`--insecure` only with `--backend hardware`, which needs a `[hardware]` section and a bus it can
     secure (refused before anything starts, as `tandem run` does).
 
@@ -373,14 +374,7 @@ def _backend_options(args: argparse.Namespace, scenario: Scenario | None) -> Non
         if args.keys is not None or args.insecure:
             raise UsageError("--keys and --insecure are for --backend hardware")
         return
-    assert scenario is not None
-    if scenario.hardware is None:
-        msg = f"{scenario_path(args)}: --backend hardware needs a [hardware] section (cell, ports, listen, tracker)"
-        raise UsageError(msg)
-    from tandem.bus.security import cell_identities
-    from tandem.run.hardware import check_bus_plan
-
-    check_bus_plan(scenario.hardware.listen, args.keys, args.insecure, cell_identities(scenario.robot_ids))
+    require_hardware_cell(scenario_path(args), scenario, args.keys, args.insecure)
 
 
 def _write(out: Path, text: str) -> None:
@@ -399,7 +393,7 @@ def _skew(args: argparse.Namespace, scenario: Scenario) -> int:
     """`--skew`: how far apart the robots start a common motion, against the E_d the model allows for it."""
     if args.out is not None or args.at is not None:
         raise UsageError("--skew measures and reports; it writes no scenario and takes no --out or --at")
-    _backend_options(args, scenario if args.backend == "hardware" else None)
+    _backend_options(args, scenario)
     if args.backend == "hardware":
         from tandem.run.calibration_hw import CalibrationAbortedError, measure_skew
 

@@ -26,6 +26,7 @@ from tandem.cli.options import (
     non_negative_int,
     positive_number,
     progress_bar,
+    require_hardware_cell,
     scenario_path,
 )
 from tandem.config.scenario_file import load_scenario
@@ -134,12 +135,7 @@ def check_hardware_cell(
     Raises:
         UsageError: no `[hardware]` section, or a bus that cannot be secured as asked.
     """
-    from tandem.bus.security import cell_identities
-    from tandem.run.hardware import check_bus_plan, check_hardware
+    from tandem.run.hardware import check_hardware
 
-    if scenario.hardware is None:
-        msg = f"{path}: --backend hardware needs a [hardware] section (cell, ports, listen, tracker)"
-        raise UsageError(msg)
-    # Refused before any process starts, as `tandem run` does (a SecurityError is a usage error).
-    check_bus_plan(scenario.hardware.listen, keys, insecure, cell_identities(scenario.robot_ids))
+    require_hardware_cell(path, scenario, keys, insecure)  # before any process starts, as `tandem run` does
     return check_hardware(scenario, path, overrides, settings, keys, insecure, progress=progress)

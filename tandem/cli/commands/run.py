@@ -21,6 +21,7 @@ from tandem.cli.options import (
     new_file,
     non_negative_int,
     positive_number,
+    require_hardware_cell,
     scenario_path,
 )
 from tandem.cli.run_status import EventTally, StatusLine
@@ -151,16 +152,9 @@ def run(args: argparse.Namespace) -> int:
 
     path = scenario_path(args)
     scenario = load_scenario(path, args.overrides)
-    if args.backend == "hardware" and scenario.hardware is None:
-        msg = f"{path}: --backend hardware needs a [hardware] section (cell, ports, listen, tracker)"
-        raise UsageError(msg)
-    if args.backend == "hardware" and scenario.hardware is not None:
-        from tandem.bus.security import cell_identities
-        from tandem.run.hardware import check_bus_plan
-
-        # Before seconds of planning, the same refusals `run_hardware` makes, for the scenario's own robots.
-        identities = cell_identities(scenario.robot_ids)
-        check_bus_plan(scenario.hardware.listen, args.keys, args.insecure, identities)
+    if args.backend == "hardware":
+        # Before seconds of planning, the same refusals `run_hardware` makes.
+        require_hardware_cell(path, scenario, args.keys, args.insecure)
     foxglove_at = foxglove_address(args.foxglove, args.insecure)
     public_view = foxglove_at is not None and not is_loopback(f"tcp/{foxglove_at[0]}:{foxglove_at[1]}")
     if args.backend == "sim" and (args.keys is not None or (args.insecure and not public_view) or args.skip_check):
