@@ -7,6 +7,7 @@ scipy's least squares. It is the oracle the enumerator is checked against (docs/
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -54,42 +55,78 @@ def support_wrench(xi: F64, a: F64, fw: F64, eps: float, length: float) -> F64:
 
     D = Σ fw_i sqrt(|u_i|² + ε² (v_x² + v_y² + L² ω²)), the regularised Coulomb dissipation.
     """
-    total = np.zeros(3)
-    reg = eps * eps * (xi[0] ** 2 + xi[1] ** 2 + (length * xi[2]) ** 2)
-    for i in range(3):
-        ux = xi[0] - xi[2] * a[i, 1]
-        uy = xi[1] + xi[2] * a[i, 0]
-        speed = np.sqrt(ux * ux + uy * uy + reg + 1e-60)
-        fx, fy = -fw[i] * ux / speed, -fw[i] * uy / speed
-        total += np.array([fx, fy, a[i, 0] * fy - a[i, 1] * fx])
-        total -= fw[i] * eps * eps * np.array([xi[0], xi[1], length * length * xi[2]]) / speed
-    return total
+    return np.array(_wrench(*map(float, xi), a.tolist(), fw.tolist(), eps, length))
 
 
-def _fb(x: F64 | float, y: F64 | float) -> F64:
-    return np.asarray(x + y - np.sqrt(x * x + y * y), dtype=np.float64)
+def _wrench(
+    vx: float, vy: float, om: float, a: list[list[float]], fw: list[float], eps: float, length: float
+) -> tuple[float, float, float]:
+    # In Python floats: the least squares calls this ~10^6 times per test, numpy's per-call cost dominated.
+    reg = eps * eps * (vx * vx + vy * vy + (length * om) ** 2)
+    tx = ty = tm = inv = 0.0
+    for (ax, ay), f in zip(a, fw, strict=True):
+        ux = vx - om * ay
+        uy = vy + om * ax
+        speed = math.sqrt(ux * ux + uy * uy + reg + 1e-60)
+        fx, fy = -f * ux / speed, -f * uy / speed
+        tx, ty, tm = tx + fx, ty + fy, tm + ax * fy - ay * fx
+        inv += f / speed
+    e2 = eps * eps * inv
+    return tx - e2 * vx, ty - e2 * vy, tm - e2 * length * length * om
 
 
-def residual(z: F64, p: OracleProblem, v_scale: float, f_scale: float) -> F64:
+def _fb(x: float, y: float) -> float:
+    return x + y - math.sqrt(x * x + y * y)
+
+
+@dataclass(frozen=True)
+class _Plain:
+    """An `OracleProblem` in Python floats, for `residual`."""
+
+    N: list[list[float]]
+    T: list[list[float]]
+    bn: list[float]
+    bt: list[float]
+    active: list[bool]
+    a: list[list[float]]
+    fw: list[float]
+    mu_c: float
+    eps: float
+    length: float
+
+    @classmethod
+    def of(cls, p: OracleProblem) -> _Plain:
+        return cls(
+            p.N.tolist(), p.T.tolist(), p.bn.tolist(), p.bt.tolist(), [bool(x) for x in p.active], p.a.tolist(),
+            p.fw.tolist(), p.mu_c, p.eps, p.length,
+        )  # fmt: skip
+
+
+def residual(z: F64, p: OracleProblem | _Plain, v_scale: float, f_scale: float) -> F64:
     """Scaled residual of Eqs. 3–7 at z = (ξ, λ_n, λ_t, σ⁺, σ⁻)."""
-    xi = z[0:3] * v_scale
-    ln = z[3:5] * f_scale
-    lt = z[5:7] * f_scale
-    sp = z[7:9] * v_scale
-    sm = z[9:11] * v_scale
-    eq = p.N.T @ ln + p.T.T @ lt + support_wrench(xi, p.a, p.fw, p.eps, p.length)
-    out = [eq / f_scale]
+    q = p if isinstance(p, _Plain) else _Plain.of(p)
+    zz = z.tolist()
+    xi = [v * v_scale for v in zz[0:3]]
+    ln = [v * f_scale for v in zz[3:5]]
+    lt = [v * f_scale for v in zz[5:7]]
+    sp = [v * v_scale for v in zz[7:9]]
+    sm = [v * v_scale for v in zz[9:11]]
+    w = _wrench(xi[0], xi[1], xi[2], q.a, q.fw, q.eps, q.length)
+    out = [
+        (q.N[0][i] * ln[0] + q.N[1][i] * ln[1] + q.T[0][i] * lt[0] + q.T[1][i] * lt[1] + w[i]) / f_scale
+        for i in range(3)
+    ]
     for j in range(2):
-        if p.active[j]:
-            vn = p.N[j] @ xi - p.bn[j]
-            vt = p.T[j] @ xi - p.bt[j]
-            out.append(np.array([(vt - (sp[j] - sm[j])) / v_scale]))
-            out.append(np.array([_fb(vn / v_scale, ln[j] / f_scale)]))
-            out.append(np.array([_fb(sp[j] / v_scale, (p.mu_c * ln[j] + lt[j]) / f_scale)]))
-            out.append(np.array([_fb(sm[j] / v_scale, (p.mu_c * ln[j] - lt[j]) / f_scale)]))
+        if q.active[j]:
+            vn = q.N[j][0] * xi[0] + q.N[j][1] * xi[1] + q.N[j][2] * xi[2] - q.bn[j]
+            vt = q.T[j][0] * xi[0] + q.T[j][1] * xi[1] + q.T[j][2] * xi[2] - q.bt[j]
+            out.append((vt - (sp[j] - sm[j])) / v_scale)
+            out.append(_fb(vn / v_scale, ln[j] / f_scale))
+            out.append(_fb(sp[j] / v_scale, (q.mu_c * ln[j] + lt[j]) / f_scale))
+            out.append(_fb(sm[j] / v_scale, (q.mu_c * ln[j] - lt[j]) / f_scale))
         else:
-            out.append(np.array([ln[j], lt[j], sp[j], sm[j]]) / np.array([f_scale, f_scale, v_scale, v_scale]))
-    return np.concatenate(out)
+            out += [ln[j] / f_scale, lt[j] / f_scale, sp[j] / v_scale, sm[j] / v_scale]
+    return np.array(out)
 
 
 @dataclass(frozen=True)
@@ -109,6 +146,7 @@ def solve(p: OracleProblem, starts: int, seed: int, tol: float = 1e-10) -> list[
     f_scale = max(float(np.sum(p.fw)), 1e-3)
     length = float(np.max(np.hypot(p.a[:, 0], p.a[:, 1])))
     found = []
+    plain = _Plain.of(p)
     for _ in range(starts):
         z0 = np.concatenate(
             (
@@ -123,7 +161,7 @@ def solve(p: OracleProblem, starts: int, seed: int, tol: float = 1e-10) -> list[
         r = least_squares(
             residual,
             z0,
-            args=(p, v_scale, f_scale),
+            args=(plain, v_scale, f_scale),
             method="lm",
             xtol=1e-15,
             ftol=1e-15,
