@@ -55,7 +55,8 @@ def support_wrench(xi: F64, a: F64, fw: F64, eps: float, length: float) -> F64:
 
     D = Σ fw_i sqrt(|u_i|² + ε² (v_x² + v_y² + L² ω²)), the regularised Coulomb dissipation.
     """
-    return np.array(_wrench(*map(float, xi), a.tolist(), fw.tolist(), eps, length))
+    vx, vy, om = (float(v) for v in xi)
+    return np.array(_wrench(vx, vy, om, a.tolist(), fw.tolist(), eps, length), dtype=np.float64)
 
 
 def _wrench(
