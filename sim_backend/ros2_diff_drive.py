@@ -12,6 +12,11 @@ What it does, per `diff_drive_controller` (Jazzy):
 - integrates its pose as a unicycle at `rate_hz` and publishes `nav_msgs/Odometry` on `<ns>/odom` (frame `odom`,
   child `base_link`) with an attachment, and declares the liveliness tokens of a node `diff_drive_controller`
   with its subscription and publisher.
+
+Driven by a world instead (`on_twist` given, as the simulated cell's ROS 2 graph does): it hands every command
+taken to `on_twist(v, ω)`, counts them for the world to wait on (`wait_for_drives`, as the Create 2 emulator's),
+and the world calls `step(t_ns, v, ω)` once a period: the brake after `cmd_vel_timeout` then follows the sim
+clock, and the odometry it publishes is the world's encoders', dead-reckoned and stamped with the sim clock.
 """
 
 from __future__ import annotations
@@ -70,8 +75,9 @@ class SimDiffDrive:
         rate_hz: float = 50.0,
         pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
         wall_ns: Callable[[], int] = time.time_ns,
+        on_twist: Callable[[float, float], None] | None = None,
     ) -> None:
-        """Connect to the router at `connect`; nothing moves before `start()`."""
+        """Connect to the router at `connect`; nothing moves before `start()` (or, with `on_twist`, `step()`)."""
         import zenoh
 
         self.ns = "/" + namespace.strip("/")
@@ -80,7 +86,12 @@ class SimDiffDrive:
         self.v = self.w = 0.0
         self.counts = RobotCounts()
         self.wall_ns = wall_ns
+        self.on_twist = on_twist
+        self.off = False
         self._lock = threading.Lock()
+        self._taken = threading.Condition(self._lock)
+        self._cmd_sim_ns: int | None = None  # world-driven: the sim time of the last fresh command
+        self._sim_ns = 0
         self._cmd: tuple[float, float] = (0.0, 0.0)
         self._cmd_at: float | None = None  # monotonic time of the last fresh command
         self._stop = threading.Event()
@@ -91,6 +102,7 @@ class SimDiffDrive:
         cfg.insert_json5("scouting/multicast/enabled", "false")
         cfg.insert_json5("connect/endpoints", json.dumps([connect]))
         self.session: Any = zenoh.open(cfg)
+        self._connect = connect
         cmd_type = "geometry_msgs/msg/TwistStamped" if stamped else "geometry_msgs/msg/Twist"
         self._cmd_type = cmd_type
         base = self.ns.rstrip("/")
@@ -126,6 +138,8 @@ class SimDiffDrive:
         return f"/{topic.replace('/', '%')}/{self._dds(ros_type)}/{self._ts.hash_rihs01(ros_type)}/::,10:,:,:,,"
 
     def _on_cmd(self, sample: Any) -> None:
+        if self.off:
+            return
         if self.dialect == "rmw_zenoh":
             att = sample.attachment
             raw = None if att is None else att.to_bytes()
@@ -146,7 +160,55 @@ class SimDiffDrive:
                     return
             self._cmd = (float(twist.linear.x), float(twist.angular.z))
             self._cmd_at = time.monotonic()
+            self._cmd_sim_ns = self._sim_ns
+            cmd = self._cmd
+        # Outside the lock (the world takes its own), and before the count: a world woken by the count has it.
+        if self.on_twist is not None:
+            self.on_twist(*cmd)
+        with self._taken:
             self.counts.commands += 1
+            self._taken.notify_all()
+
+    @property
+    def drives(self) -> int:
+        """Commands taken so far."""
+        return self.counts.commands
+
+    def wait_for_drives(self, count: int, timeout_s: float) -> bool:
+        """Wait until `count` commands were taken in all, each handed to `on_twist` (0 s: just look)."""
+        with self._taken:
+            return self._taken.wait_for(lambda: self.counts.commands >= count, timeout=timeout_s)
+
+    def switch_off(self) -> None:
+        """Answer nothing from now on: commands are ignored, no odometry is published."""
+        self.off = True
+
+    @property
+    def port(self) -> str:
+        """This robot's `ros2:` base URL."""
+        return f"ros2:{self.ns}?connect={self._connect}&dialect={self.dialect}&domain={self.domain}" + (
+            "" if self.stamped else "&cmd=twist"
+        )
+
+    def step(self, t_ns: int, v: float, w: float) -> None:
+        """World-driven: the sim clock is at `t_ns` and the base moves at (v [m/s], ω [rad/s]) by its encoders;
+        brake on a command older than the timeout (in sim time), dead-reckon and publish the odometry.
+
+        Called without holding the world's lock: the brake hands zero to `on_twist`, which takes it."""
+        with self._lock:
+            dt = (t_ns - self._sim_ns) / NS
+            self._sim_ns = t_ns
+            brake = self._cmd_sim_ns is not None and t_ns - self._cmd_sim_ns > CMD_VEL_TIMEOUT_S * NS
+            if brake:
+                self._cmd, self._cmd_sim_ns = (0.0, 0.0), None
+                self.counts.timeouts += 1
+            x, y, th = self.pose
+            self.pose = [x + self.v * math.cos(th) * dt, y + self.v * math.sin(th) * dt, th + self.w * dt]
+            self.v, self.w = v, w
+        if brake and self.on_twist is not None:
+            self.on_twist(0.0, 0.0)
+        if not self.off:
+            self._publish_odometry(t_ns)
 
     def start(self) -> None:
         """Start stepping and publishing."""
@@ -169,13 +231,12 @@ class SimDiffDrive:
                 self.v, self.w = self._cmd
                 x, y, th = self.pose
                 self.pose = [x + self.v * math.cos(th) * dt, y + self.v * math.sin(th) * dt, th + self.w * dt]
-            self._publish_odometry()
+            self._publish_odometry(self.wall_ns())
 
-    def _publish_odometry(self) -> None:
+    def _publish_odometry(self, now: int) -> None:
         import numpy as np
 
         ts, types = self._ts, self._ts.types
-        now = self.wall_ns()
         x, y, th = self.pose
         stamp = types["builtin_interfaces/msg/Time"](sec=now // NS, nanosec=now % NS)
         header = types["std_msgs/msg/Header"](stamp=stamp, frame_id="odom")

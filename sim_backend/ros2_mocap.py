@@ -3,7 +3,8 @@
 `vrpn_mocap` publishes one `geometry_msgs/msg/PoseStamped` per body (`/vrpn_mocap/<body>/pose`), the
 `motion_capture_tracking` node a `NamedPoseArray` on `/poses`, and either may broadcast `/tf`. This publisher does
 each, at `rate_hz`, stamped with the wall clock (ROS time), with rmw_zenoh's attachment or on the DDS bridge's
-keys. Like `sim_backend.ros2_diff_drive` it formats keys and attachments itself, not through `drivers/ros2`.
+keys; or, driven by a world (`publish`), what it is given, stamped with its capture time on the sim clock. Like
+`sim_backend.ros2_diff_drive` it formats keys and attachments itself, not through `drivers/ros2`.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ class SimMocap:
     def __init__(
         self,
         connect: str,
-        poses: Poses,
+        poses: Poses | None = None,
         *,
         source: str = "pose",
         dialect: str = "rmw_zenoh",
@@ -37,7 +38,8 @@ class SimMocap:
         rate_hz: float = 100.0,
         attachment: bool = True,
     ) -> None:
-        """Connect to the graph's router at `connect` (`attachment=False`: a publisher that forgets it)."""
+        """Connect to the graph's router at `connect` (`attachment=False`: a publisher that forgets it); `poses`
+        is what `publish_once` and `start` publish (None: only `publish` is called)."""
         import zenoh
         from rosbags.typesys import get_types_from_msg
 
@@ -85,13 +87,16 @@ class SimMocap:
         return t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0), orientation=quat)
 
     def publish_once(self) -> None:
-        """Publish every body's pose now."""
+        """Publish every body's pose now, stamped with the wall clock (ROS time)."""
+        assert self.poses is not None, "a SimMocap without poses() publishes only what publish() is given"
+        self.publish(time.time_ns(), self.poses())
+
+    def publish(self, now: int, poses: dict[str, tuple[float, float, float]]) -> None:
+        """Publish `poses` (body name → x [m], y [m], yaw [rad]) captured at `now` [ns] (the stamp)."""
         t = self.ts.types
-        now = time.time_ns()
         header = t["std_msgs/msg/Header"](
             stamp=t["builtin_interfaces/msg/Time"](sec=now // NS, nanosec=now % NS), frame_id="world"
         )
-        poses = self.poses()
         if self.source == "pose":
             for name, (x, y, yaw) in poses.items():
                 msg = t["geometry_msgs/msg/PoseStamped"](header=header, pose=self._pose(x, y, yaw))

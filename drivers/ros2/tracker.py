@@ -12,6 +12,15 @@ pose since the last frame is left out of it (and reported once, then again when 
 its last pose. The messages' own stamps (the mocap driver's, in ROS time) give the frame's `latency_ns`: now on
 the wall clock less the oldest stamp in the frame, when it is a plausible 0–1 s (the host clocks agree). With
 rmw_zenoh a sample without its attachment is refused, as rmw_zenoh's subscribers refuse it.
+
+With `clock="stamp"` the messages' stamps are the cell clock instead: a frame is made for each capture stamp, as
+soon as every body of that stamp came, or each missing one came with a newer stamp (a body's poses arrive in
+order, but the bodies' topics are delivered independently of each other), or `STAMP_GRACE_S` after a newer
+capture began (a body the cameras lost), stamped with it. That takes the
+bridge's arrival jitter out of the frame times, and is how a cell whose mocap host keeps the time (a simulated
+cell's sim clock, a mocap system stamping its captures) runs: every process follows the frames' stamps. The
+frame number is then the stamp in periods of `rate_hz` (never less than one more than the last), so a lost
+capture shows as a gap in the numbers, as from a tracker that counts its captures.
 """
 
 from __future__ import annotations
@@ -40,7 +49,12 @@ from messages.tracker import BodyPose, TrackerFrame
 
 NS = 1_000_000_000
 SOURCES = ("pose", "named", "tf")
+CLOCKS = ("arrival", "stamp")
 LATENCY_PLAUSIBLE_NS = NS
+STAMP_WAIT_S = 0.1
+"""With `clock="stamp"`, `next_frame` returns no frame after waiting this long for one [s of wall]."""
+STAMP_GRACE_S = 0.05
+"""With `clock="stamp"`, a capture some body is missing from goes out this long after a newer one began [s]."""
 
 
 class Ros2PoseSource:
@@ -57,6 +71,7 @@ class Ros2PoseSource:
         topic: str = "/poses",
         world: str = "world",
         rate_hz: float = 100.0,
+        clock: str = "arrival",
         clock_ns: Callable[[], int] = time.monotonic_ns,
         wall_ns: Callable[[], int] = time.time_ns,
     ) -> None:
@@ -72,6 +87,9 @@ class Ros2PoseSource:
         if dialect not in ("rmw_zenoh", "bridge"):
             msg = f"ROS 2 dialect must be rmw_zenoh or bridge, got {dialect!r}"
             raise ValueError(msg)
+        if clock not in CLOCKS:
+            msg = f"ROS 2 tracker clock must be one of {', '.join(CLOCKS)}, got {clock!r}"
+            raise ValueError(msg)
         if not rate_hz > 0.0:
             msg = f"rate must be > 0 Hz, got {rate_hz}"
             raise ValueError(msg)
@@ -84,7 +102,13 @@ class Ros2PoseSource:
         self.missing = self._presence.missing
         self.refused = 0
         self._lock = threading.Lock()
+        self._came = threading.Condition(self._lock)
         self._newest: dict[str, tuple[int, tuple[float, float, float]]] = {}  # body → (stamp ns, pose)
+        self.clock = clock
+        self._by_stamp: dict[int, dict[str, tuple[float, float, float]]] = {}  # clock="stamp": captures to go out
+        self._newest_stamp: dict[str, int] = {}  # clock="stamp": each body's newest stamp
+        self._superseded: dict[int, float] = {}  # clock="stamp": when (monotonic s) a newer capture than it began
+        self._last_stamp = -1
         self._next_ns: int | None = None
         self.session: Any = graph_session([connect])
         self._declared: list[Any] = []
@@ -120,8 +144,16 @@ class Ros2PoseSource:
         return on_sample
 
     def _keep(self, cell: str, stamp_ns: int, pose: tuple[float, float, float]) -> None:
-        with self._lock:
+        with self._came:
             self._newest[cell] = (stamp_ns, pose)
+            if self.clock == "stamp" and stamp_ns > self._last_stamp:
+                if stamp_ns not in self._by_stamp:
+                    now = time.monotonic()
+                    for older in self._by_stamp:
+                        self._superseded.setdefault(older, now)
+                self._by_stamp.setdefault(stamp_ns, {})[cell] = pose
+                self._newest_stamp[cell] = max(stamp_ns, self._newest_stamp.get(cell, -1))
+                self._came.notify_all()
 
     def _on_pose(self, cell: str, data: bytes) -> None:
         p = decode_pose_stamped(data)
@@ -140,8 +172,12 @@ class Ros2PoseSource:
             if cell is not None and tr.parent == self.world:
                 self._keep(cell, tr.pose.t_ns, (tr.pose.x_m, tr.pose.y_m, tr.pose.yaw_rad))
 
-    def next_frame(self) -> tuple[TrackerFrame, list[Event]]:
-        """Wait for the next period; the bodies that came since the last frame, and who went missing or came back."""
+    def next_frame(self) -> tuple[TrackerFrame | None, list[Event]]:
+        """Wait for the next period; the bodies that came since the last frame, and who went missing or came back.
+
+        With `clock="stamp"`: the next capture's frame, or None after `STAMP_WAIT_S` without one."""
+        if self.clock == "stamp":
+            return self._next_stamped()
         now = self.clock_ns()
         if self._next_ns is None:
             self._next_ns = now
@@ -170,6 +206,40 @@ class Ros2PoseSource:
         latency = self.wall_ns() - min(stamps) if stamps else 0
         self.seq += 1
         frame = TrackerFrame(t, self.seq, tuple(poses), latency if 0 <= latency < LATENCY_PLAUSIBLE_NS else 0)
+        return frame, events
+
+    def _ready(self) -> int | None:
+        """The oldest capture whose bodies all came, or whose missing bodies will not come (see the docstring)."""
+        if not self._by_stamp:
+            return None
+        oldest = min(self._by_stamp)
+        got = self._by_stamp[oldest]
+        if all(cell in got or self._newest_stamp.get(cell, -1) > oldest for cell in self.bodies):
+            return oldest
+        since = self._superseded.get(oldest)
+        return oldest if since is not None and time.monotonic() - since >= STAMP_GRACE_S else None
+
+    def _next_stamped(self) -> tuple[TrackerFrame | None, list[Event]]:
+        with self._came:
+            deadline = time.monotonic() + STAMP_WAIT_S
+            while (stamp := self._ready()) is None:
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    return None, []
+                # Woken by each pose; a capture waiting out its grace needs no pose to become ready.
+                self._came.wait(min(left, STAMP_GRACE_S / 2) if self._superseded else left)
+            got = self._by_stamp.pop(stamp)
+            self._superseded.pop(stamp, None)
+            # Captures older than this one that come late are dropped: the cell clock only moves forward.
+            self._last_stamp = stamp
+            self._newest = {}
+        events: list[Event] = []
+        for cell in self.bodies:
+            self._presence.seen(stamp, cell, cell in got, events)
+        poses = tuple(BodyPose(cell, *got[cell]) for cell in self.bodies if cell in got)
+        self.seq = max(self.seq + 1, round(stamp / self.period_ns))
+        latency = self.wall_ns() - stamp
+        frame = TrackerFrame(stamp, self.seq, poses, latency if 0 <= latency < LATENCY_PLAUSIBLE_NS else 0)
         return frame, events
 
     def close(self) -> None:

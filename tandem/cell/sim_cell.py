@@ -18,6 +18,12 @@ its host is (issue 22 §3):
   counted in `slowdowns`, and the summary's `sim_speed` is the speed it kept.
 The physics and the control are those of a period whatever the wall clock did: the same commands in the same
 periods, the same frames.
+
+On a ROS 2 graph instead (`ros2`, `tandem sim-cell --ros2`), each base is a simulated `diff_drive_controller`
+(`sim_backend.ros2_diff_drive`, taking `cmd_vel`, publishing `odom` stamped with the sim clock) and the tracker
+a simulated mocap driver (`sim_backend.ros2_mocap`, one `PoseStamped` per body, stamped with its capture time):
+what a `tandem run --backend hardware` with the `ros2` protocol and a ROS 2 tracker drives in a ROS 2 lab. The
+world waits for their commands as for the emulators' Drive Directs.
 """
 
 from __future__ import annotations
@@ -29,7 +35,8 @@ import sys
 import threading
 import time
 from collections import Counter, deque
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
+from typing import Protocol
 
 from geometry.part import PartGeometry
 from geometry.units import NS
@@ -42,6 +49,8 @@ from planner.workspace import ClearanceWatch, Footprint, WorkspaceChecker
 from sim_backend.cell import simulated_cell
 from sim_backend.cell_errors import run_generators
 from sim_backend.create2_emulator import Create2Emulator
+from sim_backend.ros2_diff_drive import SimDiffDrive
+from sim_backend.ros2_mocap import SimMocap
 from tandem.bus.session import Bus
 from tandem.cell.sim_clock import CLOCK_KIND, period_ns
 from tandem.compute.warm_cache import load_world_kernels
@@ -64,6 +73,52 @@ SLOWDOWN_S = 0.1
 
 EPISODE_END_S = 1.0
 """A slowdown ends when the world kept its pace this long [s of wall] (one log line at each end)."""
+
+
+class SimBase(Protocol):
+    """What the world needs of a simulated base: its commands counted, to wait on (a Create 2 emulator, a
+    simulated ROS 2 controller)."""
+
+    @property
+    def drives(self) -> int:
+        """Drive commands received in all."""
+        ...
+
+    @property
+    def port(self) -> str:
+        """Where its daemon reaches it."""
+        ...
+
+    def wait_for_drives(self, count: int, timeout_s: float) -> bool:
+        """Wait until `count` drive commands were received in all (each handed to the world)."""
+        ...
+
+    def switch_off(self) -> None:
+        """Answer nothing from now on."""
+        ...
+
+    def close(self) -> None:
+        """Release its port or session."""
+        ...
+
+
+@dataclass(frozen=True)
+class Ros2Graph:
+    """The ROS 2 graph a simulated cell's robots and mocap join (`SimHost`'s `ros2`).
+
+    Attributes:
+        connect: the graph's Zenoh router (rmw_zenohd's, or zenoh-bridge-ros2dds's).
+        dialect: `rmw_zenoh` or `bridge` (zenoh-bridge-ros2dds's keys).
+        domain: the ROS domain id.
+    """
+
+    connect: str
+    dialect: str = "rmw_zenoh"
+    domain: int = 0
+
+    def pose_topic(self, body: str) -> str:
+        """The simulated mocap's topic of `body` (vrpn_mocap's naming)."""
+        return f"/vrpn_mocap/{body}/pose"
 
 
 @dataclass(frozen=True)
@@ -107,7 +162,7 @@ class SimHost:
         self,
         scenario: Scenario,
         seed: int,
-        bus: Bus,
+        bus: Bus | None,
         keys: CellKeys,
         speed: float = 1.0,
         *,
@@ -115,13 +170,15 @@ class SimHost:
         run: int = 0,
         hidden: frozenset[str] = frozenset(),
         switched_off: frozenset[str] = frozenset(),
+        ros2: Ros2Graph | None = None,
     ) -> None:
         """A cell for `scenario`'s task (world seeded by `seed`), not stepping before `start()`.
 
         Args:
             scenario: the resolved scenario (with a task and a workspace).
             seed: seed of the world, the tracker's noise and the robots' parking.
-            bus: the session frames and contact forces go out on.
+            bus: the session frames and contact forces go out on (None with `ros2`: frames go to its mocap, contact
+                forces and stall events only to the log).
             keys: the cell's keys.
             speed: sim clock rate against real time (the most it runs at).
             held: the world steps only within the cell time granted on `clock_key` (a `tandem run`, whose
@@ -129,6 +186,7 @@ class SimHost:
             run: run index under `seed`: run `i` is seeded as run `i` of the lockstep trials (`tandem trials`).
             hidden: bodies the tracker leaves out of every frame (a broken cell for `tandem check`'s tests).
             switched_off: robots whose emulated base is switched off: it answers nothing.
+            ros2: the ROS 2 graph the bases and the tracker are on, instead of ptys and the bus's tracker key.
         """
         if scenario.task is None or scenario.workspace is None:
             msg = f"scenario {scenario.name!r} has no task or workspace to simulate"
@@ -162,10 +220,28 @@ class SimHost:
         self.held = held
         self._lock = threading.Lock()
         self._travel = [[0.0, 0.0], [0.0, 0.0]]
-        self.emulators = [
-            Create2Emulator(on_wheels=functools.partial(self._command, j), wheel_travel=functools.partial(self._odo, j))
-            for j in range(2)
-        ]
+        self.ros2 = ros2
+        self.mocap: SimMocap | None = None
+        self.emulators: list[SimBase]
+        if ros2 is None:
+            self.emulators = [
+                Create2Emulator(
+                    on_wheels=functools.partial(self._command, j), wheel_travel=functools.partial(self._odo, j)
+                )
+                for j in range(2)
+            ]
+        else:
+            self.emulators = [
+                SimDiffDrive(
+                    ros2.connect,
+                    rid,
+                    dialect=ros2.dialect,
+                    domain=ros2.domain,
+                    on_twist=functools.partial(self._twist, j),
+                )
+                for j, rid in enumerate(scenario.robot_ids)
+            ]
+            self.mocap = SimMocap(ros2.connect, dialect=ros2.dialect, domain=ros2.domain)
         for rid, emu in zip(scenario.robot_ids, self.emulators, strict=True):
             if rid in switched_off:
                 emu.switch_off()
@@ -207,6 +283,11 @@ class SimHost:
         with self._lock:
             self.world.command(j, left, right)
 
+    def _twist(self, j: int, v: float, w: float) -> None:
+        # A diff_drive_controller turns the Twist into wheel speeds with its configured (nominal) wheel base.
+        half = 0.5 * w * self.scenario.base.wheel_base_m
+        self._command(j, v - half, v + half)
+
     def start(self) -> None:
         """Start stepping the world."""
         # The emulators' threads hand the daemons' wheel commands to the world; with CPython's default 5 ms GIL
@@ -224,6 +305,8 @@ class SimHost:
             self._thread.join(timeout=5.0)
         for emu in self.emulators:
             emu.close()
+        if self.mocap is not None:
+            self.mocap.close()
         for rid, tally in zip(self.scenario.robot_ids, self.drives_per_period, strict=True):
             _log.info("%s: control periods by drive commands received in them: %s", rid, dict(sorted(tally.items())))
 
@@ -303,6 +386,27 @@ class SimHost:
             elif self._misses[j] == 1:
                 _log.warning("%s: no command after %.1f s of wall at t = %.2f s", rid, COMMAND_WAIT_S, self.world.t_s)
 
+    def controller_counts(self) -> dict[str, dict[str, int]]:
+        """On a ROS 2 graph: what each simulated controller took and refused, by robot (else empty)."""
+        return {
+            rid: asdict(base.counts)
+            for rid, base in zip(self.scenario.robot_ids, self.emulators, strict=True)
+            if isinstance(base, SimDiffDrive)
+        }
+
+    def _ros2_period(self, t_ns: int, wheels: list[tuple[float, float]], frames: list[TrackerFrame]) -> None:
+        """On a ROS 2 graph: each controller's odometry of the period's end, then the period's captures (outside
+        the world's lock: a controller's brake hands its zero back to the world)."""
+        assert self.mocap is not None
+        b = self.scenario.base.wheel_base_m
+        for base, (left, right) in zip(self.emulators, wheels, strict=True):
+            assert isinstance(base, SimDiffDrive)
+            base.step(t_ns, 0.5 * (left + right), (right - left) / b)
+        if self.tracker_enabled:
+            for frame in frames:
+                poses = {body.name: (body.x_m, body.y_m, body.theta_rad) for body in frame.bodies}
+                self.mocap.publish(frame.t_ns, poses)
+
     def _run(self) -> None:
         slow: tuple[float, float] | None = None  # a slowdown under way: since (wall [s], sim time [s])
         behind_wall = 0.0  # when the world was last behind its pace [s; monotonic]
@@ -351,19 +455,24 @@ class SimHost:
                             f"{b} ({', '.join(f'{v:.3f}' for v in where[b][:2])})" for b in who
                         )
                         _log.warning("obstacle contact: %s", self.contact)
-                t_s = w.t_s
+                t_s, t_ns = w.t_s, w.t_ns
+                motions = [w.encoder_speeds(j) for j in range(len(w.robots))]
                 forces = ContactForces(w.t_ns, w.contact_normals(), w.contact_tangentials())
             # The period's frames go out at once, then the next period waits for its time on the paced clock and
             # for the daemons' answers to the last of them (`_await_commands`): the world takes wheel commands only
             # between periods. Spreading the frames over the period, as a real tracker would, only cost a sleep per
             # frame (100 a sim second). Only the wall instant a frame leaves changes, not its content or stamp.
-            if self.tracker_enabled:
-                for frame in frames:
-                    self.bus.publish(self.keys.tracker_frame, frame)
-            self.bus.publish(self.keys.sim_contacts, forces)
+            if self.ros2 is not None:
+                self._ros2_period(t_ns, motions, frames)
+            if self.bus is not None:
+                if self.tracker_enabled:
+                    for frame in frames:
+                        self.bus.publish(self.keys.tracker_frame, frame)
+                self.bus.publish(self.keys.sim_contacts, forces)
             for event in stalls:
                 _log.warning("%s: %s", event.source, event.detail)
-                self.bus.publish(self.keys.events_from(SIM), event)
+                if self.bus is not None:
+                    self.bus.publish(self.keys.events_from(SIM), event)
             now = time.monotonic()
             lag = now - (anchor_wall + (t_s - anchor_t_s) / self.speed)
             if lag > SLOWDOWN_S:

@@ -17,6 +17,7 @@ from drivers.ros2.tracker import Ros2PoseSource
 from messages.tracker import TrackerFrame
 from sim_backend.ros2_mocap import SimMocap
 from tandem.bus.session import Bus, BusConfig
+from tests.integration.waiting import wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -29,6 +30,24 @@ def router() -> Bus:
 
 def local(bus: Bus) -> str:
     return next(loc for loc in bus.locators() if "127.0.0.1" in loc)
+
+
+def _frames(tracker: Ros2PoseSource, n: int) -> list[TrackerFrame]:
+    out = []
+    for _ in range(n):
+        frame, _events = tracker.next_frame()
+        assert frame is not None
+        out.append(frame)
+    return out
+
+
+def _wait_for_subscriber(mocap: SimMocap, topic: str) -> None:
+    """Until the tracker's subscription of `topic` reached the graph (a put before it would be lost)."""
+    publisher = mocap.session.declare_publisher(mocap.key(topic, "geometry_msgs/msg/PoseStamped"))
+    try:
+        assert wait_for(lambda: publisher.matching_status.matching, timeout=5.0), topic
+    finally:
+        publisher.undeclare()
 
 
 @pytest.fixture
@@ -53,7 +72,7 @@ def test_each_ros2_source_gives_tracker_frames_of_every_body(graph: str, source:
         mocap.start()
         tracker = Ros2PoseSource(graph, bodies, source=source, rate_hz=50.0)
         try:
-            frames = [tracker.next_frame()[0] for _ in range(25)]
+            frames = _frames(tracker, 25)
         finally:
             tracker.close()
     full = [f for f in frames if len(f.bodies) == 3]
@@ -75,7 +94,7 @@ def test_samples_without_an_attachment_are_refused(graph: str) -> None:
         mocap.start()
         tracker = Ros2PoseSource(graph, {"part": "/vrpn_mocap/lshape/pose"}, rate_hz=50.0)
         try:
-            frames = [tracker.next_frame()[0] for _ in range(10)]
+            frames = _frames(tracker, 10)
         finally:
             tracker.close()
     assert all(f.bodies == () for f in frames)
@@ -147,3 +166,29 @@ def test_the_tracker_command_bridges_a_ros2_graph_onto_the_cell_bus(graph: str) 
     )
     assert proc.returncode == 2
     assert "--option speed: --system ros2 takes source, dialect, domain, topic, world, rate_hz" in proc.stderr
+
+
+def test_on_the_stamps_clock_each_capture_is_one_frame_stamped_and_numbered_by_its_capture_time(graph: str) -> None:
+    """`clock=stamp`: the frames carry the captures' own (here 0-based, sim) stamps and their period numbers; a
+    capture a body is missing from goes out without it once that body's next pose came; nothing comes: None."""
+    bodies = {"part": "/vrpn_mocap/lshape/pose", "r1": "/vrpn_mocap/create1/pose"}
+    ms = 1_000_000
+    with SimMocap(graph) as mocap:
+        tracker = Ros2PoseSource(graph, bodies, rate_hz=100.0, clock="stamp")
+        try:
+            assert tracker.next_frame()[0] is None  # nothing published yet: no frame, after a short wait
+            for topic in bodies.values():
+                _wait_for_subscriber(mocap, topic)
+            for k in range(1, 6):
+                poses = {"lshape": (1.0 + k, 2.0, 0.1), "create1": (0.5, 0.5, 0.0)}
+                if k == 3:
+                    del poses["create1"]  # lost by the cameras in this capture
+                mocap.publish(k * 10 * ms + 7, poses)
+            frames = _frames(tracker, 5)
+        finally:
+            tracker.close()
+    assert [f.t_ns for f in frames] == [k * 10 * ms + 7 for k in range(1, 6)]
+    assert [f.seq for f in frames] == [1, 2, 3, 4, 5]
+    assert [len(f.bodies) for f in frames] == [2, 2, 1, 2, 2]
+    assert [f.get("part").x_m for f in frames] == [2.0, 3.0, 4.0, 5.0, 6.0]  # type: ignore[union-attr]
+    assert tracker.missing == {"part": 0, "r1": 1}

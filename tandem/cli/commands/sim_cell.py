@@ -11,6 +11,12 @@ cell from the start (a body the tracker never sees, a base that answers nothing)
 The world runs only on the cell's scenario: before printing the ports the cell waits for the coordinator's
 scenario digest (`tandem.bus.config_digest`) and compares it with its own; on a mismatch it publishes an event
 and exits with an error naming both digests, so `tandem run` fails at once instead of simulating another cell.
+
+`--ros2 ENDPOINT` puts the cell on a ROS 2 graph instead (`tandem.cell.sim_cell.Ros2Graph`): simulated
+`diff_drive_controller`s under `/<robot>` and a simulated mocap driver (`/vrpn_mocap/<body>/pose`) on the graph's
+Zenoh router, for a `tandem run --backend hardware` whose cell is `protocol = "ros2"` with the ROS 2 tracker
+(`--connect` is then not needed: the cell has nothing on the cell bus). The first JSON line gives each robot's
+`ros2:` port and each body's topic; the world runs on its own at `--speed` from the start.
 """
 
 from __future__ import annotations
@@ -24,11 +30,12 @@ from types import FrameType
 
 from messages.control import Event
 from messages.keys import SIM, CellKeys, body_names
+from messages.scenario import Scenario
 from messages.scenario_digest import ScenarioDigest
 from tandem.bus.config_digest import DigestCheck, DigestState, watch_scenario_digest
 from tandem.bus.session import Bus, BusConfig, client_security
 from tandem.cell.lifetime import die_with_parent
-from tandem.cell.sim_cell import SimHost
+from tandem.cell.sim_cell import Ros2Graph, SimHost
 from tandem.cell.sim_clock import clock_key
 from tandem.cli.options import (
     add_cell_option,
@@ -81,6 +88,19 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     add_cell_option(p)
     p.add_argument(
+        "--ros2",
+        type=endpoint,
+        metavar="ENDPOINT",
+        help="put the bases and the tracker on the ROS 2 graph whose Zenoh router is ENDPOINT "
+        "(simulated diff_drive_controllers and a mocap driver) instead of ptys and the cell bus",
+    )
+    p.add_argument(
+        "--ros2-dialect",
+        choices=("rmw_zenoh", "bridge"),
+        default="rmw_zenoh",
+        help="with --ros2: rmw_zenoh's keys, attachments and tokens, or zenoh-bridge-ros2dds's keys",
+    )
+    p.add_argument(
         "--connect", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="Zenoh router endpoint"
     )
     p.set_defaults(run=run)
@@ -120,10 +140,15 @@ def run(args: argparse.Namespace) -> int:
         UsageError: bad arguments, or a scenario that is not the coordinator's.
     """
     scenario = scenario_from_args(args)
-    if not args.connect:
-        msg = "give --connect ENDPOINT (the coordinator's router)"
-        raise UsageError(msg)
     check_fault_names(scenario.robot_ids, args.hide, args.switch_off)
+    if args.ros2 is not None:
+        if args.connect or args.held:
+            msg = "--ros2 runs the cell on the ROS 2 graph alone: without --connect and --held"
+            raise UsageError(msg)
+        return _run_on_ros2(args, scenario)
+    if not args.connect:
+        msg = "give --connect ENDPOINT (the coordinator's router), or --ros2 ENDPOINT"
+        raise UsageError(msg)
     done = threading.Event()
     keys = CellKeys(args.cell)
     # Blocking publishers: under congestion a frame waits instead of being dropped (a dropped frame is a control
@@ -179,19 +204,63 @@ def run(args: argparse.Namespace) -> int:
             done.wait()
         finally:
             host.close()
-        truth = host.truth()
-        clock = host.clock_report()
-        emit_json(
-            {
-                "t_ns": truth.t_ns,
-                "part": list(truth.part),
-                "obstacle_contact": truth.obstacle_contact,
-                "contact": host.contact,
-                "overruns": clock.overruns,
-                "slowdowns": clock.slowdowns,
-                "command_waits": clock.command_waits,
-                "speed": clock.speed,
-                "held_s": clock.held_s,
-            }
+        _emit_truth(host)
+    return 0
+
+
+def _emit_truth(host: SimHost, **more: object) -> None:
+    truth = host.truth()
+    clock = host.clock_report()
+    emit_json(
+        {
+            **more,
+            "t_ns": truth.t_ns,
+            "part": list(truth.part),
+            "obstacle_contact": truth.obstacle_contact,
+            "contact": host.contact,
+            "overruns": clock.overruns,
+            "slowdowns": clock.slowdowns,
+            "command_waits": clock.command_waits,
+            "speed": clock.speed,
+            "held_s": clock.held_s,
+        }
+    )
+
+
+def _run_on_ros2(args: argparse.Namespace, scenario: Scenario) -> int:
+    """`--ros2`: the cell on a ROS 2 graph until SIGTERM or Ctrl-C."""
+    graph = Ros2Graph(args.ros2, args.ros2_dialect)
+    done = threading.Event()
+
+    def on_stop(_sig: int, _frame: FrameType | None) -> None:
+        done.set()
+
+    signal.signal(signal.SIGTERM, on_stop)
+    signal.signal(signal.SIGINT, on_stop)
+    die_with_parent()
+    try:
+        host = SimHost(
+            scenario,
+            args.seed,
+            None,
+            CellKeys(args.cell),
+            args.speed,
+            run=args.run_index,
+            hidden=frozenset(args.hide),
+            switched_off=frozenset(args.switch_off),
+            ros2=graph,
         )
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+    except ConnectionError as err:
+        raise UsageError(f"--ros2 {args.ros2}: {err}") from err
+    bodies = {body: graph.pose_topic(body) for body in body_names(scenario.robot_ids)}
+    emit_json({"ports": host.ports, "bodies": bodies, "clock_offsets_s": host.clock_offsets_s})
+    host.start()
+    try:
+        done.wait()
+    finally:
+        host.close()
+    # What each simulated controller took and refused (commands without their attachment, stale stamps).
+    _emit_truth(host, controllers=host.controller_counts())
     return 0

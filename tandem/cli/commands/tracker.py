@@ -80,7 +80,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.set_defaults(run=run)
 
 
-ROS2_OPTIONS = ("source", "dialect", "domain", "topic", "world", "rate_hz")
+ROS2_OPTIONS = ("source", "dialect", "domain", "topic", "world", "rate_hz", "clock")
 """`--option` keys of `--system ros2` (drivers.ros2.tracker)."""
 
 
@@ -109,6 +109,7 @@ def ros2_source(host: str, bodies: dict[str, str], options: dict[str, str]) -> R
             topic=options.get("topic", "/poses"),
             world=options.get("world", "world"),
             rate_hz=float(options.get("rate_hz", "100")),
+            clock=options.get("clock", "arrival"),
         )
     except ValueError as err:
         raise UsageError(f"--system ros2: {err}") from err
@@ -146,7 +147,8 @@ def run(args: argparse.Namespace) -> int:
                 for e in events:
                     print(f"tracker: {e.kind}: {e.detail}", file=sys.stderr)
                     bus.publish(keys.events_from(TRACKER), e)
-                bus.publish(keys.tracker_frame, frame)
+                if frame is not None:  # a ROS 2 source on its stamps' clock: no capture came in a while
+                    bus.publish(keys.tracker_frame, frame)
     finally:
         source.close()
     out = {"frames": source.seq, "missing": source.missing}
