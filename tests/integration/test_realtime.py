@@ -34,7 +34,10 @@ def _policies(pid: int) -> dict[str, tuple[int, int]]:
     """(policy, real-time priority) of every thread, by thread name."""
     out = {}
     for tid in os.listdir(f"/proc/{pid}/task"):
-        stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+        try:
+            stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+        except FileNotFoundError:  # a thread that ended since the listing (Zenoh's come and go)
+            continue
         name = stat[stat.index("(") + 1 : stat.rindex(")")]
         fields = stat[stat.rindex(")") + 2 :].split()
         out[f"{name}/{tid}"] = (int(fields[38]), int(fields[37]))  # fields 41 and 40 of proc(5), after pid, comm
