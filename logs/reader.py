@@ -19,7 +19,7 @@ from mcap.writer import CompressionType, Writer
 
 from logs.errors import NotMcapError
 from logs.mcap_walk import WalkReport, walk
-from messages.runtime import loop_figures
+from messages.runtime import LOOP_FIELDS, loop_figures
 
 
 @dataclass
@@ -53,6 +53,10 @@ class LogScan:
         stopped_at: why the scan stopped early ("" when complete).
         damaged: (offset, reason) of each damaged chunk or unreadable region skipped (the rest was read).
         last_status: each robot's last `BaseStatus` (its JSON object), for the control-loop figures.
+        claims_refused: statuses left out of `last_status` because they named another robot than their key's, by
+            the key's robot.
+        malformed: what of the manifest, the result or a status has the wrong shape or type, named, and was
+            left out of what the scan reports (`tandem logs info` names each and exits 2).
     """
 
     path: Path
@@ -65,6 +69,8 @@ class LogScan:
     stopped_at: str = ""
     damaged: list[tuple[int, str]] = field(default_factory=list)
     last_status: dict[str, dict[str, Any]] = field(default_factory=dict)
+    claims_refused: dict[str, int] = field(default_factory=dict)
+    malformed: list[str] = field(default_factory=list)
 
     @property
     def duration_s(self) -> float:
@@ -87,6 +93,8 @@ class LogScan:
             "metadata": self.metadata,
             "control_loop": self.control_loop(),
             "rejected": self.rejected(),
+            "claims_refused": dict(sorted(self.claims_refused.items())),
+            "malformed": self.malformed,
         }
 
     def rejected(self) -> dict[str, int]:
@@ -103,14 +111,51 @@ class LogScan:
         figures = {rid: loop_figures(status) for rid, status in sorted(self.last_status.items())}
         return {rid: f for rid, f in figures.items() if f}
 
+    def scenario_name(self) -> str | None:
+        """The resolved scenario's name from the manifest (None without one)."""
+        scenario = self.metadata.get("manifest", {}).get("scenario")
+        return scenario.get("name") if isinstance(scenario, dict) and isinstance(scenario.get("name"), str) else None
 
-def _keep_status(scan: LogScan, data: bytes) -> None:
+
+def _is_number(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _check_shapes(scan: LogScan) -> None:
+    """Name and leave out what a reader of the scan would trip on: a manifest's scenario that is not a table, a
+    result's `rejected` that is not counts, a status whose loop figures or counts are not numbers."""
+    scenario = scan.metadata.get("manifest", {}).get("scenario")
+    if scenario is not None and not isinstance(scenario, dict):
+        scan.malformed.append(f"manifest.scenario: expected an object, found {type(scenario).__name__}")
+        del scan.metadata["manifest"]["scenario"]
+    result = scan.metadata.get("result", {})
+    rejected = result.get("rejected")
+    if rejected is not None and not (isinstance(rejected, dict) and all(_is_number(v) for v in rejected.values())):
+        scan.malformed.append(f"result.rejected: expected an object of counts, found {json.dumps(rejected)[:80]}")
+        del result["rejected"]
+    for rid, status in list(scan.last_status.items()):
+        bad = [k for k in (*LOOP_FIELDS, "rejected") if k in status and not _is_number(status[k])]
+        if bad:
+            found = json.dumps(status[bad[0]])[:40]
+            scan.malformed.append(f"{rid}'s last status: {bad[0]} is not a number ({found}); its figures left out")
+            del scan.last_status[rid]
+
+
+def _keep_status(scan: LogScan, topic: str, data: bytes) -> None:
     try:
         status = json.loads(data)
     except (ValueError, RecursionError):
         return  # a mangled message stays counted; it just has no figures to give
-    if isinstance(status, dict) and isinstance(status.get("robot"), str):
-        scan.last_status[status["robot"]] = status
+    # Filed under the robot of its key (`…/robot/<id>/status`, only that daemon may publish there): a status that
+    # names another robot is a daemon speaking for its partner, counted and left out.
+    parts = topic.split("/")
+    robot = parts[-2] if len(parts) >= 3 and parts[-3] == "robot" else None
+    if not isinstance(status, dict) or robot is None:
+        return
+    if status.get("robot") != robot:
+        scan.claims_refused[robot] = scan.claims_refused.get(robot, 0) + 1
+        return
+    scan.last_status[robot] = status
 
 
 def _decoded(meta: dict[str, str]) -> dict[str, Any]:
@@ -145,7 +190,7 @@ def records(path: Path, scan: LogScan) -> Iterator[Any]:
                 if info is not None:
                     info.messages += 1
                     if info.schema == "tandem.BaseStatus":
-                        _keep_status(scan, record.data)
+                        _keep_status(scan, info.topic, record.data)
                 if scan.messages == 0 or record.log_time < scan.start_ns:
                     scan.start_ns = record.log_time
                 scan.end_ns = max(scan.end_ns, record.log_time)
@@ -158,6 +203,7 @@ def records(path: Path, scan: LogScan) -> Iterator[Any]:
     finally:
         scan.stopped_at = report.stopped_at
         scan.damaged = list(report.damaged)
+        _check_shapes(scan)
 
 
 def scan_log(path: Path) -> LogScan:

@@ -97,15 +97,20 @@ class Schedule:
         distance_m: push distance d [m].
         t0_ns: common start time of both robots' schedules [ns; shared clock].
         segments: the segments in order; each starts where the previous ended.
+        session: the coordinator's session (`messages.freshness.new_session`; 0: before sessions, version 1).
+        seq: this schedule's number in the session, growing: a daemon refuses one it already had (a replay).
     """
 
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
+    READS: ClassVar[tuple[int, ...]] = (1,)
 
     robot: str
     primitive: str
     distance_m: float
     t0_ns: int
     segments: tuple[Segment, ...]
+    session: int = 0
+    seq: int = 0
 
     @property
     def duration_s(self) -> float:

@@ -90,9 +90,12 @@ class BaseStatus:
         battery: the base's charge over its capacity, 0…1, as of its newest sensor frame; −1 when its protocol
             reports none or no frame came yet.
         charging: the base's charging state in words ("" when it reports none).
+        replays: tracker frames and schedules refused as already had (a replay or a duplicate of their source's
+            session, `messages.freshness`); version 6, read as 0 from a version-5 status.
     """
 
-    VERSION: ClassVar[int] = 5
+    VERSION: ClassVar[int] = 6
+    READS: ClassVar[tuple[int, ...]] = (5,)
 
     robot: str
     t_ns: int
@@ -114,6 +117,7 @@ class BaseStatus:
     rejected: int = 0
     battery: float = -1.0
     charging: str = ""
+    replays: int = 0
 
 
 LOOP_FIELDS = ("loop_ticks", "loop_p50_ms", "loop_p99_ms", "loop_max_ms", "loop_late")

@@ -32,7 +32,7 @@ class BodyPose:
 class TrackerFrame:
     """All bodies seen at one instant; a body missing from `bodies` was not seen.
 
-    Version 2 added `latency_ns`; a version-1 frame (an older log) reads with it 0.
+    Version 2 added `latency_ns`, version 3 `session`; older frames (older logs) read with them 0.
 
     Attributes:
         t_ns: capture time [ns; tracker or sim clock].
@@ -41,15 +41,18 @@ class TrackerFrame:
         latency_ns: how long after its capture the source published the frame, as the source measured it on
             its own clock [ns]; 0 when it cannot tell (a bridge that stamps frames on arrival: the time from the
             cameras to the bridge is then only found by `tandem calibrate`).
+        session: the publisher's session (`messages.freshness.new_session`): with `seq`, what tells a replayed
+            or duplicated frame from a new one; 0 from a source that sets none.
     """
 
-    VERSION: ClassVar[int] = 2
-    READS: ClassVar[tuple[int, ...]] = (1,)
+    VERSION: ClassVar[int] = 3
+    READS: ClassVar[tuple[int, ...]] = (1, 2)
 
     t_ns: int
     seq: int
     bodies: tuple[BodyPose, ...]
     latency_ns: int = 0
+    session: int = 0
 
     def get(self, name: str) -> BodyPose | None:
         """The pose of body `name`, or None when it was not seen in this frame."""

@@ -14,13 +14,14 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from estimator.cell_estimator import CellEstimator, filter_limits, marker_offsets
 from geometry.se2 import Pose
 from geometry.units import NS
 from messages.control import Event, Schedule
-from messages.keys import COORDINATOR, CellKeys, partner_of
+from messages.freshness import Freshness, new_session
+from messages.keys import COORDINATOR, TRACKER, CellKeys, partner_of
 from messages.runtime import BaseState, BaseStatus, BodyState, Estimate, EStop, Plan, PlannedPush
 from messages.scenario import Scenario
 from messages.stop_reason import StopReason, estop_reason
@@ -32,6 +33,10 @@ from tandem.task.loop import SENSE_MARGIN_S, LoopResult, Progress, TaskAbortedEr
 from tandem.task.model import TaskModel
 
 _log = logging.getLogger(__name__)
+
+
+ESTOP_GRACE_S = 0.3
+"""How long an e-stop a robot reports obeying may take to reach the coordinator itself [s of wall]."""
 
 
 @dataclass(frozen=True)
@@ -118,6 +123,12 @@ class Coordinator:
         self._sent: dict[str, int] = dict.fromkeys(scenario.robot_ids, 0)  # schedules sent to each robot
         self._taken: dict[str, int] = dict.fromkeys(scenario.robot_ids, 0)  # ... and taken (or refused) by it
         self.late_acks = 0  # primitives whose schedules a daemon had not taken after `ack_timeout_s`
+        # Statuses refused because they spoke for another robot than the key's, by the key's robot.
+        self.claims_refused: dict[str, int] = dict.fromkeys(scenario.robot_ids, 0)
+        self._estops: dict[str, str] = {}  # the reason of each e-stop received, by its sender (the key's identity)
+        self.session = new_session()  # of the schedules it sends (`messages.freshness`)
+        self._schedule_seq = 0
+        self.frames = Freshness()  # the tracker frames taken: replayed and duplicated ones are refused
 
     def start(self) -> None:
         """Subscribe, declare the coordinator's liveliness token and serve the scenario digest."""
@@ -126,7 +137,7 @@ class Coordinator:
         self.bus.subscribe(k.estop, EStop, lambda key, e: self._on_estop(CellKeys.estop_identity(key), e))
         for rid in self.scenario.robot_ids:
             self.bus.watch_liveliness(k.robot(rid, "alive"), functools.partial(self._on_alive_key, rid))
-            self.bus.subscribe(k.robot(rid, "status"), BaseStatus, lambda _k, s: self._on_status(s))
+            self.bus.subscribe(k.robot(rid, "status"), BaseStatus, functools.partial(self._on_status_key, rid))
             if self.settings.holds_clock:
                 self.bus.subscribe(k.events_from(rid), Event, functools.partial(self._on_robot_event, rid))
         self.bus.declare_token(k.coordinator_alive)
@@ -142,6 +153,12 @@ class Coordinator:
 
     def _on_frame(self, frame: TrackerFrame) -> None:
         with self._cond:
+            if not self.frames.accept(frame.session, frame.seq):
+                if self.frames.total_refused() == 1:
+                    _log.warning(
+                        "tracker frame %d of session %d refused: already had (a replay)", frame.seq, frame.session
+                    )
+                return
             if self._t_ns >= 0:
                 # The cell clock only moves forward: one frame stamped far ahead would leave every later one
                 # "older" and freeze the task. A stamp further ahead than the wall clock allows is refused.
@@ -164,6 +181,8 @@ class Coordinator:
     def _on_estop(self, identity: str, estop: EStop) -> None:
         # The key names the sender (the router admits only that identity there); the payload's `source` is a
         # claim nobody checks, so it is not what the stop records.
+        with self._cond:
+            self._estops.setdefault(identity, estop.reason)
         if identity != COORDINATOR:
             self._set_fault(estop_reason(identity, estop.reason))
 
@@ -185,17 +204,39 @@ class Coordinator:
                 self._taken[robot] += 1
                 self._cond.notify_all()
 
+    def dropped(self) -> dict[str, dict[str, int]]:
+        """Messages dropped for what they did, by reason and by the identity that sent them (none: empty)."""
+        with self._cond:
+            claims = {rid: n for rid, n in self.claims_refused.items() if n}
+            replays = self.frames.total_refused()
+        out: dict[str, dict[str, int]] = {}
+        if claims:
+            out["speaks_for_other"] = claims
+        if replays:
+            out["replayed"] = {TRACKER: replays}
+        return out
+
     def rejected(self) -> int:
         """What this process refused: tracker frames stamped implausibly and undecodable bus messages."""
         return self.rejected_frames + sum(sum(d.rejected.values()) for d in self.bus.decoders)
+
+    def _on_status_key(self, robot: str, _key: str, status: BaseStatus) -> None:
+        # The key names the robot (only its daemon may publish there); a status naming another robot is a daemon
+        # speaking for its partner: refused, counted, and never filed under the robot it names.
+        if status.robot != robot:
+            with self._cond:
+                self.claims_refused[robot] += 1
+                first = self.claims_refused[robot] == 1
+            if first:
+                _log.warning("status on %s's key names robot %r: refused (counted in the summary)", robot, status.robot)
+            return
+        self._on_status(status)
 
     def _on_status(self, status: BaseStatus) -> None:
         self.last_status[status.robot] = status
         if status.state in (BaseState.STOPPED, BaseState.DISCONNECTED) and self._active:
             if StopReason.of(status.reason) is StopReason.ESTOP:
-                # The robot obeyed someone's e-stop, whose own message may reach us after this status: the e-stop
-                # ("e-stop from <source>: <reason>") is the cause, whichever path brought it first.
-                self._set_fault(status.reason)
+                self._on_estop_claim(status.robot, status.reason)
             elif StopReason.of(status.reason) is StopReason.PARTNER_LOST:
                 # The robot stopped because its partner's liveliness token went: the partner's loss is the cause,
                 # whether its token or this status reaches us first.
@@ -203,6 +244,32 @@ class Coordinator:
                 self._set_fault(f"robot {partner} lost")
             else:
                 self._set_fault(f"robot {status.robot} stopped: {status.reason}")
+
+    def _on_estop_claim(self, robot: str, reason: str) -> None:
+        """`robot` says it stopped for an e-stop: the cause is that e-stop as its sender's key gave it, if it came.
+
+        Its own message may reach this process after the status (its callback runs on another thread), so an
+        e-stop not seen yet gets `ESTOP_GRACE_S`; one that never comes is no one's e-stop, and the cause is the robot
+        that stopped, quoting what it said.
+        """
+        claimed = reason.removeprefix(f"{StopReason.ESTOP.value} from ").split(":", 1)[0]
+        with self._cond:
+            sent = self._estops.get(claimed)
+        if sent is not None:
+            self._set_fault(estop_reason(claimed, sent))
+            return
+
+        def later() -> None:
+            with self._cond:
+                sent = self._estops.get(claimed)
+            if sent is not None:
+                self._set_fault(estop_reason(claimed, sent))
+            else:
+                self._set_fault(f"robot {robot} stopped for an e-stop that never reached the coordinator ({reason})")
+
+        timer = threading.Timer(ESTOP_GRACE_S, later)
+        timer.daemon = True
+        timer.start()
 
     def _set_fault(self, reason: str) -> None:
         with self._cond:
@@ -331,7 +398,9 @@ class Coordinator:
             for sch in schedules:
                 with self._cond:
                     self._sent[sch.robot] += 1
-                self.bus.publish(self.keys.robot(sch.robot, "schedule"), sch)
+                    self._schedule_seq += 1
+                    numbered = replace(sch, session=self.session, seq=self._schedule_seq)
+                self.bus.publish(self.keys.robot(sch.robot, "schedule"), numbered)
             if self.settings.holds_clock:
                 self._wait_for_schedules_taken()
             self.wait_until(until_ns)

@@ -36,6 +36,7 @@ from executor.schedule_check import schedule_problems
 from geometry.units import NS
 from messages.codec import Versioned
 from messages.control import Event, Schedule, WheelCommand
+from messages.freshness import Freshness
 from messages.keys import CellKeys
 from messages.runtime import BaseState, BaseStatus, ClockEcho, ClockProbe, EStop, SerialTraffic
 from messages.scenario import Scenario
@@ -127,6 +128,9 @@ class RobotDaemon:
         self._depth = 0
         self._locker = _Locked(self)
         self._next_seq: int | None = None
+        # Frames and schedules already had (replayed or duplicated on their source's session) are refused.
+        self.frame_freshness = Freshness()
+        self.schedule_freshness = Freshness()
         self._cell_t_ns = 0
         self._held_clock = False  # a coordinator grants this cell its time (a simulated cell): timeouts follow it
         self._granted_ns = 0
@@ -211,6 +215,9 @@ class RobotDaemon:
     def on_frame(self, frame: TrackerFrame) -> None:
         """A tracker frame: update the estimate, and tick when the control period has come."""
         with self._locked():
+            if not self.frame_freshness.accept(frame.session, frame.seq):
+                self._refused_replay("tracker frame", frame.session, frame.seq)
+                return
             received = self._last_frame_wall = self.clock()
             # Only this robot's body has a filter here (the others were skipped by name): feed just that one.
             robot = self.robot
@@ -291,6 +298,10 @@ class RobotDaemon:
             if schedule.robot != self.robot:
                 self._event("schedule_rejected", f"schedule for {schedule.robot!r} on {self.robot!r}'s key")
                 return
+            if not self.schedule_freshness.accept(schedule.session, schedule.seq):
+                # No "schedule_rejected" event: the coordinator counts those as answers to what it sent now.
+                self._refused_replay("schedule", schedule.session, schedule.seq)
+                return
             verdict = self.digest.state
             if verdict is not DigestState.CONFIRMED:
                 why = self.digest.mismatch if verdict is DigestState.MISMATCH else self.waiting_reason
@@ -304,6 +315,23 @@ class RobotDaemon:
                 return
             self.controller.set_schedule(schedule)
             self._event("schedule", f"{schedule.primitive} d={schedule.distance_m:.3f} m at t0={schedule.t0_ns}")
+
+    @property
+    def replays(self) -> int:
+        """Tracker frames and schedules refused as already had."""
+        return self.frame_freshness.total_refused() + self.schedule_freshness.total_refused()
+
+    def _refused_replay(self, what: str, session: int, seq: int) -> None:
+        # Loud once, then quiet: a replaying source must not flood the log (the count is in every status).
+        level = logging.WARNING if self.replays == 1 else logging.DEBUG
+        _log.log(
+            level,
+            "%s: %s %d of session %d refused: already had (a replay or a duplicate)",
+            self.robot,
+            what,
+            seq,
+            session,
+        )
 
     def on_estop(self, estop: EStop, identity: str) -> None:
         """Emergency stop from `identity` (the key it came on, not the payload's claim): zero speed now, latched."""
@@ -496,6 +524,7 @@ class RobotDaemon:
                     rejected=self.rejected(),
                     battery=-1.0 if battery is None or not battery.fraction >= 0.0 else battery.fraction,
                     charging="" if battery is None else battery.charging,
+                    replays=self.replays,
                 ),
             )
         )

@@ -41,6 +41,7 @@ from typing import Protocol
 from geometry.part import PartGeometry
 from geometry.units import NS
 from messages.control import Event
+from messages.freshness import new_session
 from messages.keys import SIM, CellKeys
 from messages.runtime import ContactForces
 from messages.scenario import Scenario
@@ -213,6 +214,7 @@ class SimHost:
             rid: b.clock_offset_s for rid, b in zip(scenario.robot_ids, sim.errors.bases, strict=True)
         }
         self.hidden = hidden
+        self.session = new_session()  # of the frames it publishes (`messages.freshness`)
         ctl = scenario.control
         self.substeps = max(1, round(scenario.tracker.rate_hz / ctl.rate_hz))
         self.dt_sub = 1.0 / (ctl.rate_hz * self.substeps)
@@ -439,7 +441,9 @@ class SimHost:
                         # The frame says how late it leaves, on the sim clock, as a tracker that knows its capture
                         # time can; a hidden body is left out, as one the cameras lost.
                         bodies = tuple(b for b in frame.bodies if b.name not in self.hidden)
-                        frames.append(replace(frame, bodies=bodies, latency_ns=w.t_ns - frame.t_ns))
+                        frames.append(
+                            replace(frame, bodies=bodies, latency_ns=w.t_ns - frame.t_ns, session=self.session)
+                        )
                 if not self.touched:
                     centres = [(rb.x_m, rb.y_m) for rb in w.robots]
                     part_ok, robots_ok = self._watch.check(w.part_pose, centres)

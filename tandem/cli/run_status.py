@@ -15,7 +15,7 @@ from collections.abc import Callable
 from typing import Any, TextIO
 
 from messages.control import Event
-from messages.keys import NOT_ROBOT_NAMES, CellKeys
+from messages.keys import CellKeys
 from tandem.task.loop import Progress
 
 
@@ -78,7 +78,9 @@ class StatusLine:
 
 
 class EventTally:
-    """Counts every event published in the cell, by kind and by source (a tap of `tandem run`)."""
+    """Counts every event published in the cell, by kind and by the identity that published it (a tap of `tandem
+    run`): the `events/<identity>` key it came on, which only that identity may publish on, not the payload's
+    `source`, which is the publisher's own claim."""
 
     def __init__(self) -> None:
         self.kinds: Counter[str] = Counter()
@@ -87,13 +89,13 @@ class EventTally:
 
     def attach(self, bus: Any, keys: CellKeys) -> None:
         """Subscribe to the cell's events (`bus` is a `tandem.bus.session.Bus`)."""
-        bus.subscribe(keys.events, Event, lambda _k, e: self.add(e))
+        bus.subscribe(keys.events, Event, lambda key, e: self.add(e, CellKeys.last_chunk(key)))
 
-    def add(self, event: Event) -> None:
-        """Count one event."""
+    def add(self, event: Event, identity: str) -> None:
+        """Count one event `identity` published."""
         with self._lock:
             self.kinds[event.kind] += 1
-            self.sources.setdefault(event.kind, Counter())[_who(event.source)] += 1
+            self.sources.setdefault(event.kind, Counter())[identity] += 1
 
     def close(self) -> None:
         """Nothing to release (the bus ends the subscription)."""
@@ -118,9 +120,3 @@ class EventTally:
         if rest:
             out.append(f"        and {rest} more of {len(common) - limit} other kinds (all in the log)")
         return out
-
-
-def _who(source: str) -> str:
-    """`executor.r1` and `daemon.r1` are r1; the coordinator and the sim cell keep their names."""
-    tail = source.rsplit(".", 1)[-1]
-    return source if tail in NOT_ROBOT_NAMES or tail == source else tail

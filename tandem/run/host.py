@@ -18,6 +18,7 @@ the truth is at the end. Everything else is the same on both, and lives here onc
 from __future__ import annotations
 
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -34,7 +35,7 @@ from messages.keys import COORDINATOR, CellKeys
 from messages.runtime import BaseStatus, EStop, PlannedPush
 from messages.scenario import Scenario
 from tandem.bus.config_digest import serve_scenario_digest
-from tandem.bus.security import BusSecurity, RunCredentials
+from tandem.bus.security import CREDENTIALS_ENV, BusSecurity, RunCredentials
 from tandem.bus.session import Bus, router
 from tandem.cell.coordinator import Coordinator, CoordinatorSettings
 from tandem.cell.loop_stats import loop_report
@@ -75,6 +76,10 @@ class RunSummary:
         rejected: per process (coordinator, each robot), the messages it refused (malformed, oversized,
             implausible, schedules failing their check); a robot's from its last status.
         preflight: `tandem check`'s verdict before a hardware run (`ok`, `failed`), or that it was skipped.
+        dropped: messages the coordinator dropped for what they did, not how they were written, by reason and
+            by the process that refused them (`speaks_for_other`: a robot's status naming another robot, under
+            that robot; `replayed`: tracker frames or schedules already had, under `tracker` for the coordinator's
+            and under each robot for its daemon's).
         records: the executed primitives (not in the JSON object: `tandem trials --cell runtime` tabulates them).
     """
 
@@ -100,6 +105,7 @@ class RunSummary:
     events: dict[str, int] = field(default_factory=dict)
     rejected: dict[str, int] = field(default_factory=dict)
     preflight: dict[str, Any] = field(default_factory=dict)
+    dropped: dict[str, dict[str, int]] = field(default_factory=dict)
     records: tuple[PrimitiveRecord, ...] = field(default=(), repr=False)
 
     def to_json(self) -> dict[str, Any]:
@@ -126,6 +132,7 @@ class RunSummary:
             "events": self.events,
             "rejected": self.rejected,
             "preflight": self.preflight or None,
+            "dropped": self.dropped,
         }
 
 
@@ -138,12 +145,15 @@ class BusPlan:
         router: its security (None: an open bus, `--insecure`).
         credentials: per-run passwords for the processes this run starts, else None (removed when the run ends).
         child_env: the environment of the child this run starts for an identity: how it proves who it is.
+        child_secret: what that child reads from the pipe its environment names (its own credentials only), or
+            None when the environment says it all (certificates, an open bus).
     """
 
     listen: tuple[str, ...]
     router: BusSecurity | None
     credentials: RunCredentials | None
     child_env: Callable[[str], dict[str, str]]
+    child_secret: Callable[[str], bytes | None] = lambda _identity: None
 
 
 @dataclass(frozen=True)
@@ -189,22 +199,40 @@ class Children:
     simulated cell, the tracker bridge) stops after them, so the bases are stopped while the cell still runs.
     """
 
-    def __init__(self, env_for: Callable[[str], dict[str, str]]) -> None:
+    def __init__(
+        self, env_for: Callable[[str], dict[str, str]], secret_for: Callable[[str], bytes | None] = lambda _i: None
+    ) -> None:
         self._env_for = env_for
+        self._secret_for = secret_for
         self.processes: dict[str, subprocess.Popen[str]] = {}
         self._infrastructure: list[str] = []
 
     def start(
         self, name: str, cmd: Sequence[str], identity: str, *, infrastructure: bool = False, pipe_stdout: bool = False
     ) -> subprocess.Popen[str]:
-        """Start child `name` (`cmd`) as `identity`; its stdout is a pipe when `pipe_stdout`."""
-        proc = subprocess.Popen(
-            list(cmd),
-            text=True,
-            stdout=subprocess.PIPE if pipe_stdout else None,
-            start_new_session=True,
-            env=self._env_for(identity),
-        )
+        """Start child `name` (`cmd`) as `identity`; its stdout is a pipe when `pipe_stdout`. A secret for it goes
+        through a pipe only it inherits (`CREDENTIALS_ENV` = `fd:N`)."""
+        env = self._env_for(identity)
+        secret = self._secret_for(identity)
+        fds: tuple[int, ...] = ()
+        if secret is not None:
+            read, write = os.pipe()
+            os.write(write, secret)  # a few hundred bytes: the pipe holds them until the child reads
+            os.close(write)
+            fds = (read,)
+            env = {**env, CREDENTIALS_ENV: f"fd:{read}"}
+        try:
+            proc = subprocess.Popen(
+                list(cmd),
+                text=True,
+                stdout=subprocess.PIPE if pipe_stdout else None,
+                start_new_session=True,
+                env=env,
+                pass_fds=fds,
+            )
+        finally:
+            for fd in fds:
+                os.close(fd)
         self.processes[name] = proc
         if infrastructure:
             self._infrastructure.append(name)
@@ -353,6 +381,8 @@ def hosted_bus(plan: BusPlan) -> Iterator[tuple[Bus, list[str]]]:
         sigterm_as_interrupt(),
         router(plan.listen, security=plan.router) as bus,
     ):
+        if plan.credentials is not None:
+            plan.credentials.forget_dictionary()
         yield bus, [loc for loc in bus.locators() if "127.0.0.1" in loc] or bus.locators()
 
 
@@ -364,7 +394,7 @@ def standing_in_for_the_coordinator(
     coordinator does, so daemons started on it wake their bases and take schedules: what `tandem check` and
     `tandem calibrate --skew` need without a task. Yields the bus, the endpoints children connect to, and the
     children (started by the caller once it has subscribed); every child is stopped on the way out."""
-    children = Children(plan.child_env)
+    children = Children(plan.child_env, plan.child_secret)
     with hosted_bus(plan) as (bus, connect):
         digest = serve_scenario_digest(bus, keys, scenario)
         bus.declare_token(keys.coordinator_alive)
@@ -422,7 +452,7 @@ def host_run(
         taps: further subscribers attached like the recorder (an event tally, a live viewer).
     """
     wall0 = time.monotonic()
-    children = Children(bus_plan.child_env)
+    children = Children(bus_plan.child_env, bus_plan.child_secret)
     with hosted_bus(bus_plan) as (bus, connect):
         for tap in (recorder, *taps):
             if tap is not None:
@@ -450,6 +480,10 @@ def host_run(
         coordinator.last_status,
     )
     summary.rejected = {COORDINATOR: coordinator.rejected(), **summary.rejected}
+    summary.dropped = coordinator.dropped()
+    replays = {rid: st.replays for rid, st in sorted(coordinator.last_status.items()) if st.replays}
+    if replays:
+        summary.dropped["replayed"] = {**summary.dropped.get("replayed", {}), **replays}
     summary.sim_overruns = truth.overruns
     if truth.clock is not None:
         summary.sim_slowdowns = truth.clock.slowdowns

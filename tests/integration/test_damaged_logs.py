@@ -151,3 +151,36 @@ def test_an_unwritable_recovery_target_is_an_error(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert "cannot write it" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_a_manifest_result_or_status_of_the_wrong_shape_is_named_not_a_traceback(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 25: a string where the manifest's scenario object goes, counts that are strings, loop figures that
+    are strings: `logs info` prints what it can, names each and exits 2; a status on r2's key naming r1 is
+    filed nowhere (counted under r2)."""
+    path = tmp_path / "odd.mcap"
+    with path.open("wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile="", library="test")
+        schema = w.register_schema("tandem.BaseStatus", "jsonschema", b"{}")
+        r1 = w.register_channel("tandem/t/robot/r1/status", "json", schema)
+        r2 = w.register_channel("tandem/t/robot/r2/status", "json", schema)
+        loop = {"loop_ticks": "many", "loop_p50_ms": 1.0, "loop_p99_ms": 2.0, "loop_max_ms": 3.0, "loop_late": 0}
+        w.add_message(r1, 1, json.dumps({"robot": "r1", **loop}).encode(), 1, 0)
+        w.add_message(r2, 2, json.dumps({"robot": "r1", **loop, "loop_ticks": 5}).encode(), 2, 0)
+        w.add_metadata("manifest", {"scenario": json.dumps("assembly"), "seed": json.dumps("zero")})
+        w.add_metadata("result", {"rejected": json.dumps({"r1": "3"})})
+        w.finish()  # type: ignore[no-untyped-call]
+    assert main(["logs", "info", str(path), "--json"]) == 2
+    out, err = capsys.readouterr()
+    info = json.loads(out.strip().splitlines()[-1])
+    assert info["malformed"] == [
+        "manifest.scenario: expected an object, found str",
+        'result.rejected: expected an object of counts, found {"r1": "3"}',
+        'r1\'s last status: loop_ticks is not a number ("many"); its figures left out',
+    ]
+    assert info["claims_refused"] == {"r2": 1}
+    assert info["control_loop"] == {}
+    assert "manifest.seed = zero" in out
+    assert "loop_ticks is not a number" in err

@@ -6,6 +6,7 @@ reports why and ends; a daemon or sim cell process on another scenario exits wit
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import subprocess
 import threading
 import time
@@ -16,6 +17,7 @@ import pytest
 
 from drivers.create2.driver import Create2Driver
 from messages.control import Event, Schedule, Segment, SegmentKind, WheelCommand
+from messages.freshness import new_session
 from messages.keys import CellKeys
 from messages.runtime import BaseState
 from messages.scenario import Scenario
@@ -359,3 +361,48 @@ def _state(daemon: RobotDaemon) -> BaseState:
 
 def _schedule(daemon: RobotDaemon) -> Schedule | None:
     return daemon.controller.schedule
+
+
+def test_replayed_and_duplicated_frames_and_schedules_are_refused_and_counted(
+    hub: Bus, cell: Coordinator, scenario: Scenario, base: tuple[Create2Emulator, Create2Driver]
+) -> None:
+    """Issue 25, freshness: frames re-published on the tracker's key (its own session, or an earlier run's)
+    and a schedule sent twice change nothing; a tracker that restarted (a new session) is followed."""
+    _emu, driver = base
+    decimation = round(scenario.tracker.rate_hz / scenario.control.rate_hz)
+
+    def frames(session: int, seqs: range) -> None:
+        for seq in seqs:
+            body = (BodyPose("r1", 1.0, 1.0, 0.0),)
+            hub.publish(KEYS.tracker_frame, TrackerFrame(seq * 10_000_000, seq, body, session=session))
+            threading.Event().wait(0.002)
+
+    with served_daemon(hub, scenario, scenario, driver) as (daemon, _fatal):
+        assert wait_for(lambda: "r1" in cell.alive, timeout=5.0)
+        first = new_session()
+        frames(first, range(1, 61))
+        assert wait_for(lambda: daemon.loop.ticks >= 60 // decimation - 1)
+        ticks = daemon.loop.ticks
+        frames(first, range(1, 61))  # the same frames again: a replay on the tracker's own session
+        assert wait_for(lambda: daemon.replays >= 60)
+        assert daemon.loop.ticks == ticks, "a replayed frame ticked the control"
+        assert daemon.frame_freshness.refused == {"duplicate": 60}
+        restarted = new_session()
+        frames(restarted, range(1, 31))  # the tracker restarted: followed from its first frame
+        assert wait_for(lambda: daemon.loop.ticks >= ticks + 30 // decimation - 1)
+        frames(first, range(61, 71))  # the earlier run's frames, numbered on: a session already left
+        assert wait_for(lambda: daemon.frame_freshness.refused["old_session"] == 10)
+        assert daemon.frame_freshness.restarted == 1
+
+        numbered = dataclasses.replace(LINE, session=new_session(), seq=1)
+
+        def offer() -> bool:
+            hub.publish(KEYS.robot("r1", "schedule"), numbered)
+            return daemon.controller.schedule == numbered
+
+        assert wait_for(offer, timeout=5.0, step=0.05)
+        before = daemon.schedule_freshness.total_refused()
+        offer()
+        assert wait_for(lambda: daemon.schedule_freshness.total_refused() >= before + 1)
+        assert daemon.schedule_freshness.refused.keys() == {"duplicate"}
+        assert "schedule_rejected" not in cell.kinds()  # the coordinator counts those as answers: none for replays

@@ -19,7 +19,7 @@ import pytest
 
 from geometry.se2 import Pose, wrap_angle
 from geometry.units import NS
-from messages.control import Schedule
+from messages.control import Event, Schedule
 from messages.keys import CellKeys
 from messages.runtime import BaseState, BaseStatus
 from messages.scenario import Scenario
@@ -27,6 +27,7 @@ from messages.stop_reason import StopReason
 from messages.tracker import BodyPose, TrackerFrame
 from tandem.bus.session import Bus, client, router
 from tandem.cell.coordinator import Coordinator
+from tandem.cli.run_status import EventTally
 from tandem.config.scenario_file import load_scenario
 from tandem.lockstep.trials import run_task
 from tandem.task.loop import Decision, LoopResult
@@ -115,16 +116,23 @@ def _run_coordinator(
     keys: CellKeys,
     script: ScriptedTracker,
     on_schedule: Callable[[Bus, str, Schedule], None],
+    on_hub: Callable[[Bus], None] | None = None,
+    coordinators: list[Coordinator] | None = None,
 ) -> LoopResult:
     """Run a coordinator on a loopback router against `script`'s frames and two live robot tokens.
 
-    `on_schedule(robots, key, schedule)` sees every robot's schedule on the robots' own session.
+    `on_schedule(robots, key, schedule)` sees every robot's schedule on the robots' own session; `on_hub(hub)`
+    may subscribe on the router's session first; the coordinator is appended to `coordinators`.
     """
     with router() as hub:
         robots = client(hub.locators())
         feeder = threading.Thread(target=script.run, args=(lambda f: robots.publish(keys.tracker_frame, f),))
         try:
+            if on_hub is not None:
+                on_hub(hub)
             coordinator = Coordinator(scenario, model, hub, keys)
+            if coordinators is not None:
+                coordinators.append(coordinator)
             coordinator.start()
             for rid in ("r1", "r2"):
                 robots.declare_token(keys.robot(rid, "alive"))
@@ -194,6 +202,51 @@ def test_a_robot_stopped_for_its_lost_partner_aborts_the_task_as_the_partner_los
 
     result = _run_coordinator(scenario, model, keys, script, on_schedule)
     assert result.outcome == "aborted: robot r1 lost", result.outcome
+
+
+def _status(robot: str, t_ns: int, state: BaseState, reason: str, primitive: str, **figures: float) -> BaseStatus:
+    fields: dict[str, float] = {
+        "left_mm": 0.0, "right_mm": 0.0, "frames": 0, "checksum_errors": 0, "deadman_stops": 0, "reconnects": 0,
+        "loop_ticks": 0, "loop_p50_ms": 0.0, "loop_p99_ms": 0.0, "loop_max_ms": 0.0, "loop_late": 0,
+    }  # fmt: skip
+    fields.update(figures)
+    return BaseStatus(robot=robot, t_ns=t_ns, state=state, reason=reason, primitive=primitive, **fields)  # type: ignore[arg-type]
+
+
+@pytest.mark.timeout(120)
+def test_a_robot_speaks_only_for_itself_in_statuses_events_and_stops(tiny: tuple[Scenario, TaskModel]) -> None:
+    """On its own keys r2 files a status naming r1 (made-up loop figures, dead-man stops), an event whose source
+    says r1, then says it stopped for an e-stop from the coordinator that nobody sent. The status naming r1 is
+    refused and counted under r2, the event is counted under r2, and the run's cause is r2's stop, quoting it."""
+    scenario, model = tiny
+    lockstep = run_task(scenario, model, seed=0, run=0)
+    keys = CellKeys("claims")
+    script = ScriptedTracker(lockstep.decisions)
+    tally = EventTally()
+    forged = "e-stop from coordinator: forged by r2"
+    coordinators: list[Coordinator] = []
+
+    def on_schedule(robots: Bus, _key: str, sch: Schedule) -> None:
+        if sch.robot != "r2":
+            return
+        lie = _status("r1", script.t_ns, BaseState.FOLLOWING, "", sch.primitive, loop_ticks=999, deadman_stops=42)
+        robots.publish(keys.robot("r2", "status"), lie)
+        robots.publish(keys.events_from("r2"), Event(script.t_ns, "executor.r1", "speed_limit", "r2 speaking for r1"))
+        time.sleep(0.2)
+        robots.publish(keys.robot("r2", "status"), _status("r2", script.t_ns, BaseState.STOPPED, forged, sch.primitive))
+
+    def attach(hub: Bus) -> None:
+        tally.attach(hub, keys)
+
+    result = _run_coordinator(scenario, model, keys, script, on_schedule, attach, coordinators)
+    assert result.outcome == (
+        f"aborted: robot r2 stopped for an e-stop that never reached the coordinator ({forged})"
+    ), result.outcome
+    (coordinator,) = coordinators
+    assert "r1" not in coordinator.last_status  # nothing of r1's row came from r2
+    assert coordinator.last_status["r2"].reason == forged
+    assert coordinator.dropped() == {"speaks_for_other": {"r2": 1}}
+    assert dict(tally.sources["speed_limit"]) == {"r2": 1}
 
 
 @pytest.mark.timeout(60)

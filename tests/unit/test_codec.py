@@ -65,22 +65,27 @@ def _frame_obj() -> dict[str, object]:
     return obj
 
 
-def test_a_version_1_tracker_frame_of_an_older_log_reads_with_latency_0() -> None:
+def test_a_version_1_or_2_tracker_frame_of_an_older_log_reads_with_latency_and_session_0() -> None:
     obj = _frame_obj()
+    obj.update(version=2)
+    del obj["session"]
+    frame = decode(TrackerFrame, json.dumps(obj))
+    assert frame == FRAME
+    assert frame.session == 0
     obj.update(version=1)
     del obj["latency_ns"]
     frame = decode(TrackerFrame, json.dumps(obj))
     assert frame == FRAME
     assert frame.latency_ns == 0
     obj.update(version=0)
-    with pytest.raises(MessageError, match="field 'version': expected 2, got 0"):
+    with pytest.raises(MessageError, match="field 'version': expected 3, got 0"):
         decode(TrackerFrame, json.dumps(obj))
 
 
 @pytest.mark.parametrize(
     ("mutate", "phrase"),
     [
-        (lambda o: o.update(version=3), "field 'version': expected 2, got 3"),
+        (lambda o: o.update(version=4), "field 'version': expected 3, got 4"),
         (lambda o: o.update(type="Schedule"), "field 'type': expected 'TrackerFrame'"),
         (lambda o: o.pop("seq"), "field 'seq': missing"),
         (lambda o: o.update(extra=1), "unknown field(s) extra"),

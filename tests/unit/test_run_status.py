@@ -53,19 +53,21 @@ def test_a_pipe_gets_a_line_per_report_and_nothing_when_disabled() -> None:
 def test_events_are_counted_by_kind_and_robot_not_listed() -> None:
     tally = EventTally()
     for k in range(366):
-        tally.add(Event(k, f"executor.r{1 + k % 2}", "speed_limit", "push speed capped by Eq. 8"))
-    tally.add(Event(0, "coordinator", "model_violation", "x+ d=0.500 m"))
-    assert tally.counts() == {"speed_limit": 366, "model_violation": 1}
+        tally.add(Event(k, f"executor.r{1 + k % 2}", "speed_limit", "push speed capped by Eq. 8"), f"r{1 + k % 2}")
+    tally.add(Event(0, "coordinator", "model_violation", "x+ d=0.500 m"), "coordinator")
+    # Counted under the identity of the key it came on, whatever its payload's source claims.
+    tally.add(Event(0, "executor.r1", "speed_limit", "r2 speaking for r1"), "r2")
+    assert tally.counts() == {"speed_limit": 367, "model_violation": 1}
     lines = tally.lines()
     assert len(lines) == 1
-    assert lines[0] == "events: speed_limit ×366 (r1 183, r2 183); model_violation ×1 (coordinator 1)"
+    assert lines[0] == "events: speed_limit ×367 (r1 183, r2 184); model_violation ×1 (coordinator 1)"
 
 
 def test_many_kinds_fold_into_a_few_lines() -> None:
     tally = EventTally()
     for k in range(10):
         for _ in range(10 - k):
-            tally.add(Event(0, "sim", f"kind{k}", ""))
+            tally.add(Event(0, "sim", f"kind{k}", ""), "sim")
     lines = tally.lines(limit=6)
     assert len(lines) == 3
     assert lines[0].startswith("events: kind0 ×10")

@@ -39,7 +39,7 @@ def _print(scan: LogScan) -> None:
         if key in manifest:
             print(f"  manifest.{key} = {manifest[key]}")
     if "scenario" in manifest:
-        print(f"  manifest.scenario = {manifest['scenario'].get('name', '?')!r} (resolved, {len(manifest)} keys)")
+        print(f"  manifest.scenario = {scan.scenario_name() or '?'!r} (resolved, {len(manifest)} keys)")
     for rid, loop in scan.control_loop().items():
         print(loop_line(rid, loop, "last status"))
     rejected = scan.rejected()
@@ -65,6 +65,10 @@ def run_info(args: argparse.Namespace) -> int:
     _print(scan)
     if args.json:
         emit_json(scan.to_json())
+    if scan.malformed:
+        # Everything readable was printed; what was not is named, and the exit status says so.
+        msg = f"{args.file}: " + "; ".join(scan.malformed)
+        raise UsageError(msg)
     return 0
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import signal
 import sys
 import threading
@@ -13,6 +14,7 @@ from drivers.mocap import MocapSource, parse_bodies
 
 if TYPE_CHECKING:
     from drivers.ros2.tracker import Ros2PoseSource
+from messages.freshness import new_session
 from messages.keys import TRACKER, CellKeys
 from messages.scenario import HardwareTrackerSpec, field_default
 from tandem.bus.session import Bus, BusConfig, client_security
@@ -142,13 +144,14 @@ def run(args: argparse.Namespace) -> int:
             BusConfig(mode="client", connect=tuple(args.connect), security=client_security("tracker", args.keys))
         ) as bus:
             bus.declare_token(keys.tracker_alive)
+            session = new_session()  # receivers refuse frames of this bridge they already had, and earlier runs'
             while not done.is_set() and (args.frames is None or source.seq < args.frames):
                 frame, events = source.next_frame()
                 for e in events:
                     print(f"tracker: {e.kind}: {e.detail}", file=sys.stderr)
                     bus.publish(keys.events_from(TRACKER), e)
                 if frame is not None:  # a ROS 2 source on its stamps' clock: no capture came in a while
-                    bus.publish(keys.tracker_frame, frame)
+                    bus.publish(keys.tracker_frame, dataclasses.replace(frame, session=session))
     finally:
         source.close()
     out = {"frames": source.seq, "missing": source.missing}
