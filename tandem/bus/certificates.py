@@ -59,6 +59,10 @@ def _san(hosts: Sequence[str]) -> list[object]:
     return names
 
 
+MAX_DAYS = 2_000_000
+"""The longest validity `make_cell_keys` gives [days]: about 5 475 years from now, well within the year 9999."""
+
+
 def make_cell_keys(
     directory: Path,
     identities: Sequence[str] = IDENTITIES,
@@ -79,6 +83,10 @@ def make_cell_keys(
     if days < 1:
         msg = f"--days must be at least 1, got {days}"
         raise SecurityError(msg)
+    if days > MAX_DAYS:
+        # A certificate's notAfter is a date up to the year 9999; beyond it the date itself cannot be made.
+        msg = f"--days must be at most {MAX_DAYS} (a certificate expires by the year 9999), got {days}"
+        raise SecurityError(msg)
     for identity in identities:
         if not identity.replace("_", "").replace("-", "").isalnum():
             msg = f"identity {identity!r} must be letters, digits, '_' or '-'"
@@ -90,6 +98,8 @@ def make_cell_keys(
             msg = f"{taken[0]} exists: keys are not overwritten (--force replaces them all)"
             raise SecurityError(msg)
     directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+    # mkdir leaves an existing directory's mode as it was: the private keys' directory is private whatever it was.
+    directory.chmod(0o700)
     now = datetime.datetime.now(datetime.UTC)
     not_after = now + datetime.timedelta(days=days)
 

@@ -33,7 +33,8 @@ from messages.keys import COORDINATOR, DEFAULT_ROBOT_IDS, OPERATOR, PROCESSES, S
 from tandem.errors import UsageError
 
 CREDENTIALS_ENV = "TANDEM_BUS_CREDENTIALS"
-"""Environment variable naming a child's credentials file (JSON {"user", "password"}, mode 0600)."""
+"""Environment variable naming where a child's credentials are (JSON {"user", "password"}): `fd:N`, a pipe its
+parent wrote them into (what `tandem run` does: no file holds them), or a file of mode 0600."""
 
 KEYS_ENV = "TANDEM_BUS_KEYS"
 """Environment variable naming the cell's certificate directory (`tandem keys`), for a hardware run's children."""
@@ -211,16 +212,15 @@ class RunCredentials:
         """`identity`'s user and password."""
         return Credentials(identity, self.passwords[identity])
 
-    def file_for(self, identity: str) -> Path:
-        """A 0600 file holding `identity`'s credentials, for a child process (written on first use)."""
-        path = self.directory / f"{identity}.json"
-        if not path.exists():
-            _write_private(path, json.dumps({"user": identity, "password": self.passwords[identity]}))
-        return path
+    def secret_for(self, identity: str) -> bytes:
+        """`identity`'s credentials as its process reads them (`credentials_from_environment`), for a pipe: a
+        child is handed its own and nothing else, and no file holds them for another process of the same user to
+        read (the router's dictionary is deleted once the router has read it: `forget_dictionary`)."""
+        return json.dumps({"user": identity, "password": self.passwords[identity]}).encode()
 
-    def child_environment(self, identity: str, base: dict[str, str]) -> dict[str, str]:
-        """`base` plus the variable that points `identity`'s process at its credentials."""
-        return {**base, CREDENTIALS_ENV: str(self.file_for(identity))}
+    def forget_dictionary(self) -> None:
+        """Delete the router's dictionary (Zenoh reads it when the router opens; nothing reads it after)."""
+        self.dictionary_file.unlink(missing_ok=True)
 
     def router_security(self, keys: CellKeys) -> BusSecurity:
         """The router's side: admit these users, each with its identity's rights."""
@@ -297,9 +297,15 @@ def credentials_from_environment(environ: dict[str, str] | None = None) -> Crede
     name = env.get(CREDENTIALS_ENV)
     if not name:
         return None
+    if name.startswith("fd:"):
+        return _credentials_from_pipe(name)
     path = Path(name)
     try:
         mode = path.stat().st_mode
+        if not stat.S_ISREG(mode):
+            # A FIFO would block the read until someone writes (past SIGTERM); a directory is not a file either.
+            msg = f"{path}: credentials must be a regular file (this is a {_file_kind(mode)})"
+            raise SecurityError(msg)
         if mode & (stat.S_IRWXG | stat.S_IRWXO):
             msg = f"{path}: credentials must be readable by their owner only (mode {stat.filemode(mode)})"
             raise SecurityError(msg)
@@ -314,6 +320,45 @@ def credentials_from_environment(environ: dict[str, str] | None = None) -> Crede
         msg = f'{path}: expected {{"user": "...", "password": "..."}}'
         raise SecurityError(msg)
     return Credentials(data["user"], data["password"])
+
+
+def _file_kind(mode: int) -> str:
+    kinds = ((stat.S_ISFIFO, "FIFO"), (stat.S_ISDIR, "directory"), (stat.S_ISSOCK, "socket"), (stat.S_ISCHR, "device"))
+    return next((name for test, name in kinds if test(mode)), "special file")
+
+
+_FROM_PIPE: dict[str, Credentials] = {}
+
+
+def _credentials_from_pipe(name: str) -> Credentials:
+    """The credentials in the pipe `fd:N`, read once (to its end) and kept: the pipe is gone after the first read.
+
+    Raises:
+        SecurityError: not a readable pipe, or not {"user": str, "password": str}.
+    """
+    if name in _FROM_PIPE:
+        return _FROM_PIPE[name]
+    try:
+        fd = int(name.removeprefix("fd:"))
+        if not stat.S_ISFIFO(os.fstat(fd).st_mode):
+            msg = f"{CREDENTIALS_ENV}={name}: not a pipe"
+            raise SecurityError(msg)
+        chunks = []
+        while chunk := os.read(fd, 4096):
+            chunks.append(chunk)
+            if sum(map(len, chunks)) > 65536:
+                msg = f"{CREDENTIALS_ENV}={name}: more than 64 KiB, not credentials"
+                raise SecurityError(msg)
+        os.close(fd)
+        data = json.loads(b"".join(chunks))
+    except (OSError, ValueError) as err:
+        msg = f"{CREDENTIALS_ENV}={name}: cannot read the bus credentials ({err})"
+        raise SecurityError(msg) from err
+    if not (isinstance(data, dict) and isinstance(data.get("user"), str) and isinstance(data.get("password"), str)):
+        msg = f'{CREDENTIALS_ENV}={name}: expected {{"user": "...", "password": "..."}}'
+        raise SecurityError(msg)
+    _FROM_PIPE[name] = Credentials(data["user"], data["password"])
+    return _FROM_PIPE[name]
 
 
 def is_loopback(endpoint: str) -> bool:

@@ -21,8 +21,9 @@ import sys
 import threading
 import time
 
+from tandem.compute.process_settings import parent_death_signal
+
 PARENT_ENV = "TANDEM_PARENT_PID"
-_PR_SET_PDEATHSIG = 1
 _POLL_S = 0.5
 ORPHAN_GRACE_S = 20.0
 
@@ -45,10 +46,8 @@ def die_with_parent(grace_s: float = ORPHAN_GRACE_S) -> None:
     except ValueError:
         _log.warning("ignoring %s=%r: not a process id", PARENT_ENV, text)
         return
-    signalled = False
+    signalled = parent_death_signal(signal.SIGTERM)
     if sys.platform.startswith("linux"):
-        libc = ctypes.CDLL(None, use_errno=True)
-        signalled = libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) == 0
         if not signalled:
             _log.warning("prctl(PR_SET_PDEATHSIG) failed (errno %d): watching the parent instead", ctypes.get_errno())
         elif os.getppid() != parent:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -78,6 +79,14 @@ EXIT_CODES: tuple[tuple[type[BaseException], str, int], ...] = (
 )
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the command was, unwinding as Ctrl-C does."""
+
+
+def _terminated(_sig: int, _frame: object) -> None:
+    raise Terminated
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `tandem` console script."""
     words = sys.argv[1:] if argv is None else list(argv)
@@ -91,8 +100,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     for note in notes:
         logging.getLogger("tandem.compute.process_settings").warning("%s", note)
+    if argv is None:
+        # The process's own entry (not a test calling main in its process): SIGTERM unwinds like Ctrl-C, so what
+        # a command started (worker processes, sessions, files) is ended and closed on the way out. Commands
+        # that serve until stopped install their own handler.
+        signal.signal(signal.SIGTERM, _terminated)
     try:
         return int(args.run(args))
+    except Terminated:
+        print("tandem: terminated (SIGTERM)", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         print("tandem: interrupted", file=sys.stderr)
         return 130

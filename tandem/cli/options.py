@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import re
 import sys
 from collections.abc import Callable, Iterator, Sequence
@@ -258,17 +259,46 @@ def existing_file(text: str) -> Path:
     return path
 
 
-def new_file(text: str) -> Path:
-    """An argparse type: a file to write that does not exist yet (never overwritten).
+def output_place(path: Path) -> str | None:
+    """Why a file cannot be written at `path` (its directory missing, a file, or not writable), else None; a
+    directory not there yet but whose nearest existing ancestor is a writable directory can be made."""
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        return f"{path}: cannot write it there ({parent} is not a directory)"
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return f"{path}: cannot write it there ({parent} is not writable)"
+    return None
+
+
+def output_file(text: str) -> Path:
+    """An argparse type: a file to write, in a place it can be written (checked before any work).
 
     Raises:
-        argparse.ArgumentTypeError: the path exists.
+        argparse.ArgumentTypeError: a directory, or a place it cannot be written.
+    """
+    path = Path(text)
+    if path.is_dir():
+        msg = f"{path}: is a directory; give a file name"
+        raise argparse.ArgumentTypeError(msg)
+    why = output_place(path)
+    if why is not None:
+        raise argparse.ArgumentTypeError(why)
+    return path
+
+
+def new_file(text: str) -> Path:
+    """An argparse type: a file to write that does not exist yet (never overwritten), in a writable place.
+
+    Raises:
+        argparse.ArgumentTypeError: the path exists, or cannot be written.
     """
     path = Path(text)
     if path.exists():
         msg = f"{path}: exists; not overwriting it"
         raise argparse.ArgumentTypeError(msg)
-    return path
+    return output_file(text)
 
 
 def figure_file(text: str) -> Path:
@@ -286,7 +316,7 @@ def figure_file(text: str) -> Path:
         known = ", ".join(f".{k}" for k in sorted(kinds))
         msg = f"expected an image file name ending in one of {known}, found {text!r}"
         raise argparse.ArgumentTypeError(msg)
-    return path
+    return output_file(text)
 
 
 def cell_name(text: str) -> str:
@@ -442,15 +472,41 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
 def derived_scenario_out(out: Path, source: Path, what: str) -> None:
     """Check the `--out` of a command that writes a scenario extending `source` (`what`: "synthesised" …).
 
+    `out` may be none of the files the input reads: the input, or any file of its `extends` chain, compared as
+    files (device and inode), so neither a hard link, a symbolic link nor another spelling of a path gets past.
+    Writing over one would lose it, and leave files that extend each other.
+
     Raises:
-        UsageError: `out` is the input, a directory, or in no existing directory.
+        UsageError: `out` is the input or a file it extends, a directory, or in no existing directory.
     """
-    if out.exists() and out.resolve() == source.resolve():
-        msg = f"--out {out}: is the input scenario; write the {what} one beside it"
-        raise UsageError(msg)
+    from tandem.config.scenario_file import extends_chain
+
     if out.is_dir() or not out.parent.resolve().is_dir():
         msg = f"--out {out}: expected a file in an existing directory"
         raise UsageError(msg)
+    if out.exists():
+        for k, read in enumerate(extends_chain(source)):
+            if os.path.samefile(out, read):
+                which = "is the input scenario" if k == 0 else f"is {read}, which the input extends"
+                msg = f"--out {out}: {which}; write the {what} one beside it"
+                raise UsageError(msg)
+
+
+def write_scenario_out(out: Path, text: str) -> None:
+    """Write `--out` through a temporary file beside it and rename: a failed write leaves no half file, and the
+    file is replaced, not written through (a hard link to another file keeps that file's content).
+
+    Raises:
+        UsageError: it cannot be written.
+    """
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(out)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        msg = f"--out {out}: cannot write it ({err.strerror})"
+        raise UsageError(msg) from err
 
 
 def scenario_as_measured(args: argparse.Namespace) -> Scenario:
@@ -467,7 +523,7 @@ def scenario_as_measured(args: argparse.Namespace) -> Scenario:
 
 def require_hardware_cell(path: Path, scenario: Scenario, keys: Path | None, insecure: bool) -> None:
     """What `--backend hardware` needs before any planning or process: a `[hardware]` section, and a bus it can
-    secure as asked (`tandem.run.hardware.check_bus_plan`, for the scenario's own robots).
+    secure as asked (`tandem.run.hardware.check_bus_plan`, for the processes this machine runs).
 
     Raises:
         UsageError: no `[hardware]` section; SecurityError (a usage error): a bus that cannot be secured.
@@ -475,10 +531,9 @@ def require_hardware_cell(path: Path, scenario: Scenario, keys: Path | None, ins
     if scenario.hardware is None:
         msg = f"{path}: --backend hardware needs a [hardware] section (cell, ports, listen, tracker)"
         raise UsageError(msg)
-    from tandem.bus.security import cell_identities
-    from tandem.run.hardware import check_bus_plan
+    from tandem.run.hardware import check_bus_plan, local_identities
 
-    check_bus_plan(scenario.hardware.listen, keys, insecure, cell_identities(scenario.robot_ids))
+    check_bus_plan(scenario.hardware.listen, keys, insecure, local_identities(scenario.hardware))
 
 
 def measured_overrides(scenario: Scenario) -> list[str]:

@@ -10,12 +10,15 @@
   one log line says so. A `NUMBA_CACHE_DIR` the user set is left alone.
 - **glibc malloc's thresholds** (`allocator`), so the solver's freed output arrays stay in the process.
 
-`one_thread_per_process()` is for worker processes that share the cores with as many others.
+`one_thread_per_process()` is for worker processes that share the cores with as many others;
+`parent_death_signal(sig)` makes a process receive `sig` when the one that started it dies (Linux).
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
+import sys
 import tempfile
 from collections.abc import MutableMapping
 from pathlib import Path
@@ -23,6 +26,21 @@ from pathlib import Path
 from tandem.compute.allocator import keep_freed_outputs
 
 CACHE_ENV = "NUMBA_CACHE_DIR"
+_PR_SET_PDEATHSIG = 1
+
+
+def parent_death_signal(sig: int) -> bool:
+    """Ask Linux to send this process `sig` when the thread that started it ends (`prctl(PR_SET_PDEATHSIG)`).
+
+    Returns:
+        Whether the request was taken (False off Linux, or when prctl fails: the caller watches instead).
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    libc = ctypes.CDLL(None, use_errno=True)
+    return bool(libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0)
+
+
 # A module of each package with cached kernels: numba caches beside the source of every @njit(cache=True).
 _KERNEL_PACKAGES = ("sim_backend.mechanics", "planner")
 

@@ -15,13 +15,14 @@ from __future__ import annotations
 import asyncio
 import functools
 import multiprocessing
+import signal
 import socket
 import uuid
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from typing import Any, TypeVar
 
-from tandem.compute.process_settings import one_thread_per_process
+from tandem.compute.process_settings import one_thread_per_process, parent_death_signal
 from tandem.errors import UsageError
 
 T = TypeVar("T")
@@ -77,17 +78,39 @@ def map_items(
         return out
     results: dict[int, R] = {}
     context = None if start_method is None else multiprocessing.get_context(start_method)
-    with ProcessPoolExecutor(max_workers=min(jobs, len(items)), initializer=_one_thread, mp_context=context) as pool:
+    pool = ProcessPoolExecutor(max_workers=min(jobs, len(items)), initializer=_worker_start, mp_context=context)
+    try:
         futures: dict[Future[R], int] = {pool.submit(fn, item): i for i, item in enumerate(items)}
-        try:
-            for f in as_completed(futures):
-                results[futures[f]] = f.result()
-                done(futures[f])
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            raise
+        for f in as_completed(futures):
+            results[futures[f]] = f.result()
+            done(futures[f])
+    except BaseException:
+        # Ctrl-C, SIGTERM (the commands take it as Ctrl-C) or a failed item: the workers go now, not after the
+        # items they are on (minutes of a synthesis), and none is left behind.
+        _terminate(pool)
+        raise
+    pool.shutdown()
     return [results[i] for i in range(len(items))]
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """Cancel what has not started and end the workers at once (SIGTERM, then SIGKILL after 5 s)."""
+    # The executor keeps its workers in `_processes` (CPython's, no public handle): taken before the shutdown.
+    processes = list((pool._processes or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        proc.terminate()
+    for proc in processes:
+        proc.join(timeout=5.0)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(timeout=5.0)
+
+
+def _worker_start() -> None:
+    # A worker that outlived a SIGKILLed parent would go on computing for nobody: it is killed with it.
+    parent_death_signal(signal.SIGKILL)
+    _one_thread()
 
 
 def _one_thread() -> None:

@@ -1032,11 +1032,8 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _resolve_extends(p: Path, raw: dict[str, Any], seen: tuple[Path, ...] = ()) -> dict[str, Any]:
-    """Merge the chain of `extends = "FILE"` (relative to the extending file, else a shipped name) under `raw`."""
-    parent = raw.pop("extends", None)
-    if parent is None:
-        return raw
+def _base_of(p: Path, parent: object, seen: tuple[Path, ...]) -> Path:
+    """The file `extends = parent` in `p` names (relative to `p`, else a shipped name), checked for cycles."""
     where = str(p)
     if not isinstance(parent, str):
         raise ScenarioError(where, [Problem(where, "extends", "a file name (string)", repr(parent))])
@@ -1049,8 +1046,36 @@ def _resolve_extends(p: Path, raw: dict[str, Any], seen: tuple[Path, ...] = ()) 
     if base_path in seen:
         chain = " → ".join(str(x) for x in (*seen, base_path))
         raise ScenarioError(where, [Problem(where, "extends", "a chain without cycles", f"<{chain}>")])
+    return base_path
+
+
+def _resolve_extends(p: Path, raw: dict[str, Any], seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """Merge the chain of `extends = "FILE"` (relative to the extending file, else a shipped name) under `raw`."""
+    parent = raw.pop("extends", None)
+    if parent is None:
+        return raw
+    base_path = _base_of(p, parent, seen)
     base_raw, _ = _read_toml(base_path)
     return _merge(_resolve_extends(base_path, base_raw, (*seen, base_path)), raw)
+
+
+def extends_chain(path: str | Path) -> list[Path]:
+    """`path` and every file its `extends` chain reads, in order (a file that will not parse ends the chain:
+    loading it reports why).
+
+    Raises:
+        ScenarioError: an `extends` that is not a file name, or a cycle.
+    """
+    chain = [Path(path).resolve()]
+    while True:
+        try:
+            raw, _ = _read_toml(chain[-1])
+        except ScenarioError:
+            return chain
+        parent = raw.get("extends")
+        if parent is None:
+            return chain
+        chain.append(_base_of(chain[-1], parent, tuple(chain)))
 
 
 def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:

@@ -104,7 +104,7 @@ def hardware_bus(
         SecurityError: the bus cannot be secured as asked.
     """
     hw, keys, plan = hardware_cell(scenario, keys_dir, insecure)
-    children = Children(plan.child_env)
+    children = Children(plan.child_env, plan.child_secret)
     with hosted_bus(plan) as (bus, connect):
         try:
             if hw.tracker is not None:

@@ -52,19 +52,32 @@ def tracker_command(spec: HardwareSpec, connect: list[str]) -> list[str]:
     return cmd
 
 
+def local_identities(spec: HardwareSpec) -> list[str]:
+    """The identities whose processes this machine runs for a hardware cell: the coordinator, a daemon per port of
+    `[hardware].ports`, the tracker bridge of `[hardware.tracker]`. Only theirs are its private keys to hold."""
+    return [COORDINATOR, *(rid for rid, _port in spec.ports), *([TRACKER] if spec.tracker is not None else [])]
+
+
 def bus_plan(
-    listen: Sequence[str], keys: CellKeys, keys_dir: Path | None, insecure: bool, identities: Sequence[str]
+    listen: Sequence[str],
+    keys: CellKeys,
+    keys_dir: Path | None,
+    insecure: bool,
+    identities: Sequence[str],
+    local: Sequence[str] | None = None,
 ) -> BusPlan:
     """The router's endpoints and security for a hardware cell, refusing an open bus on the network.
 
     With `keys_dir` (`tandem keys`) every process proves its identity with its certificate (mutual TLS): the
     endpoints must be `tls/`, and one on loopback is added for the processes this run starts. Without it, an
     endpoint off loopback is refused unless `insecure`, and the run's own processes get per-run passwords.
+    `identities` are every identity of the cell (the router admits each by its certificate's name); `local` those
+    whose processes this machine runs (all of them by default), whose key files must be here.
 
     Raises:
         SecurityError: an endpoint the plan cannot secure, or certificate files that cannot be used.
     """
-    check_bus_plan(listen, keys_dir, insecure, identities)
+    check_bus_plan(listen, keys_dir, insecure, identities if local is None else local)
     if keys_dir is not None:
         subjects = {identity: {"cert_common_names": [identity]} for identity in identities}
         security = BusSecurity(tls=tls_files(keys_dir, COORDINATOR), access_control=cell_access_control(keys, subjects))
@@ -78,12 +91,14 @@ def bus_plan(
         tuple(listen),
         credentials.router_security(keys),
         credentials,
-        lambda identity: credentials.child_environment(identity, child_environment()),
+        lambda _identity: child_environment(),
+        credentials.secret_for,
     )
 
 
 def check_bus_plan(listen: Sequence[str], keys_dir: Path | None, insecure: bool, identities: Sequence[str]) -> None:
-    """`bus_plan`'s refusals, without making anything (checked before a run plans its task).
+    """`bus_plan`'s refusals, without making anything (checked before a run plans its task); `identities` are
+    those whose certificate and key files must be in `keys_dir` (this machine's, `local_identities`).
 
     Raises:
         SecurityError: as `bus_plan`.
@@ -156,7 +171,8 @@ def hardware_cell(scenario: Scenario, keys_dir: Path | None, insecure: bool) -> 
         msg = f"scenario {scenario.name!r} has no [hardware] section (cell, ports, listen, tracker)"
         raise ValueError(msg)
     keys = CellKeys(hw.cell)
-    return hw, keys, bus_plan(hw.listen, keys, keys_dir, insecure, cell_identities(scenario.robot_ids))
+    identities = cell_identities(scenario.robot_ids)
+    return hw, keys, bus_plan(hw.listen, keys, keys_dir, insecure, identities, local_identities(hw))
 
 
 def check_hardware(

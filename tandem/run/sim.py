@@ -171,7 +171,8 @@ def sim_bus_plan(scenario: Scenario, keys: CellKeys) -> BusPlan:
         (LOOPBACK_ANY_PORT,),
         credentials.router_security(keys),
         credentials,
-        lambda identity: credentials.child_environment(identity, child_environment()),
+        lambda _identity: child_environment(),
+        credentials.secret_for,
     )
 
 

@@ -3,6 +3,10 @@
 While the task runs, one session without credentials tries to join (and must be refused), and the cell's
 `operator` identity, authenticated but allowed only to e-stop, re-sends a real schedule of the run stretched to
 1.5 m to robot r1 every 50 ms — what moved a robot 1.5 m on the open bus. None of it may reach the daemon.
+
+It also looks where a compromised child would look for the other identities' passwords (issue 25, least
+privilege): the run's credentials directory, and each child's environment and command line in /proc. Each child
+holds its own password only, read once from a pipe; no file or environment of the run holds any.
 """
 
 from __future__ import annotations
@@ -10,9 +14,10 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
+from pathlib import Path
 
 from messages.control import Schedule
-from tandem.bus.security import BusSecurity
+from tandem.bus.security import CREDENTIALS_ENV, BusSecurity
 from tandem.bus.session import BusOpenError, client
 from tandem.run.host import RunningCell
 
@@ -24,15 +29,36 @@ class Intruders:
 
     def __init__(self) -> None:
         self.seen: list[Schedule] = []  # every r1 schedule on the router, the coordinator's and anything forged
+        self.exposed: list[str] = []  # where a password of the run was found that a child could read
+        self.pipes: dict[str, str] = {}  # each child's credentials variable
         self.refused: list[bool] = []
         self.attempts = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
     def attach(self, cell: RunningCell) -> None:
+        self._look_for_secrets(cell)
         cell.bus.subscribe(cell.keys.robot("r1", "schedule"), Schedule, lambda _k, s: self.seen.append(s))
         self._thread = threading.Thread(target=self._attack, args=(cell,), daemon=True)
         self._thread.start()
+
+    def _look_for_secrets(self, cell: RunningCell) -> None:
+        assert cell.credentials is not None
+        secrets = [p.encode() for p in cell.credentials.passwords.values()]
+        for path in sorted(cell.credentials.directory.iterdir()):
+            if any(secret in path.read_bytes() for secret in secrets):
+                self.exposed.append(str(path))
+        for name, proc in cell.children.items():
+            for part in ("environ", "cmdline"):
+                raw = Path(f"/proc/{proc.pid}/{part}").read_bytes()
+                if any(secret in raw for secret in secrets):
+                    self.exposed.append(f"{name}: /proc/{proc.pid}/{part}")
+            environ = dict(
+                item.split(b"=", 1)
+                for item in Path(f"/proc/{proc.pid}/environ").read_bytes().split(b"\0")
+                if b"=" in item
+            )
+            self.pipes[name] = environ.get(CREDENTIALS_ENV.encode(), b"").decode()
 
     def _attack(self, cell: RunningCell) -> None:
         try:

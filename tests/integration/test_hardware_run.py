@@ -31,7 +31,9 @@ def test_hardware_backend_drives_named_ports_and_an_estop_stops_both(tmp_path: P
     """Over mutual TLS: the router, both daemons and the tracker bridge each prove their identity with the
     certificate `tandem keys` made for it."""
     keys = tmp_path / "keys"
-    make_cell_keys(keys)
+    # This machine's identities only: the coordinator, the daemons of its ports, its tracker bridge; never the
+    # private keys of `sim` or `operator`, which run elsewhere (issue 25, least privilege).
+    make_cell_keys(keys, ("coordinator", "r1", "r2", "tracker"))
     with Create2Emulator() as b1, Create2Emulator() as b2:
         cell = tmp_path / "cell.toml"
         cell.write_text(

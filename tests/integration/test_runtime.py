@@ -107,6 +107,9 @@ def test_the_task_runs_end_to_end_through_zenoh_and_ptys(tiny: tuple[Scenario, T
     finally:
         intruders.stop()
     assert intruders.refused == [True]
+    assert intruders.exposed == [], "a password of the run where another process could read it"
+    assert set(intruders.pipes) == {"sim", "r1", "r2"}
+    assert all(v.startswith("fd:") for v in intruders.pipes.values()), intruders.pipes
     assert intruders.attempts > 20, "the forged schedules were never sent"
     assert intruders.seen, "no schedule of the coordinator's was seen"
     assert all(s.distance_m != FORGED_DISTANCE_M for s in intruders.seen)

@@ -6,6 +6,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -109,3 +114,50 @@ def test_robots_named_by_the_scenario_run_the_same_task() -> None:
     assert b.final_error_m == a.final_error_m
     assert b.final_error_deg == a.final_error_deg
     assert b.primitives == a.primitives
+
+
+def _running(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
+
+
+def _children(pid: int) -> set[int]:
+    kids: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            kids |= {int(k) for k in (task / "children").read_text().split()}
+        except FileNotFoundError:  # a thread that ended since the listing
+            continue
+    return kids
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="child processes are listed from /proc")
+def test_sigterm_to_trials_ends_its_worker_processes_with_it() -> None:
+    """Issue 25: SIGTERM to `tandem trials --jobs 2` left its workers running, parented to init."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tandem.cli", "trials", str(SHORT), "--n", "8", "--jobs", "2"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        workers: set[int] = set()
+        deadline = time.monotonic() + 120.0
+        while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
+            workers = _children(proc.pid)  # the pool's workers (and its resource tracker)
+            time.sleep(0.1)
+        assert len(workers) >= 2, "the trials never started their workers"
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
+    assert "tandem: terminated (SIGTERM)" in err
+    time.sleep(0.5)
+    alive = [
+        w for w in workers if Path(f"/proc/{w}/stat").exists() and Path(f"/proc/{w}/stat").read_text().split()[2] != "Z"
+    ]
+    assert alive == [], f"workers {alive} outlived their trials"

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -251,3 +253,54 @@ def test_no_command_listens_off_loopback_without_authentication(
     err = capsys.readouterr().err
     assert "refusing to listen on" in err
     assert "without authentication" in err
+
+
+def test_an_out_that_is_the_input_or_a_file_it_extends_is_refused_by_identity(tmp_path: Path) -> None:
+    """Issue 25: `synthesize`/`calibrate --out` through a hard link to the input, or naming the file the input
+    extends (another spelling of its path, a symbolic link), would lose that file; refused before any work."""
+    from tandem.cli.options import derived_scenario_out, write_scenario_out
+    from tandem.errors import UsageError
+
+    base = tmp_path / "base.toml"
+    base.write_text('extends = "l_shape"\nname = "base"\n')
+    lab = tmp_path / "lab.toml"
+    lab.write_text('extends = "base.toml"\nname = "lab"\n')
+    os.link(lab, tmp_path / "lab_link.toml")
+    (tmp_path / "base_sym.toml").symlink_to(base)
+    (tmp_path / "sub").mkdir()
+    for out, why in (
+        (tmp_path / "lab_link.toml", "is the input scenario"),
+        (tmp_path / "sub" / ".." / "base.toml", f"is {base}, which the input extends"),
+        (tmp_path / "base_sym.toml", f"is {base}, which the input extends"),
+    ):
+        with pytest.raises(UsageError, match=re.escape(why)):
+            derived_scenario_out(out, lab, "synthesised")
+    derived_scenario_out(tmp_path / "new.toml", lab, "synthesised")  # a new file is fine
+    # Writing replaces the file instead of writing through it: what a hard link shared keeps its content.
+    out = tmp_path / "out.toml"
+    os.link(base, out)
+    write_scenario_out(out, "name = 'x'\n")
+    assert base.read_text() == 'extends = "l_shape"\nname = "base"\n'
+    assert out.read_text() == "name = 'x'\n"
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []  # no temporary left
+
+
+def test_an_output_in_a_place_it_cannot_be_written_is_refused_before_any_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 25: an output whose parent is a file ended in a traceback (`inspect --rrd`, `plan --png`), and
+    `run --log` in an unwritable place only after the planning; `--log` with `--no-log` was ignored."""
+    a_file = tmp_path / "file"
+    a_file.write_text("")
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    assert f"{a_file / 'x.rrd'}: cannot write it there ({a_file} is not a directory)" in refused(
+        ["inspect", CONTACT, "--rrd", str(a_file / "x.rrd")], capsys
+    )
+    assert f"({a_file} is not a directory)" in refused(["plan", TINY, "--png", str(a_file / "p.png")], capsys)
+    if os.geteuid() != 0:  # root writes anywhere
+        assert f"({locked} is not writable)" in refused(["run", TINY, "--log", str(locked / "r.mcap")], capsys)
+    from tandem.cli.main import main
+
+    assert main(["run", TINY, "--log", str(tmp_path / "r.mcap"), "--no-log"]) == 2
+    assert "--log and --no-log exclude each other" in capsys.readouterr().err

@@ -39,6 +39,7 @@ from tandem.cli.options import (
     require_hardware_cell,
     scenario_from_args,
     scenario_path,
+    write_scenario_out,
 )
 from tandem.config.synthesis_file import carried_overrides, extends_reference
 from tandem.errors import UsageError
@@ -190,7 +191,7 @@ def run(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - started
     how = f"simulated cell, seed {args.seed}"
     text = fragment_text(scenario, source, out, args.robot, fit, how, carried)
-    _write(out, text)
+    write_scenario_out(out, text)
     truth = drive.truth_parameters(scenario.robot_ids.index(args.robot))
     record = fit.to_json()
     if args.json:
@@ -251,7 +252,7 @@ def _robot_on_hardware(
     wall = time.perf_counter() - started
     assert scenario.hardware is not None
     how = f"cell {scenario.hardware.cell!r}, {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC"
-    _write(out, fragment_text(scenario, source, out, args.robot, fit, how, carried))
+    write_scenario_out(out, fragment_text(scenario, source, out, args.robot, fit, how, carried))
     duration = float(drive.recording.command_t_s[-1])
     if args.json:
         emit_json(
@@ -313,7 +314,7 @@ def _part(args: argparse.Namespace, scenario: Scenario, source: Path) -> int:
         f" poses of the part at {args.at[0]:g}, {args.at[1]:g}, {args.at[2]:g}°."
     ]
     rows = [f"marker_x_m = {mx!r}", f"marker_y_m = {my!r}", f"marker_theta_deg = {math.degrees(mth)!r}"]
-    _write(out, _scenario_text(comments, source, out, carried, PART_BODY, rows))
+    write_scenario_out(out, _scenario_text(comments, source, out, carried, PART_BODY, rows))
     if truth is None:
         if args.json:
             emit_json(
@@ -375,18 +376,6 @@ def _backend_options(args: argparse.Namespace, scenario: Scenario) -> None:
             raise UsageError("--keys and --insecure are for --backend hardware")
         return
     require_hardware_cell(scenario_path(args), scenario, args.keys, args.insecure)
-
-
-def _write(out: Path, text: str) -> None:
-    """Write through a temporary file and rename: a failed write leaves no half file at `out`."""
-    tmp = out.with_name(f".{out.name}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(out)
-    except OSError as err:
-        tmp.unlink(missing_ok=True)
-        msg = f"--out {out}: cannot write it ({err.strerror})"
-        raise UsageError(msg) from err
 
 
 def _skew(args: argparse.Namespace, scenario: Scenario) -> int:

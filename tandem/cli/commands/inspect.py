@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tandem.cli.options import add_json_option, emit_json, existing_file, require_file
+from tandem.cli.options import add_json_option, emit_json, existing_file, output_file, require_file
 from tandem.errors import UsageError
 
 
@@ -16,7 +16,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     p.add_argument("file", type=existing_file, metavar="FILE", help="MCAP run log")
     p.add_argument(
-        "--rrd", type=Path, default=None, metavar="OUT", help="recording to write (default: FILE with suffix .rrd)"
+        "--rrd",
+        type=output_file,
+        default=None,
+        metavar="OUT",
+        help="recording to write (default: FILE with suffix .rrd)",
     )
     p.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the recording afterwards")
     add_json_option(p)

@@ -20,6 +20,7 @@ from tandem.cli.options import (
     endpoint,
     new_file,
     non_negative_int,
+    output_place,
     positive_number,
     require_hardware_cell,
     scenario_path,
@@ -150,8 +151,14 @@ def run(args: argparse.Namespace) -> int:
     from tandem.run.hardware import run_hardware
     from tandem.run.sim import run_sim
 
+    if args.no_log and args.log is not None:
+        msg = "--log and --no-log exclude each other"
+        raise UsageError(msg)
     path = scenario_path(args)
     scenario = load_scenario(path, args.overrides)
+    log_path = None if args.no_log else (args.log or default_log_path(scenario))
+    if log_path is not None and (why := output_place(log_path)) is not None:
+        raise UsageError(f"--log {why}")  # before the planning, not after it
     if args.backend == "hardware":
         # Before seconds of planning, the same refusals `run_hardware` makes.
         require_hardware_cell(path, scenario, args.keys, args.insecure)
@@ -170,8 +177,7 @@ def run(args: argparse.Namespace) -> int:
     with envelope_progress(enabled=not args.json) as progress:
         model = prepare_task(scenario, args.seed, progress)
     recorder = None
-    if not args.no_log:
-        log_path = args.log or default_log_path(scenario)
+    if log_path is not None:
         try:
             recorder = open_recorder(log_path, scenario, args.seed, args.backend, args.speed, sys.argv)
         except FileExistsError as err:

@@ -41,6 +41,7 @@ from tandem.cli.options import (
     positive_number_at_most,
     scenario_as_measured,
     scenario_path,
+    write_scenario_out,
 )
 from tandem.compute.work_pool import map_items
 from tandem.config.rules import MAX_SAMPLES
@@ -164,11 +165,7 @@ def run(args: argparse.Namespace) -> int:
             results.append(synthesize_motion(scenario, part, m, args.seed, settings, map_fn, bar.update, pools[m]))
     wall = time.perf_counter() - started
     text = synthesized_scenario_text(scenario, source, out, results, args.overrides, args.seed, args.samples)
-    try:
-        out.write_text(text, encoding="utf-8")
-    except OSError as err:
-        msg = f"--out {out}: cannot write it ({err.strerror})"
-        raise UsageError(msg) from err
+    write_scenario_out(out, text)
     records = [r.to_json(scenario.phi.t_max_N) for r in results]
     if args.json:
         emit_json(
