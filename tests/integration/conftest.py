@@ -38,11 +38,11 @@ with the frames) but is no valid frame."""
 
 @pytest.fixture(scope="session")
 def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunSummary, Path]:
-    """The tiny task run in the sim backend at 4x, recorded (cell `logs`): ~30 s, shared by the log tests."""
+    """The tiny task run in the sim backend at 8x, recorded (cell `logs`): ~15 s, shared by the log tests."""
     scenario = load_scenario(TINY)
     model = prepare_task(scenario, 0)
     path = tmp_path_factory.mktemp("run") / "tiny.mcap"
-    recorder = open_recorder(path, scenario, 0, "sim", 4.0, ["test"])
+    recorder = open_recorder(path, scenario, 0, "sim", 8.0, ["test"])
     summary = None
 
     def junk(cell: RunningCell) -> None:
@@ -57,7 +57,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunSummary, Path
         threading.Thread(target=send, daemon=True).start()
 
     try:
-        summary = run_sim(scenario, TINY, [], model, 0, 4.0, CELL, on_ready=junk, recorder=recorder)
+        summary = run_sim(scenario, TINY, [], model, 0, 8.0, CELL, on_ready=junk, recorder=recorder)
     finally:
         recorder.close(None if summary is None else summary.to_json())
     return summary, path

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from tandem.cli.commands.contact import solve_input
+from tandem.cli.main import main
 from tandem.config.contact_input import build_contact_problem, read_contact_input
 from tandem.config.scenario_file import load_scenario
 from tandem.config.shipped import SHIPPED_DIR
@@ -168,21 +169,28 @@ def test_contact_takes_left_out_keys_from_the_scenarios_mechanics(tmp_path: Path
     assert last_json(tandem("contact", str(explicit), "--set", "mechanics.g_m_s2=1.0", "--json")) == left_out
 
 
-def test_the_scenario_given_as_option_or_positional_gives_the_same_result() -> None:
+def test_the_scenario_given_as_option_or_positional_gives_the_same_result(capsys: pytest.CaptureFixture[str]) -> None:
+    """In this process (the forms differ in parsing only; the subprocess tests above cover the console script)."""
+
+    def run(*args: str) -> dict[str, Any]:
+        assert main([*args, "--json"]) == 0
+        out: dict[str, Any] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        return out
+
     tiny = str(DATA / "tiny_task.toml")
-    by_option = last_json(tandem("scenario", "--scenario", tiny, "--json"))
-    assert last_json(tandem("scenario", tiny, "--json")) == by_option
+    by_option = run("scenario", "--scenario", tiny)
+    assert run("scenario", tiny) == by_option
     assert by_option["scenario"]["name"] == "assembly_tiny"
     assert by_option["scenario"]["task"]["start"] == [9.3, 1.6, 0.0]
-    plans = [last_json(tandem("plan", *form, "--json")) for form in ((tiny,), ("--scenario", tiny))]
+    plans = [run("plan", *form) for form in ((tiny,), ("--scenario", tiny))]
     for p in plans:
         p.pop("planning_time_s")
     assert plans[0] == plans[1]
     assert plans[0]["nominal_outcome"] == "goal"
     assert plans[0]["path_length_m"] == pytest.approx(0.8)  # start 9.3 → staging 9.5 → goal 10.1, straight
     reference = str(SHIPPED_DIR / "l_shape.toml")
-    box = last_json(tandem("bounds", "x+", "--distance", "1", "--form", "printed", "--scenario", reference, "--json"))
-    assert box == last_json(tandem("bounds", "x+", "--distance", "1", "--form", "printed", "--json"))
+    box = run("bounds", "x+", "--distance", "1", "--form", "printed", "--scenario", reference)
+    assert box == run("bounds", "x+", "--distance", "1", "--form", "printed")
     assert box["x"] == pytest.approx([0.96, 1.04])
 
 
