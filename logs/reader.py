@@ -94,7 +94,19 @@ class LogScan:
             "control_loop": self.control_loop(),
             "rejected": self.rejected(),
             "claims_refused": dict(sorted(self.claims_refused.items())),
+            "dropped": self.dropped(),
             "malformed": self.malformed,
+        }
+
+    def dropped(self) -> dict[str, dict[str, int]]:
+        """What the recorder did not keep, by reason and identity (`logs.admission`; {} in older logs)."""
+        dropped = self.metadata.get("recorder", {}).get("dropped", {})
+        if not isinstance(dropped, dict):
+            return {}
+        return {
+            str(reason): {str(who): n for who, n in by.items() if _is_number(n)}
+            for reason, by in dropped.items()
+            if isinstance(by, dict)
         }
 
     def rejected(self) -> dict[str, int]:

@@ -36,6 +36,7 @@ from mcap.writer import CompressionType
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from logs import foxglove
+from logs.admission import Admission, RecorderLimits
 from logs.mcap_fast_writer import FastWriter
 from messages.codec import MessageError, Versioned, from_dict, json_schema
 from messages.control import Event
@@ -65,6 +66,16 @@ CHUNK_SIZE = 4 * 1024 * 1024  # a chunk is closed at this size [B] or every `flu
 COMPRESSION = CompressionType.ZSTD  # of every chunk
 _M = TypeVar("_M", bound=Versioned)
 PROFILE = ""  # our own JSON channels plus Foxglove's protobuf ones: no single MCAP profile fits
+
+
+def _type_prefix(payload: bytes) -> str:
+    """The `type` our encoder writes first, from the payload's first bytes only ("" for anything else): cheap
+    enough for Zenoh's threads, where no payload is parsed."""
+    if payload.startswith(b'{"type":"'):
+        end = payload.find(b'"', 9, 64)
+        if end > 0:
+            return payload[9:end].decode("ascii", "replace")
+    return ""
 
 
 def _sniff_type(payload: bytes) -> str:
@@ -111,6 +122,8 @@ class Recorder:
         flush_period_s: float = 1.0,
         clock_ns: Callable[[], int] = time.time_ns,
         viz_every: int = 10,
+        limits: RecorderLimits | None = None,
+        monotonic_s: Callable[[], float] = time.monotonic,
     ) -> None:
         """Open `path` (refusing to overwrite) and write the manifest.
 
@@ -121,6 +134,8 @@ class Recorder:
             flush_period_s: longest time between chunk closes [s].
             clock_ns: wall clock for log times [ns since the UNIX epoch].
             viz_every: visualization poses from one tracker frame in this many.
+            limits: what the log keeps of each identity (`logs.admission`; the defaults keep every honest run).
+            monotonic_s: the clock of the rate limits [s].
 
         Raises:
             FileExistsError: `path` exists.
@@ -153,6 +168,9 @@ class Recorder:
         self._pose_channels: dict[str, _Channel] = {}
         self._bodies = foxglove.BodyViz()
         self.undecodable = 0
+        self.admission = Admission(limits)
+        self._keys: CellKeys | None = None
+        self._monotonic = monotonic_s
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
         self._closed = False
@@ -169,14 +187,26 @@ class Recorder:
 
     def attach(self, bus: CellSubscriber, keys: CellKeys) -> None:
         """Record everything of the cell: messages and liveliness tokens."""
+        self._keys = keys
         bus.subscribe_raw(keys.all, self._on_sample)
         bus.watch_liveliness(keys.all, self._on_token)
 
     def _on_sample(self, sample: Any) -> None:
         now = self._clock()
+        key = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        identity = self._keys.writer_of(key) if self._keys is not None else "?"
+        if not self.admission.admit(
+            key, identity, _type_prefix(payload), len(payload), self._monotonic(), len(self._pending)
+        ):
+            return
         ts = sample.timestamp
         published = round(ts.get_time().timestamp() * 1e9) if ts is not None else now
-        self._pending.append((now, published, str(sample.key_expr), sample.payload.to_bytes()))
+        self._pending.append((now, published, key, payload))
+
+    def dropped(self) -> dict[str, dict[str, int]]:
+        """What the log did not keep, by reason and by the identity of its key (`logs.admission`)."""
+        return self.admission.report()
 
     def _on_token(self, key: str, alive: bool) -> None:
         now = self._clock()
@@ -338,6 +368,11 @@ class Recorder:
         self._closed = True
         self._stopping.set()
         self._thread.join(timeout=30.0)
+        # What the admission dropped, whether or not the run got to its result.
+        self._writer.add_metadata(
+            "recorder",
+            {"dropped": json.dumps(self.dropped(), sort_keys=True), "kept_bytes": str(self.admission.kept_bytes)},
+        )
         if result is not None:
             self._writer.add_metadata("result", {k: json.dumps(v, sort_keys=True) for k, v in result.items()})
         self._writer.finish()  # type: ignore[no-untyped-call]

@@ -21,6 +21,8 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any, ClassVar, Protocol, TypeVar, get_args, get_origin, get_type_hints
 
+from messages.limits import max_bytes as type_max_bytes
+
 _log = logging.getLogger(__name__)
 
 
@@ -400,13 +402,14 @@ class Decoder:
     """
 
     def __init__(
-        self, cls: type[M], on_reject: Callable[[MessageError], None] | None = None, max_bytes: int = MAX_MESSAGE_BYTES
+        self, cls: type[M], on_reject: Callable[[MessageError], None] | None = None, max_bytes: int | None = None
     ) -> None:
+        """`max_bytes`: the type's cap (`messages.limits`) by default, never more than `MAX_MESSAGE_BYTES`."""
         self.cls: type[Any] = cls
         self.on_reject = on_reject
         self.rejected: Counter[str] = Counter()
         self.accepted = 0
-        self.max_bytes = max_bytes
+        self.max_bytes = min(MAX_MESSAGE_BYTES, type_max_bytes(cls.__name__) if max_bytes is None else max_bytes)
 
     def __call__(self, data: bytes | str) -> Any | None:
         """The decoded message, or None (counted and logged) when it is malformed."""

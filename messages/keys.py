@@ -139,6 +139,25 @@ class CellKeys:
         """Who sent the e-stop received on `key` (its last chunk)."""
         return key.rsplit("/", 1)[-1]
 
+    def writer_of(self, key: str) -> str:
+        """The identity that may publish on `key` (the router admits only it there): a robot's keys but its
+        schedule are the robot's, `events/<id>` and `estop/<id>` are `<id>`'s, the tracker frames are the
+        tracker's (or the simulated cell's: `tracker` names both), `sim/contacts` the sim's, everything else of
+        the cell the coordinator's; `?` outside the cell."""
+        if not key.startswith(self.root + "/"):
+            return "?"
+        parts = key[len(self.root) + 1 :].split("/")
+        head = parts[0]
+        if head == "robot" and len(parts) >= 3:
+            return COORDINATOR if parts[2] == "schedule" else parts[1]
+        if head in ("events", "estop") and len(parts) == 2:
+            return parts[1]
+        if head == "tracker":
+            return TRACKER
+        if key == self.sim_contacts:
+            return SIM
+        return COORDINATOR
+
     @staticmethod
     def last_chunk(key: str) -> str:
         """The identity of an `events/<identity>` or `estop/<identity>` key: the only one that may publish there."""

@@ -33,6 +33,10 @@ M = TypeVar("M", bound=Versioned)
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 
 
+CLOSE_TIMEOUT_S = 10.0
+"""The longest `Bus.close` waits for Zenoh to close its session [s]."""
+
+
 @dataclass(frozen=True)
 class BusConfig:
     """Where a session listens and what it connects to.
@@ -250,7 +254,19 @@ class Bus:
                 _log.debug("undeclare failed", exc_info=True)
         self._declared.clear()
         self._publishers.clear()
-        self.session.close()
+        # Bounded and never raising: whatever a peer declared (thousands of subscriptions), a finished run still
+        # writes its result; a session Zenoh cannot close in time is left to the process's exit.
+        closing = threading.Thread(target=self._close_session, name="zenoh-close", daemon=True)
+        closing.start()
+        closing.join(CLOSE_TIMEOUT_S)
+        if closing.is_alive():
+            _log.warning("the Zenoh session did not close within %.0f s: left to the process's exit", CLOSE_TIMEOUT_S)
+
+    def _close_session(self) -> None:
+        try:
+            self.session.close()
+        except Exception as err:  # a session failing to close has nothing left to deliver
+            _log.warning("closing the Zenoh session failed: %s", err)
 
     def __enter__(self) -> Bus:
         return self

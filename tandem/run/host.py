@@ -79,7 +79,8 @@ class RunSummary:
         dropped: messages the coordinator dropped for what they did, not how they were written, by reason and
             by the process that refused them (`speaks_for_other`: a robot's status naming another robot, under
             that robot; `replayed`: tracker frames or schedules already had, under `tracker` for the coordinator's
-            and under each robot for its daemon's).
+            and under each robot for its daemon's; `log_<reason>`: what the run's log did not keep, by the identity
+            of its key, `logs.admission`).
         records: the executed primitives (not in the JSON object: `tandem trials --cell runtime` tabulates them).
     """
 
@@ -484,6 +485,9 @@ def host_run(
     replays = {rid: st.replays for rid, st in sorted(coordinator.last_status.items()) if st.replays}
     if replays:
         summary.dropped["replayed"] = {**summary.dropped.get("replayed", {}), **replays}
+    if recorder is not None:
+        # What the log did not keep (logs.admission), by the identity that sent it.
+        summary.dropped.update({f"log_{reason}": by for reason, by in recorder.dropped().items()})
     summary.sim_overruns = truth.overruns
     if truth.clock is not None:
         summary.sim_slowdowns = truth.clock.slowdowns

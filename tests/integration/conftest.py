@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from tandem.bus.session import Bus, router
+from messages.control import Event
+from messages.tracker import BodyPose, TrackerFrame
+from tandem.bus.security import BusSecurity
+from tandem.bus.session import Bus, client, router
 from tandem.config.scenario_file import load_scenario
 from tandem.run.host import RunningCell, RunSummary
 from tandem.run.log import open_recorder
@@ -36,6 +40,28 @@ JUNK_FRAMES = (b"{not json", b"[" * 5000, b'{"type": "TrackerFrame", "version": 
 with the frames) but is no valid frame."""
 
 
+FLOOD = 100
+"""Large, well-formed messages an authenticated insider sends the recorded run, of each kind (issue 25)."""
+
+
+def flood(cell: RunningCell) -> None:
+    """As `operator`, events of 64 KiB (an event's cap is 8 KiB); as `sim`, tracker frames of 2 000 bodies
+    (a frame's is 16 KiB): what grew the log without bound and starved the daemons into dead-man stops."""
+    assert cell.credentials is not None
+    big_event = Event(0, "operator", "note", "x" * 64 * 1024)
+    bodies = tuple(BodyPose(f"b{k}", 0.0, 0.0, 0.0) for k in range(2000))
+    big_frame = TrackerFrame(0, 10**9, bodies)
+    with (
+        client(cell.bus.locators(), BusSecurity(credentials=cell.credentials.credentials("operator"))) as op,
+        client(cell.bus.locators(), BusSecurity(credentials=cell.credentials.credentials("sim"))) as sim,
+    ):
+        for _ in range(FLOOD):
+            op.publish(cell.keys.events_from("operator"), big_event)
+            sim.publish(cell.keys.tracker_frame, big_frame)
+            time.sleep(0.01)
+        time.sleep(0.5)  # the last ones reach the router before the sessions close
+
+
 @pytest.fixture(scope="session")
 def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunSummary, Path]:
     """The tiny task run in the sim backend at 8x, recorded (cell `logs`): ~15 s, shared by the log tests."""
@@ -53,6 +79,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunSummary, Path
             if wait_for(lambda: {"r1", "r2"} <= set(cell.coordinator.last_status), timeout=60.0, step=0.05):
                 for payload in JUNK_FRAMES:
                     cell.bus.publish_raw(cell.keys.tracker_frame, payload)
+                flood(cell)
 
         threading.Thread(target=send, daemon=True).start()
 

@@ -62,10 +62,11 @@ def test_deep_nesting_and_oversized_payloads_never_escape_a_subscriber(hub: Bus)
     from messages.codec import MAX_MESSAGE_BYTES
 
     def hostile(bus: Bus) -> None:
-        bus.publish_raw(KEYS.tracker_frame, b"[" * 100_000)  # a RecursionError in json, before this release
+        bus.publish_raw(KEYS.tracker_frame, b"[" * 10_000)  # a RecursionError in json, before this release
         bus.publish_raw(KEYS.tracker_frame, b" " * (MAX_MESSAGE_BYTES + 1))
+        bus.publish_raw(KEYS.tracker_frame, b"[" * 100_000)  # over a frame's own 16 KiB cap: refused unread
 
-    assert _rejected_between_good_frames(hub, hostile) == {"json": 1, "size": 1}
+    assert _rejected_between_good_frames(hub, hostile) == {"json": 1, "size": 2}
 
 
 def test_a_killed_process_liveliness_token_vanishes_fast(hub: Bus) -> None:

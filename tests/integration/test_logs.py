@@ -18,6 +18,7 @@ from logs.replay import check, load_run, log_messages, republish
 from tandem.bus.session import client, router
 from tandem.cli.main import main
 from tandem.run.host import RunSummary
+from tests.integration.conftest import FLOOD
 from tests.integration.waiting import wait_for
 
 
@@ -220,3 +221,24 @@ def test_rejected_messages_are_counted_in_the_summary_and_the_log(recorded: tupl
     scan = scan_log(path)
     assert scan.rejected() == summary.rejected
     assert scan.metadata["result"]["success"] is True
+
+
+def test_an_insider_flooding_large_messages_grows_neither_the_log_nor_the_control_loop(
+    recorded: tuple[RunSummary, Path],
+) -> None:
+    """Issue 25, limits per identity: during the recorded run `operator` sent 100 events of 64 KiB and `sim`
+    100 tracker frames of 2 000 bodies (`conftest.flood`, 13 MB in all). Every reader refused them unread; the log
+    kept none, and says so by reason and identity; the run succeeded, its daemons' loops within their period."""
+    summary, path = recorded
+    assert summary.success, summary.outcome
+    assert summary.dropped["log_size"] == {"operator": FLOOD, "tracker": FLOOD}
+    assert summary.deadman_stops == {"r1": 0, "r2": 0}
+    for rid, loop in summary.control_loop.items():
+        assert loop["p99_ms"] < loop["period_ms"], (rid, loop)
+    # Each daemon refused the large frames unread (and the junk frames), counted in its status.
+    assert all(summary.rejected[rid] >= FLOOD for rid in ("r1", "r2")), summary.rejected
+    assert path.stat().st_size < 4 * 1024 * 1024  # the flood alone was 13 MB
+    scan = scan_log(path)
+    assert scan.metadata["recorder"]["dropped"]["size"] == {"operator": FLOOD, "tracker": FLOOD}
+    assert scan.metadata["result"]["dropped"]["log_size"] == {"operator": FLOOD, "tracker": FLOOD}
+    assert scan.to_json()["dropped"] == {"size": {"operator": FLOOD, "tracker": FLOOD}}

@@ -11,6 +11,7 @@ import pytest
 from messages.codec import MAX_MESSAGE_BYTES, Decoder, MessageError, build, decode, encode, json_schema
 from messages.control import Event, Schedule, Segment, SegmentKind, WheelCommand
 from messages.keys import CellKeys
+from messages.limits import max_bytes
 from messages.registry import MESSAGE_TYPES
 from messages.runtime import BaseState, BaseStatus, BodyState, Estimate, EStop, Plan, PlannedPush
 from messages.scenario import Scenario
@@ -169,7 +170,7 @@ def test_a_scenario_survives_the_manifest_round_trip() -> None:
 
 
 def test_deeply_nested_arrays_and_oversized_payloads_are_rejected_and_counted() -> None:
-    dec = Decoder(TrackerFrame)
+    dec = Decoder(TrackerFrame, max_bytes=MAX_MESSAGE_BYTES)  # the bus-wide ceiling, above the frame's own cap
     assert dec(b"[" * 100_000) is None  # json.loads would raise RecursionError past the decoder
     assert dec(b"[" * 1000) is None
     with pytest.raises(MessageError, match=r"nested too deeply"):
@@ -179,3 +180,16 @@ def test_deeply_nested_arrays_and_oversized_payloads_are_rejected_and_counted() 
     assert dec(good) is not None
     assert dec.rejected == {"json": 2, "size": 1}
     assert dec.accepted == 1
+
+
+def test_each_type_has_its_own_cap_far_above_its_honest_size() -> None:
+    """Issue 25: a well-formed tracker frame of 17 KiB (hundreds of made-up bodies) is refused unread, as size."""
+    dec = Decoder(TrackerFrame)
+    assert dec.max_bytes == max_bytes("TrackerFrame") == 16 * 1024
+    bodies = tuple(BodyPose(f"b{k}", 0.0, 0.0, 0.0) for k in range(400))
+    big = encode(TrackerFrame(t_ns=1, seq=1, bodies=bodies))
+    assert len(big) > 16 * 1024
+    assert dec(big) is None
+    assert dec.rejected == {"size": 1}
+    assert dec(encode(FRAME)) == FRAME  # 0.1 kB: what a cell of three bodies sends
+    assert Decoder(Schedule).max_bytes == 256 * 1024

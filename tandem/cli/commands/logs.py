@@ -45,6 +45,8 @@ def _print(scan: LogScan) -> None:
     rejected = scan.rejected()
     if rejected:
         print("  rejected messages: " + ", ".join(f"{who} {n}" for who, n in rejected.items()))
+    for reason, by in scan.dropped().items():
+        print(f"  not kept ({reason}): " + ", ".join(f"{who} {n}" for who, n in by.items()))
 
 
 def _readable(path: Path) -> None:

@@ -267,6 +267,8 @@ def run(args: argparse.Namespace) -> int:
         print(loop_line(rid, loop, "tracker frame in → wheel command written"), file=sys.stdout)
     for line in tally.lines():
         print(line, file=sys.stdout)
+    for reason, by in s.dropped.items():
+        print(f"dropped ({reason}): " + ", ".join(f"{who} {n}" for who, n in by.items()), file=sys.stdout)
     refused = ", ".join(f"{who} {n}" for who, n in s.rejected.items() if n)
     if refused:
         print(f"rejected messages: {refused} (malformed, oversized, implausible or refused schedules)", file=sys.stdout)
