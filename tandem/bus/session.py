@@ -348,5 +348,10 @@ def _open(wanted: BusConfig) -> tuple[Any, BusConfig]:
                 continue
             where = ", ".join(config.connect or config.listen)
             msg = f"cannot open the Zenoh session ({config.mode} on {where}): {text.splitlines()[0][:200]}"
+            tls = config.security.tls if config.security is not None else None
+            if tls is not None and config.connect:
+                from tandem.bus.tls_diagnosis import why_refused
+
+                msg += f"; {why_refused(tls, config.connect)}"
             raise BusOpenError(msg) from err
     raise AssertionError("unreachable")

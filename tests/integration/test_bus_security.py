@@ -110,9 +110,36 @@ def test_the_admin_space_is_closed(cell: tuple[Bus, RunCredentials]) -> None:
     ] == []
 
 
+def _expired_copy(keys: Path, into: Path, identity: str) -> Path:
+    """`keys` with `identity`'s certificate re-issued by the same authority, expired yesterday."""
+    import datetime
+    import shutil
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+
+    shutil.copytree(keys, into)
+    ca_key = serialization.load_pem_private_key((keys / "ca.key").read_bytes(), None)
+    old = x509.load_pem_x509_certificate((keys / f"{identity}.pem").read_bytes())
+    now = datetime.datetime.now(datetime.UTC)
+    cert = (
+        x509.CertificateBuilder(extensions=list(old.extensions))
+        .subject_name(old.subject)
+        .issuer_name(old.issuer)
+        .public_key(old.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(days=30))
+        .not_valid_after(now - datetime.timedelta(days=1))
+        .sign(ca_key, hashes.SHA256())  # type: ignore[arg-type]
+    )
+    (into / f"{identity}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    return into
+
+
 def test_a_hardware_cell_over_mutual_tls_admits_its_certificates_only(tmp_path: Path) -> None:
     """`tandem keys` certificates: a process of the cell connects as its identity; one from another authority,
-    or without a certificate, is refused; no daemon's certificate can send a schedule (r1's, or even its own),
+    with an expired certificate, or without a certificate, is refused, and the refusal says why (issue 25); no
+    daemon's certificate can send a schedule (r1's, or even its own),
     while its own reports go through."""
     keys, stranger = tmp_path / "keys", tmp_path / "stranger"
     assert main(["keys", str(keys)]) == 0
@@ -126,8 +153,11 @@ def test_a_hardware_cell_over_mutual_tls_admits_its_certificates_only(tmp_path: 
     with Bus(BusConfig(mode="router", listen=("tls/127.0.0.1:0",), security=hub_security)) as hub:
         hub.subscribe(f"{KEYS.root}/robot/*/*", Schedule, lambda k, m: got.append((k, m.distance_m)))
         where = tuple(hub.locators())
-        with pytest.raises(BusOpenError):
+        with pytest.raises(BusOpenError, match=r"another authority than .*stranger/ca\.pem"):
             Bus(BusConfig(mode="client", connect=where, security=BusSecurity(tls=tls_files(stranger, "r2"))))
+        expired = _expired_copy(keys, tmp_path / "expired", "r2")
+        with pytest.raises(BusOpenError, match=r"this process's certificate .*r2\.pem expired on"):
+            Bus(BusConfig(mode="client", connect=where, security=BusSecurity(tls=tls_files(expired, "r2"))))
         with pytest.raises(BusOpenError):
             Bus(BusConfig(mode="client", connect=where))
         with Bus(BusConfig(mode="client", connect=where, security=BusSecurity(tls=tls_files(keys, "r2")))) as r2:
