@@ -129,3 +129,23 @@ class ClearanceWatch:
                 x, y = centres[j]
                 self._robots[j] = (x, y, float(dj) - self.radius - self._MARGIN_M) if ok else None
         return part_ok, [mark is not None for mark in self._robots]
+
+
+
+def fits_in_workspace(vertices: F64, bounds_m: tuple[float, float, float, float]) -> tuple[bool, float, float]:
+    """Whether the part fits inside the workspace rectangle at some heading (of 360 in a half turn, which repeats
+    the extents), and its axis-aligned extent (width, height [m]) at the heading where it fits, or else where
+    its extent is smallest (for the message that it does not)."""
+    width, height = bounds_m[2] - bounds_m[0], bounds_m[3] - bounds_m[1]
+    best = (math.inf, math.inf)
+    for k in range(360):
+        th = math.pi * k / 360
+        c, s = math.cos(th), math.sin(th)
+        x = vertices[:, 0] * c - vertices[:, 1] * s
+        y = vertices[:, 0] * s + vertices[:, 1] * c
+        w, h = float(x.max() - x.min()), float(y.max() - y.min())
+        if w <= width and h <= height:
+            return True, w, h
+        if w * h < best[0] * best[1]:
+            best = (w, h)
+    return False, *best

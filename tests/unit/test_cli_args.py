@@ -304,3 +304,21 @@ def test_an_output_in_a_place_it_cannot_be_written_is_refused_before_any_work(
 
     assert main(["run", TINY, "--log", str(tmp_path / "r.mcap"), "--no-log"]) == 2
     assert "--log and --no-log exclude each other" in capsys.readouterr().err
+
+
+def test_a_part_larger_than_the_workspace_is_refused_before_any_synthesis(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 25: such a part was synthesised as robust; a 1 × 1 m L-shape in a 0.3 m square fits at no heading."""
+    from tandem.cli.main import main
+
+    out = tmp_path / "never.toml"
+    assert main(["synthesize", "l_shape", "--set", "workspace.bounds_m=[0.0, 0.0, 0.3, 0.3]", "--out", str(out)]) == 2
+    assert "does not fit in the workspace (0.30 × 0.30 m) at any heading" in capsys.readouterr().err
+    assert not out.exists()
+    from geometry.part import PartGeometry
+    from planner.workspace import fits_in_workspace
+    from tandem.config.scenario_file import load_scenario
+
+    part = PartGeometry.from_spec(load_scenario("l_shape").part)
+    assert fits_in_workspace(part.vertices, (0.0, 0.0, 12.0, 8.0))[0]

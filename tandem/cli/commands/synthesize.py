@@ -147,6 +147,18 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(err)) from err
     settings = _settings(args.samples, args.budget_s)
     part = PartGeometry.from_spec(scenario.part)
+    if scenario.workspace is not None:
+        # A part that cannot lie in the workspace has no robust primitive there, however its pushes behave.
+        from planner.workspace import fits_in_workspace
+
+        fits, w, h = fits_in_workspace(part.vertices, scenario.workspace.bounds_m)
+        x0, y0, x1, y1 = scenario.workspace.bounds_m
+        if not fits:
+            msg = (
+                f"{source}: the part ({w:.2f} × {h:.2f} m at its most compact heading) does not fit in the workspace"
+                f" ({x1 - x0:.2f} × {y1 - y0:.2f} m) at any heading: nothing to synthesise"
+            )
+            raise UsageError(msg)
     motions = list(dict.fromkeys(args.motions or part_motions(part, settings)))
     jobs = args.jobs or (os.cpu_count() or 1)
     started = time.perf_counter()
