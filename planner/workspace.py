@@ -131,7 +131,6 @@ class ClearanceWatch:
         return part_ok, [mark is not None for mark in self._robots]
 
 
-
 def fits_in_workspace(vertices: F64, bounds_m: tuple[float, float, float, float]) -> tuple[bool, float, float]:
     """Whether the part fits inside the workspace rectangle at some heading (of 360 in a half turn, which repeats
     the extents), and its axis-aligned extent (width, height [m]) at the heading where it fits, or else where

@@ -54,6 +54,7 @@ def test_the_assembly_runs_end_to_end_over_simulated_ros2_robots_and_mocap(tmp_p
             text=True,
         )
         try:
+            model = prepare_task(load_scenario(TINY), 0)  # while the cell starts: [hardware] changes no plan
             cell_info = json.loads(_first_line(sim, 90.0))
             ports, bodies = cell_info["ports"], cell_info["bodies"]
             assert ports["r1"].startswith(f"ros2:/r1?connect={graph}&dialect=rmw_zenoh")
@@ -66,7 +67,7 @@ def test_the_assembly_runs_end_to_end_over_simulated_ros2_robots_and_mocap(tmp_p
                 'options = { source = "pose", clock = "stamp" }\n'
             )
             scenario = load_scenario(cell)
-            summary = run_hardware(scenario, cell, [], prepare_task(scenario, 0), 0, daemon_log_level="warning")
+            summary = run_hardware(scenario, cell, [], model, 0, daemon_log_level="warning")
         finally:
             sim.send_signal(signal.SIGTERM)
             out, err = sim.communicate(timeout=30)

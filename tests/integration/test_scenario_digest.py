@@ -381,15 +381,15 @@ def test_replayed_and_duplicated_frames_and_schedules_are_refused_and_counted(
         assert wait_for(lambda: "r1" in cell.alive, timeout=5.0)
         first = new_session()
         frames(first, range(1, 61))
-        assert wait_for(lambda: daemon.loop.ticks >= 60 // decimation - 1)
-        ticks = daemon.loop.ticks
+        ticks = 60 // decimation  # one on each frame numbered a multiple of the decimation
+        assert wait_for(lambda: daemon.loop.ticks == ticks), daemon.loop.ticks
         frames(first, range(1, 61))  # the same frames again: a replay on the tracker's own session
         assert wait_for(lambda: daemon.replays >= 60)
         assert daemon.loop.ticks == ticks, "a replayed frame ticked the control"
         assert daemon.frame_freshness.refused == {"duplicate": 60}
         restarted = new_session()
         frames(restarted, range(1, 31))  # the tracker restarted: followed from its first frame
-        assert wait_for(lambda: daemon.loop.ticks >= ticks + 30 // decimation - 1)
+        assert wait_for(lambda: daemon.loop.ticks == ticks + 30 // decimation), daemon.loop.ticks
         frames(first, range(61, 71))  # the earlier run's frames, numbered on: a session already left
         assert wait_for(lambda: daemon.frame_freshness.refused["old_session"] == 10)
         assert daemon.frame_freshness.restarted == 1
