@@ -33,3 +33,29 @@ DEFAULT_MAX_BYTES = 64 * KIB
 def max_bytes(type_name: str) -> int:
     """The largest payload of type `type_name` a reader takes [bytes]."""
     return MAX_BYTES.get(type_name, DEFAULT_MAX_BYTES)
+
+
+MAX_RATE: dict[str, tuple[float, float]] = {
+    "TrackerFrame": (20_000.0, 20_000.0),
+    "WheelCommand": (20_000.0, 20_000.0),
+    "SerialTraffic": (50_000.0, 50_000.0),
+    "ContactForces": (20_000.0, 20_000.0),
+    "Estimate": (5_000.0, 10_000.0),
+    "Event": (5_000.0, 10_000.0),
+    "BaseStatus": (1_000.0, 2_000.0),
+    "Schedule": (1_000.0, 2_000.0),
+    "EStop": (100.0, 200.0),
+    "Plan": (100.0, 200.0),
+    "ScenarioDigest": (100.0, 200.0),
+    "ClockProbe": (100.0, 200.0),
+    "ClockEcho": (100.0, 200.0),
+}
+"""Messages a second (and the burst) a subscriber takes of each type on one key, that is from one identity.
+Frames and commands come at 100 Hz of cell time, 2 000 a second of wall at the demo's 20× and 10 000 at the
+fastest sim clock the coordinator allows (100×): the limits sit above that; the rest far above any honest rate."""
+DEFAULT_MAX_RATE = (1_000.0, 2_000.0)
+
+
+def max_rate(type_name: str) -> tuple[float, float]:
+    """(messages per second, burst) a subscriber takes of `type_name` on one key."""
+    return MAX_RATE.get(type_name, DEFAULT_MAX_RATE)

@@ -16,6 +16,7 @@ import logging
 import os
 import socket
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +25,8 @@ from typing import Any, TypeVar
 import zenoh
 
 from messages.codec import Decoder, Versioned, encode
+from messages.limits import max_rate
+from tandem.bus.rate_gate import RateGate
 from tandem.bus.security import KEYS_ENV, BusSecurity, SecurityError, credentials_from_environment
 from tandem.errors import UsageError
 
@@ -89,6 +92,7 @@ class Bus:
         self._declared: list[Any] = []
         self._lock = threading.Lock()
         self.decoders: list[Decoder] = []
+        self.gates: list[RateGate] = []  # each subscription's rate limit per key (`tandem.bus.rate_gate`)
         self.closed = False
 
     def locators(self) -> list[str]:
@@ -149,13 +153,23 @@ class Bus:
         """
         decoder = Decoder(cls)
         self.decoders.append(decoder)
+        gate = RateGate(*max_rate(cls.__name__), time.monotonic)
+        self.gates.append(gate)
 
         # A key without wildcards is the key of every sample it matches: no per-sample `str(sample.key_expr)`
         # (tracker frames come at 100 a sim second).
         exact = key if not any(c in key for c in "*$") else None
 
         def on_sample(sample: zenoh.Sample) -> None:
-            self._deliver(sample, decoder, callback, key, exact)
+            if self.closed:
+                return
+            where = str(sample.key_expr) if exact is None else exact
+            if not gate.take(where):
+                decoder.rejected["rate"] += 1
+                if decoder.rejected["rate"] == 1:  # loud once: a flooding peer must not flood the log
+                    _log.warning("%s on %s: more than %g a second, refused (counted)", cls.__name__, where, gate.rate)
+                return
+            self._deliver(sample, decoder, callback, key, where)
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
         return decoder

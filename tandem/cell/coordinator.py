@@ -214,6 +214,14 @@ class Coordinator:
             out["speaks_for_other"] = claims
         if replays:
             out["replayed"] = {TRACKER: replays}
+        # Every subscription of this process's session over its rate limit, by the identity of the key.
+        limited: dict[str, int] = {}
+        for gate in self.bus.gates:
+            for key, n in list(gate.limited.items()):
+                who = self.keys.writer_of(key)
+                limited[who] = limited.get(who, 0) + n
+        if limited:
+            out["rate"] = dict(sorted(limited.items()))
         return out
 
     def rejected(self) -> int:

@@ -119,3 +119,30 @@ def test_the_tracker_bridge_publishes_mock_bodies_projected_to_the_plane(hub: Bu
     assert r1 is not None
     assert (part.x_m, part.y_m, part.theta_rad) == pytest.approx((1.5, 2.5, 0.0), abs=1e-6)
     assert (r1.x_m, r1.y_m, r1.theta_rad) == pytest.approx((0.5, 0.25, math.pi / 2), abs=1e-6)
+
+
+def test_a_flood_of_valid_messages_from_one_identity_is_cut_to_its_rate_before_decoding(hub: Bus) -> None:
+    """Issue 25: 30 000 well-formed events from one key as fast as it can send them; the subscriber takes its burst
+    and rate (`messages.limits`: 10 000, then 5 000 a second) and counts the rest, while another key's events
+    all come through."""
+    from messages.control import Event
+    from messages.limits import max_rate
+
+    rate, burst = max_rate("Event")
+    got: dict[str, int] = {}
+    decoder = hub.subscribe(KEYS.events, Event, lambda k, _e: got.__setitem__(k, got.get(k, 0) + 1))
+    flooder, other = KEYS.events_from("operator"), KEYS.events_from("r1")
+    with client(hub.locators()) as bus:
+        time.sleep(0.3)  # the subscription reaches the client
+        started = time.monotonic()
+        event = Event(0, "operator", "note", "x")
+        for _ in range(30_000):
+            bus.publish(flooder, event)
+        for _ in range(10):
+            bus.publish(other, Event(0, "r1", "note", "y"))
+        elapsed = time.monotonic() - started
+        assert wait_for(lambda: got.get(other) == 10, timeout=10.0)
+        assert wait_for(lambda: got.get(flooder, 0) + decoder.rejected["rate"] >= 30_000, timeout=10.0)
+    assert got[flooder] <= burst + rate * (elapsed + 1.0)
+    assert decoder.rejected["rate"] == 30_000 - got[flooder] > 0
+    assert hub.gates[-1].limited == {flooder: decoder.rejected["rate"]}

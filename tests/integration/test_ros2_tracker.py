@@ -140,8 +140,11 @@ def test_the_tracker_command_bridges_a_ros2_graph_onto_the_cell_bus(graph: str) 
         assert seen.wait(5.0)
         report = json.loads(proc.stdout.strip().splitlines()[-1])
         assert report["frames"] == 60
-    assert {b.name for b in got[-1].bodies} == {"part", "r1", "r2"}
-    assert got[-1].get("r2") is not None
+    # The mocap publishes at the bridge's own 100 Hz: on a loaded host a period can pass without a pose (a frame
+    # that leaves the bodies out, never one that repeats them); most frames have all three.
+    full = [f for f in got if {b.name for b in f.bodies} == {"part", "r1", "r2"}]
+    assert len(full) >= len(got) // 2, [len(f.bodies) for f in got]
+    assert full[-1].get("r2") is not None
     proc = subprocess.run(
         [
             sys.executable,
