@@ -108,6 +108,9 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
 
 
 def _worker_start() -> None:
+    # A forked worker inherits the command's SIGTERM handler, which unwinds like Ctrl-C: the executor's worker
+    # loop would catch that as the item's failure and go on. `_terminate`'s SIGTERM is to end the worker.
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     # A worker that outlived a SIGKILLed parent would go on computing for nobody: it is killed with it.
     parent_death_signal(signal.SIGKILL)
     _one_thread()
