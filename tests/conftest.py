@@ -12,9 +12,11 @@ from geometry.part import PartGeometry
 from messages.scenario import Scenario
 from tandem.config.scenario_file import load_scenario
 from tandem.config.shipped import SHIPPED_DIR
+from tandem.task.model import TaskModel, prepare_task
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = SHIPPED_DIR / "l_shape.toml"
+TINY = REPO / "tests" / "data" / "tiny_task.toml"
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -34,6 +36,15 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 def scenario() -> Scenario:
     """The shipped L-shape scenario."""
     return load_scenario(SCENARIO)
+
+
+@pytest.fixture(scope="session")
+def tiny_task() -> tuple[Scenario, TaskModel]:
+    """The tiny task (the assembly's last push) and its model (path, rotation envelopes), planned once per test
+    process: 4-6 s each time, and the same for every test that runs the task unchanged (a `[hardware]` section
+    or the robots' names change no plan)."""
+    scenario = load_scenario(TINY)
+    return scenario, prepare_task(scenario, 0)
 
 
 @pytest.fixture(scope="session")

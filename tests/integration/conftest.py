@@ -10,14 +10,14 @@ from pathlib import Path
 import pytest
 
 from messages.control import Event
+from messages.scenario import Scenario
 from messages.tracker import BodyPose, TrackerFrame
 from tandem.bus.security import BusSecurity
 from tandem.bus.session import Bus, client, router
-from tandem.config.scenario_file import load_scenario
 from tandem.run.host import RunningCell, RunSummary
 from tandem.run.log import open_recorder
 from tandem.run.sim import run_sim
-from tandem.task.model import prepare_task
+from tandem.task.model import TaskModel
 from tests.integration.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[2]
@@ -63,10 +63,11 @@ def flood(cell: RunningCell) -> None:
 
 
 @pytest.fixture(scope="session")
-def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunSummary, Path]:
+def recorded(
+    tmp_path_factory: pytest.TempPathFactory, tiny_task: tuple[Scenario, TaskModel]
+) -> tuple[RunSummary, Path]:
     """The tiny task run in the sim backend at 8x, recorded (cell `logs`): ~15 s, shared by the log tests."""
-    scenario = load_scenario(TINY)
-    model = prepare_task(scenario, 0)
+    scenario, model = tiny_task
     path = tmp_path_factory.mktemp("run") / "tiny.mcap"
     recorder = open_recorder(path, scenario, 0, "sim", 8.0, ["test"])
     summary = None

@@ -13,12 +13,13 @@ import time
 from pathlib import Path
 
 from messages.runtime import EStop
+from messages.scenario import Scenario
 from sim_backend.create2_emulator import Create2Emulator, OIMode
 from tandem.bus.certificates import make_cell_keys
 from tandem.config.scenario_file import load_scenario
 from tandem.run.hardware import run_hardware
 from tandem.run.host import RunningCell
-from tandem.task.model import prepare_task
+from tandem.task.model import TaskModel
 from tests.integration.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[2]
@@ -27,7 +28,9 @@ TINY = REPO / "tests" / "data" / "tiny_task.toml"
 MOCK = "lshape(9.3,1.6,0,1,0,0,0);robot1(8.3,1.9,0,1,0,0,0);robot2(8.3,0.8,0,1,0,0,0)"
 
 
-def test_hardware_backend_drives_named_ports_and_an_estop_stops_both(tmp_path: Path) -> None:
+def test_hardware_backend_drives_named_ports_and_an_estop_stops_both(
+    tmp_path: Path, tiny_task: tuple[Scenario, TaskModel]
+) -> None:
     """Over mutual TLS: the router, both daemons and the tracker bridge each prove their identity with the
     certificate `tandem keys` made for it."""
     keys = tmp_path / "keys"
@@ -46,7 +49,7 @@ def test_hardware_backend_drives_named_ports_and_an_estop_stops_both(tmp_path: P
         scenario = load_scenario(cell)
         assert scenario.hardware is not None
         assert dict(scenario.hardware.ports) == {"r1": b1.port, "r2": b2.port}
-        model = prepare_task(scenario, 0)
+        model = tiny_task[1]  # [hardware] changes no plan
         pressed: dict[str, float] = {}
 
         def on_ready(cell: RunningCell) -> None:

@@ -21,10 +21,11 @@ from pathlib import Path
 
 import pytest
 
+from messages.scenario import Scenario
 from tandem.bus.session import Bus, BusConfig
 from tandem.config.scenario_file import load_scenario
 from tandem.run.hardware import run_hardware
-from tandem.task.model import prepare_task
+from tandem.task.model import TaskModel
 
 pytestmark = pytest.mark.slow
 
@@ -44,7 +45,9 @@ def _first_line(proc: subprocess.Popen[str], timeout_s: float) -> str:
     return proc.stdout.readline()
 
 
-def test_the_assembly_runs_end_to_end_over_simulated_ros2_robots_and_mocap(tmp_path: Path) -> None:
+def test_the_assembly_runs_end_to_end_over_simulated_ros2_robots_and_mocap(
+    tmp_path: Path, tiny_task: tuple[Scenario, TaskModel]
+) -> None:
     with Bus(BusConfig(mode="router", listen=("tcp/127.0.0.1:0",))) as graph_bus:
         graph = next(loc for loc in graph_bus.locators() if "127.0.0.1" in loc)
         sim = subprocess.Popen(
@@ -54,7 +57,7 @@ def test_the_assembly_runs_end_to_end_over_simulated_ros2_robots_and_mocap(tmp_p
             text=True,
         )
         try:
-            model = prepare_task(load_scenario(TINY), 0)  # while the cell starts: [hardware] changes no plan
+            model = tiny_task[1]  # [hardware] changes no plan
             cell_info = json.loads(_first_line(sim, 90.0))
             ports, bodies = cell_info["ports"], cell_info["bodies"]
             assert ports["r1"].startswith(f"ros2:/r1?connect={graph}&dialect=rmw_zenoh")

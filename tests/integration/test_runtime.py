@@ -27,7 +27,7 @@ from tandem.bus.session import client
 from tandem.config.scenario_file import load_scenario
 from tandem.run.host import RunningCell, RunSummary
 from tandem.run.sim import SIM_TRACKING_TIMEOUT_S, run_sim
-from tandem.task.model import TaskModel, prepare_task
+from tandem.task.model import TaskModel
 from tests.integration.intruders import FORGED_DISTANCE_M, Intruders
 from tests.integration.waiting import wait_for
 
@@ -37,9 +37,8 @@ SPEED = 4.0
 
 
 @pytest.fixture(scope="module")
-def tiny() -> tuple[Scenario, TaskModel]:
-    scenario = load_scenario(TINY)
-    return scenario, prepare_task(scenario, 0)
+def tiny(tiny_task: tuple[Scenario, TaskModel]) -> tuple[Scenario, TaskModel]:
+    return tiny_task
 
 
 class Commands:
@@ -260,12 +259,12 @@ def test_sigterm_to_tandem_run_leaves_nothing_running_and_a_complete_log(tmp_pat
             os.kill(pid, signal.SIGKILL)
 
 
-def test_trials_through_the_runtime_seed_each_run_as_the_lockstep_trials_do() -> None:
+def test_trials_through_the_runtime_seed_each_run_as_the_lockstep_trials_do(tiny: tuple[Scenario, TaskModel]) -> None:
     from tandem.cli.commands.trials import run_all, summarize
 
     overrides = ("tracking.max_primitives=1",)
     scenario = load_scenario(TINY, overrides)
-    model = prepare_task(scenario, 0)
+    model = tiny[1]  # the primitive limit changes no plan
     results = run_all(scenario, model, 2, 0, 2, False, runtime=(TINY, overrides, 20.0))
     assert [r.run for r in results] == [0, 1]
     assert all(len(r.primitives) == 1 and r.outcome == "primitive_limit" for r in results), results

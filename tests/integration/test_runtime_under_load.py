@@ -17,10 +17,11 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from messages.scenario import Scenario
 from tandem.config.scenario_file import load_scenario
 from tandem.run.host import RunSummary
 from tandem.run.sim import run_sim
-from tandem.task.model import prepare_task
+from tandem.task.model import TaskModel
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = REPO / "tests" / "data" / "tiny_task.toml"
@@ -47,9 +48,9 @@ def busy_host(n: int) -> Iterator[None]:
             p.wait(timeout=10)
 
 
-def test_a_loaded_host_slows_the_sim_clock_and_changes_nothing_else() -> None:
+def test_a_loaded_host_slows_the_sim_clock_and_changes_nothing_else(tiny_task: tuple[Scenario, TaskModel]) -> None:
     scenario = load_scenario(TINY, OVERRIDES)
-    model = prepare_task(scenario, 0)
+    model = tiny_task[1]  # the primitive limit changes no plan
 
     def run(cell: str) -> RunSummary:
         return run_sim(scenario, TINY, OVERRIDES, model, 0, SPEED, cell, daemon_log_level="warning")

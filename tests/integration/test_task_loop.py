@@ -28,20 +28,17 @@ from messages.tracker import BodyPose, TrackerFrame
 from tandem.bus.session import Bus, client, router
 from tandem.cell.coordinator import Coordinator
 from tandem.cli.run_status import EventTally
-from tandem.config.scenario_file import load_scenario
 from tandem.lockstep.trials import run_task
 from tandem.task.loop import Decision, LoopResult
-from tandem.task.model import TaskModel, prepare_task
-from tests.integration.conftest import TINY
+from tandem.task.model import TaskModel
 from tests.integration.waiting import wait_for
 
 FRAME_DT_NS = 20_000_000  # the scripted tracker's frame period on the cell clock (50 Hz)
 
 
 @pytest.fixture(scope="module")
-def tiny() -> tuple[Scenario, TaskModel]:
-    scenario = load_scenario(TINY)
-    return scenario, prepare_task(scenario, 0)
+def tiny(tiny_task: tuple[Scenario, TaskModel]) -> tuple[Scenario, TaskModel]:
+    return tiny_task
 
 
 def _lerp(a: Pose, b: Pose, u: float) -> Pose:
