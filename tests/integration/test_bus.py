@@ -15,7 +15,7 @@ import pytest
 from messages.control import WheelCommand
 from messages.keys import CellKeys
 from messages.tracker import BodyPose, TrackerFrame
-from tandem.bus.session import Bus, client
+from tandem.bus.session import Bus, BusConfig, client
 from tests.integration.waiting import wait_for
 
 KEYS = CellKeys("test")
@@ -132,7 +132,8 @@ def test_a_flood_of_valid_messages_from_one_identity_is_cut_to_its_rate_before_d
     got: dict[str, int] = {}
     decoder = hub.subscribe(KEYS.events, Event, lambda k, _e: got.__setitem__(k, got.get(k, 0) + 1))
     flooder, other = KEYS.events_from("operator"), KEYS.events_from("r1")
-    with client(hub.locators()) as bus:
+    # A blocking publisher: under congestion Zenoh would drop puts on the way, and all 30 000 must arrive.
+    with Bus(BusConfig(mode="client", connect=tuple(hub.locators()), block=True)) as bus:
         time.sleep(0.3)  # the subscription reaches the client
         started = time.monotonic()
         event = Event(0, "operator", "note", "x")
