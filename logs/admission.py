@@ -17,7 +17,7 @@ import threading
 from collections import Counter
 from dataclasses import dataclass
 
-from messages.limits import max_bytes
+from messages.limits import TokenBucket, max_bytes
 
 MIB = 1024 * 1024
 
@@ -35,13 +35,6 @@ class RecorderLimits:
     backlog: int = 200_000
 
 
-class _Bucket:
-    __slots__ = ("bytes", "messages", "t_s")
-
-    def __init__(self, limits: RecorderLimits, now_s: float) -> None:
-        self.bytes, self.messages, self.t_s = limits.bytes_burst, limits.messages_burst, now_s
-
-
 class Admission:
     """Decides, per message, whether the log keeps it; counts what it drops."""
 
@@ -50,7 +43,7 @@ class Admission:
         self.dropped: Counter[tuple[str, str]] = Counter()  # (reason, identity) → messages
         self.kept_bytes = 0
         self._channel_bytes: Counter[str] = Counter()
-        self._buckets: dict[str, _Bucket] = {}
+        self._buckets: dict[str, tuple[TokenBucket, TokenBucket]] = {}  # identity → (bytes, messages)
         self._lock = threading.Lock()  # messages arrive on several of Zenoh's threads
 
     def admit(self, key: str, identity: str, type_name: str, size: int, now_s: float, backlog: int) -> bool:
@@ -67,18 +60,19 @@ class Admission:
             elif self._channel_bytes[key] + size > lim.channel_bytes:
                 reason = "channel_full"
             else:
-                bucket = self._buckets.get(identity)
-                if bucket is None:
-                    bucket = self._buckets[identity] = _Bucket(lim, now_s)
-                dt = max(0.0, now_s - bucket.t_s)
-                bucket.t_s = now_s
-                bucket.bytes = min(lim.bytes_burst, bucket.bytes + dt * lim.bytes_per_s)
-                bucket.messages = min(lim.messages_burst, bucket.messages + dt * lim.messages_per_s)
-                if bucket.bytes < size or bucket.messages < 1.0:
+                buckets = self._buckets.get(identity)
+                if buckets is None:
+                    buckets = self._buckets[identity] = (
+                        TokenBucket(lim.bytes_per_s, lim.bytes_burst, now_s),
+                        TokenBucket(lim.messages_per_s, lim.messages_burst, now_s),
+                    )
+                in_bytes, in_messages = buckets
+                # Both or neither: a message the byte budget refuses takes nothing from the message budget.
+                if in_bytes.refill(now_s) < size or in_messages.refill(now_s) < 1.0:
                     reason = "rate"
                 else:
-                    bucket.bytes -= size
-                    bucket.messages -= 1.0
+                    in_bytes.take(now_s, size)
+                    in_messages.take(now_s)
             if reason:
                 self.dropped[(reason, identity)] += 1
                 return False

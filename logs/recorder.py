@@ -79,11 +79,10 @@ def _type_prefix(payload: bytes) -> str:
 
 
 def _sniff_type(payload: bytes) -> str:
-    """The `type` of one of our messages without parsing it: our encoder writes it first."""
-    if payload.startswith(b'{"type":"'):
-        end = payload.find(b'"', 9)
-        if end > 0:
-            return payload[9:end].decode("ascii", "replace")
+    """The `type` of a message: `_type_prefix`'s when our encoder wrote it, else parsed (once per key and type)."""
+    prefix = _type_prefix(payload)
+    if prefix:
+        return prefix
     try:
         raw = json.loads(payload)
     except (ValueError, RecursionError):  # garbage, or arrays nested past the parser's stack

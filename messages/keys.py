@@ -158,11 +158,6 @@ class CellKeys:
             return SIM
         return COORDINATOR
 
-    @staticmethod
-    def last_chunk(key: str) -> str:
-        """The identity of an `events/<identity>` or `estop/<identity>` key: the only one that may publish there."""
-        return key.rsplit("/", 1)[-1]
-
     @property
     def sim_contacts(self) -> str:
         """The simulated contact forces."""

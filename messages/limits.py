@@ -59,3 +59,26 @@ DEFAULT_MAX_RATE = (1_000.0, 2_000.0)
 def max_rate(type_name: str) -> tuple[float, float]:
     """(messages per second, burst) a subscriber takes of `type_name` on one key."""
     return MAX_RATE.get(type_name, DEFAULT_MAX_RATE)
+
+
+class TokenBucket:
+    """Up to `burst` tokens, refilled at `rate` a second: the one rate limit of the subscribers' gates and the
+    recorder's admission. Pure: the time is passed in [s, any monotonic clock]."""
+
+    __slots__ = ("burst", "rate", "t_s", "tokens")
+
+    def __init__(self, rate: float, burst: float, now_s: float) -> None:
+        self.rate, self.burst, self.tokens, self.t_s = rate, burst, burst, now_s
+
+    def refill(self, now_s: float) -> float:
+        """The tokens there are at `now_s`."""
+        self.tokens = min(self.burst, self.tokens + max(0.0, now_s - self.t_s) * self.rate)
+        self.t_s = max(self.t_s, now_s)
+        return self.tokens
+
+    def take(self, now_s: float, amount: float = 1.0) -> bool:
+        """Take `amount` tokens if there are as many at `now_s`."""
+        if self.refill(now_s) < amount:
+            return False
+        self.tokens -= amount
+        return True

@@ -202,8 +202,7 @@ class SimDiffDrive:
             if brake:
                 self._cmd, self._cmd_sim_ns = (0.0, 0.0), None
                 self.counts.timeouts += 1
-            x, y, th = self.pose
-            self.pose = [x + self.v * math.cos(th) * dt, y + self.v * math.sin(th) * dt, th + self.w * dt]
+            self._advance(dt)
             self.v, self.w = v, w
         if brake and self.on_twist is not None:
             self.on_twist(0.0, 0.0)
@@ -229,9 +228,13 @@ class SimDiffDrive:
                     self._cmd, self._cmd_at = (0.0, 0.0), None
                     self.counts.timeouts += 1
                 self.v, self.w = self._cmd
-                x, y, th = self.pose
-                self.pose = [x + self.v * math.cos(th) * dt, y + self.v * math.sin(th) * dt, th + self.w * dt]
+                self._advance(dt)
             self._publish_odometry(self.wall_ns())
+
+    def _advance(self, dt: float) -> None:
+        """Move the pose `dt` seconds as a unicycle at (v, ω); caller holds the lock."""
+        x, y, th = self.pose
+        self.pose = [x + self.v * math.cos(th) * dt, y + self.v * math.sin(th) * dt, th + self.w * dt]
 
     def _publish_odometry(self, now: int) -> None:
         import numpy as np

@@ -145,8 +145,9 @@ class Ros2PoseSource:
 
     def _keep(self, cell: str, stamp_ns: int, pose: tuple[float, float, float]) -> None:
         with self._came:
-            self._newest[cell] = (stamp_ns, pose)
-            if self.clock == "stamp" and stamp_ns > self._last_stamp:
+            if self.clock == "arrival":
+                self._newest[cell] = (stamp_ns, pose)
+            elif stamp_ns > self._last_stamp:
                 if stamp_ns not in self._by_stamp:
                     now = time.monotonic()
                     for older in self._by_stamp:
@@ -232,7 +233,6 @@ class Ros2PoseSource:
             self._superseded.pop(stamp, None)
             # Captures older than this one that come late are dropped: the cell clock only moves forward.
             self._last_stamp = stamp
-            self._newest = {}
         events: list[Event] = []
         for cell in self.bodies:
             self._presence.seen(stamp, cell, cell in got, events)

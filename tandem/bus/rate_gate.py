@@ -7,6 +7,8 @@ import threading
 from collections import Counter
 from collections.abc import Callable
 
+from messages.limits import TokenBucket
+
 MAX_KEYS = 1024
 """Buckets kept; further keys (possible only on an open bus) share one."""
 
@@ -17,7 +19,7 @@ class RateGate:
     def __init__(self, rate: float, burst: float, clock_s: Callable[[], float]) -> None:
         self.rate, self.burst, self.clock_s = rate, burst, clock_s
         self.limited: Counter[str] = Counter()  # messages refused, by key
-        self._buckets: dict[str, list[float]] = {}  # key → [tokens, last time]
+        self._buckets: dict[str, TokenBucket] = {}
         self._lock = threading.Lock()
 
     def take(self, key: str) -> bool:
@@ -27,12 +29,8 @@ class RateGate:
             bucket = self._buckets.get(key)
             if bucket is None:
                 slot = key if len(self._buckets) < MAX_KEYS else "*"
-                bucket = self._buckets.setdefault(slot, [self.burst, now])
-            tokens = min(self.burst, bucket[0] + (now - bucket[1]) * self.rate)
-            bucket[1] = now
-            if tokens < 1.0:
-                bucket[0] = tokens
-                self.limited[key] += 1
-                return False
-            bucket[0] = tokens - 1.0
-            return True
+                bucket = self._buckets.setdefault(slot, TokenBucket(self.rate, self.burst, now))
+            if bucket.take(now):
+                return True
+            self.limited[key] += 1
+            return False

@@ -316,8 +316,17 @@ def credentials_from_environment(environ: dict[str, str] | None = None) -> Crede
     except ValueError as err:
         msg = f"{path}: the bus credentials are not JSON ({err})"
         raise SecurityError(msg) from err
+    return _credentials_of(str(path), data)
+
+
+def _credentials_of(where: str, data: object) -> Credentials:
+    """`data` as credentials: {"user": str, "password": str}.
+
+    Raises:
+        SecurityError: anything else, naming `where` it came from.
+    """
     if not (isinstance(data, dict) and isinstance(data.get("user"), str) and isinstance(data.get("password"), str)):
-        msg = f'{path}: expected {{"user": "...", "password": "..."}}'
+        msg = f'{where}: expected {{"user": "...", "password": "..."}}'
         raise SecurityError(msg)
     return Credentials(data["user"], data["password"])
 
@@ -354,10 +363,7 @@ def _credentials_from_pipe(name: str) -> Credentials:
     except (OSError, ValueError) as err:
         msg = f"{CREDENTIALS_ENV}={name}: cannot read the bus credentials ({err})"
         raise SecurityError(msg) from err
-    if not (isinstance(data, dict) and isinstance(data.get("user"), str) and isinstance(data.get("password"), str)):
-        msg = f'{CREDENTIALS_ENV}={name}: expected {{"user": "...", "password": "..."}}'
-        raise SecurityError(msg)
-    _FROM_PIPE[name] = Credentials(data["user"], data["password"])
+    _FROM_PIPE[name] = _credentials_of(f"{CREDENTIALS_ENV}={name}", data)
     return _FROM_PIPE[name]
 
 

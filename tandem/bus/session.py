@@ -161,8 +161,6 @@ class Bus:
         exact = key if not any(c in key for c in "*$") else None
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if self.closed:
-                return
             where = str(sample.key_expr) if exact is None else exact
             if not gate.take(where):
                 decoder.rejected["rate"] += 1

@@ -261,21 +261,19 @@ class Coordinator:
         that stopped, quoting what it said.
         """
         claimed = reason.removeprefix(f"{StopReason.ESTOP.value} from ").split(":", 1)[0]
-        with self._cond:
-            sent = self._estops.get(claimed)
-        if sent is not None:
-            self._set_fault(estop_reason(claimed, sent))
-            return
 
-        def later() -> None:
+        def decide(final: bool) -> bool:
             with self._cond:
                 sent = self._estops.get(claimed)
             if sent is not None:
                 self._set_fault(estop_reason(claimed, sent))
-            else:
+            elif final:
                 self._set_fault(f"robot {robot} stopped for an e-stop that never reached the coordinator ({reason})")
+            return sent is not None
 
-        timer = threading.Timer(ESTOP_GRACE_S, later)
+        if decide(final=False):
+            return
+        timer = threading.Timer(ESTOP_GRACE_S, decide, kwargs={"final": True})
         timer.daemon = True
         timer.start()
 

@@ -89,7 +89,7 @@ class EventTally:
 
     def attach(self, bus: Any, keys: CellKeys) -> None:
         """Subscribe to the cell's events (`bus` is a `tandem.bus.session.Bus`)."""
-        bus.subscribe(keys.events, Event, lambda key, e: self.add(e, CellKeys.last_chunk(key)))
+        bus.subscribe(keys.events, Event, lambda key, e: self.add(e, keys.writer_of(key)))
 
     def add(self, event: Event, identity: str) -> None:
         """Count one event `identity` published."""

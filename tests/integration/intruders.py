@@ -49,15 +49,11 @@ class Intruders:
             if any(secret in path.read_bytes() for secret in secrets):
                 self.exposed.append(str(path))
         for name, proc in cell.children.items():
-            for part in ("environ", "cmdline"):
-                raw = Path(f"/proc/{proc.pid}/{part}").read_bytes()
-                if any(secret in raw for secret in secrets):
-                    self.exposed.append(f"{name}: /proc/{proc.pid}/{part}")
-            environ = dict(
-                item.split(b"=", 1)
-                for item in Path(f"/proc/{proc.pid}/environ").read_bytes().split(b"\0")
-                if b"=" in item
-            )
+            raw = {part: Path(f"/proc/{proc.pid}/{part}").read_bytes() for part in ("environ", "cmdline")}
+            self.exposed += [
+                f"{name}: /proc/{proc.pid}/{part}" for part, data in raw.items() if any(s in data for s in secrets)
+            ]
+            environ = dict(item.split(b"=", 1) for item in raw["environ"].split(b"\0") if b"=" in item)
             self.pipes[name] = environ.get(CREDENTIALS_ENV.encode(), b"").decode()
 
     def _attack(self, cell: RunningCell) -> None:
