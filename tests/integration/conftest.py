@@ -66,10 +66,10 @@ def flood(cell: RunningCell) -> None:
 def recorded(
     tmp_path_factory: pytest.TempPathFactory, tiny_task: tuple[Scenario, TaskModel]
 ) -> tuple[RunSummary, Path]:
-    """The tiny task run in the sim backend at 8x, recorded (cell `logs`): ~15 s, shared by the log tests."""
+    """The tiny task run in the sim backend at 16x (held: only the wall time changes), recorded (cell `logs`)."""
     scenario, model = tiny_task
     path = tmp_path_factory.mktemp("run") / "tiny.mcap"
-    recorder = open_recorder(path, scenario, 0, "sim", 8.0, ["test"])
+    recorder = open_recorder(path, scenario, 0, "sim", 16.0, ["test"])
     summary = None
 
     def junk(cell: RunningCell) -> None:
@@ -85,7 +85,7 @@ def recorded(
         threading.Thread(target=send, daemon=True).start()
 
     try:
-        summary = run_sim(scenario, TINY, [], model, 0, 8.0, CELL, on_ready=junk, recorder=recorder)
+        summary = run_sim(scenario, TINY, [], model, 0, 16.0, CELL, on_ready=junk, recorder=recorder)
     finally:
         recorder.close(None if summary is None else summary.to_json())
     return summary, path

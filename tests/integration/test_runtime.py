@@ -100,9 +100,10 @@ def run_with_fault(
 def test_the_task_runs_end_to_end_through_zenoh_and_ptys(tiny: tuple[Scenario, TaskModel]) -> None:
     scenario, model = tiny
     intruders = Intruders()  # an uninvited session and an unauthorised one try to drive r1 throughout
-    # At twice the other runs' speed (the demo runs at 20x): the suite's longest test, 65 s at 4x, 29 s at 8x.
+    # At four times the other runs' speed (the demo runs at 20x; the clock is held, so only the wall time
+    # changes): 65 s at 4x, 29 s at 8x.
     try:
-        summary = run_sim(scenario, TINY, [], model, 0, 2 * SPEED, "e2e", intruders.attach)
+        summary = run_sim(scenario, TINY, [], model, 0, 4 * SPEED, "e2e", intruders.attach)
     finally:
         intruders.stop()
     assert intruders.refused == [True]
